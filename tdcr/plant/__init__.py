@@ -1,0 +1,30 @@
+"""Stage 0, the plant: the robot interface and its MuJoCo twin (no Gymnasium, no rewards)."""
+
+from tdcr.plant.config import ConfigError, TrackerConfig, TwinConfig
+from tdcr.plant.interface import (
+    TENDON_NAMES,
+    InvalidCommandError,
+    Plant,
+    PlantDivergenceError,
+    PlantError,
+    PlantLimits,
+    PlantNotReadyError,
+    Reading,
+)
+from tdcr.plant.twin import MujocoTwin, measure_workspace
+
+__all__ = [
+    "TENDON_NAMES",
+    "ConfigError",
+    "InvalidCommandError",
+    "MujocoTwin",
+    "Plant",
+    "PlantDivergenceError",
+    "PlantError",
+    "PlantLimits",
+    "PlantNotReadyError",
+    "Reading",
+    "TrackerConfig",
+    "TwinConfig",
+    "measure_workspace",
+]

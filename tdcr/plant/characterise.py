@@ -1,0 +1,384 @@
+"""The twin's fidelity report: measure each bench behaviour the thesis describes.
+
+Every analysis takes a :class:`TwinConfig`, drives a fresh :class:`MujocoTwin` and returns
+a typed result with the raw series (for plots) and the figures of merit (for JSON and
+tests). :func:`characterise` runs them all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from tdcr.plant.config import TwinConfig
+from tdcr.plant.signals import random_square_wave, triangle_levels
+from tdcr.plant.twin import MujocoTwin
+
+SETTLE_S = 3.0
+"""Hold time before a steady state is read; shorter holds mistake ringing for hysteresis."""
+
+
+def settled_position_mm(twin: MujocoTwin, command: tuple[float, float], hold_s: float, average_s: float) -> np.ndarray:
+    """Hold ``command`` for ``hold_s`` and return the true tip position averaged over the last ``average_s``."""
+    samples = max(1, round(average_s * twin.config.control_rate_hz))
+    twin.hold(command, max(hold_s - average_s, twin.config.control_period_s))
+    positions = []
+    for _ in range(samples):
+        twin.step(command)
+        positions.append(twin.tip_position_mm())
+    return np.mean(positions, axis=0)
+
+
+# --- 1. static map ---------------------------------------------------------------------------
+@dataclass
+class StaticMap:
+    """Steady tip positions for commands on one tendon pair (the other at 0)."""
+
+    pair: int
+    commands_mm: np.ndarray
+    positions_mm: np.ndarray
+
+    def figures(self) -> dict:
+        axis = self.positions_mm[:, self.pair]
+        mirrored = self.positions_mm[::-1, self.pair]
+        return {
+            "pair": "AB"[self.pair],
+            "lateral_range_mm": [float(axis.min()), float(axis.max())],
+            "monotone": bool(np.all(np.diff(axis) > 0)),
+            "asymmetry_mm": float(np.max(np.abs(axis + mirrored))),
+            "rise_at_limit_mm": float(self.positions_mm[-1, 2] - self.positions_mm[len(axis) // 2, 2]),
+        }
+
+
+def static_map(config: TwinConfig, pair: int = 0, n_levels: int = 17) -> StaticMap:
+    """Settle at ``n_levels`` commands from -limit to +limit on ``pair`` (0 = A/D, 1 = B/C).
+
+    Each level starts from a tension reset and is reached by a 2 s ramp (a step would
+    ring, and stiction would freeze a random point of the ringing), then held 3 s.
+    """
+    twin = MujocoTwin(config)
+    commands = np.linspace(-config.tendon_limit_mm, config.tendon_limit_mm, n_levels)
+    positions = []
+    for level in commands:
+        twin.reset()
+        target = np.array((level, 0.0) if pair == 0 else (0.0, level))
+        positions.append(ramp_and_settle_mm(twin, target))
+    return StaticMap(pair, commands, np.array(positions))
+
+
+def ramp_and_settle_mm(twin: MujocoTwin, target_mm: np.ndarray, ramp_s: float = 2.0) -> np.ndarray:
+    """Ramp linearly from 0 to ``target_mm`` over ``ramp_s``, then settle; true tip (mm)."""
+    n = round(ramp_s * twin.config.control_rate_hz)
+    for k in range(1, n + 1):
+        twin.step(target_mm * k / n)
+    return settled_position_mm(twin, tuple(target_mm), SETTLE_S, 0.5)
+
+
+# --- 2. delay: cross-correlation ------------------------------------------------------------
+@dataclass
+class CrossCorrelation:
+    """Normalised cross-correlation of each tendon command with each tip axis (thesis fig. 3.8)."""
+
+    lags: np.ndarray
+    correlation: np.ndarray
+    """Shape (2 commands, 3 axes, lags): corr(u_i[k], x_j[k + lag])."""
+    autocorrelation: np.ndarray
+    """Shape (3 axes, lags): corr(x_j[k], x_j[k + lag])."""
+
+    def peak_lag(self, command: int, axis: int) -> int:
+        """Lag (samples) of the largest |correlation| between a command and an axis."""
+        return int(self.lags[np.argmax(np.abs(self.correlation[command, axis]))])
+
+    def figures(self) -> dict:
+        return {
+            "peak_lag_A_to_x_samples": self.peak_lag(0, 0),
+            "peak_lag_B_to_y_samples": self.peak_lag(1, 1),
+            "peak_correlation_A_to_x": float(np.max(np.abs(self.correlation[0, 0]))),
+            "thesis_peak_lag_samples": 11,
+        }
+
+
+def normalised_correlation(a: np.ndarray, b: np.ndarray, max_lag: int) -> np.ndarray:
+    """corr(a[k], b[k + lag]) for lag = 0..max_lag, normalised by the standard deviations."""
+    a = (a - a.mean()) / (a.std() or 1.0)
+    b = (b - b.mean()) / (b.std() or 1.0)
+    n = len(a)
+    return np.array([np.dot(a[: n - lag], b[lag:]) / (n - lag) for lag in range(max_lag + 1)])
+
+
+def cross_correlation(config: TwinConfig, n_samples: int = 2400, max_lag: int = 40, seed: int = 1) -> CrossCorrelation:
+    """Drive the thesis's random square wave and correlate commands with the tracked tip."""
+    twin = MujocoTwin(config)
+    twin.reset()
+    commands = random_square_wave(np.random.default_rng(seed), n_samples, amplitude_mm=config.tendon_limit_mm)
+    positions = np.empty((n_samples, 3))
+    for k, command in enumerate(commands):
+        twin.step(command)
+        positions[k] = twin.tip_position_mm()
+    correlation = np.array(
+        [[normalised_correlation(commands[:, i], positions[:, j], max_lag) for j in range(3)] for i in range(2)]
+    )
+    autocorrelation = np.array([normalised_correlation(positions[:, j], positions[:, j], max_lag) for j in range(3)])
+    return CrossCorrelation(np.arange(max_lag + 1), correlation, autocorrelation)
+
+
+# --- 3. step response ------------------------------------------------------------------------
+@dataclass
+class StepResponse:
+    """Tip x after a step of tendon pair A/D (thesis fig. 4.4)."""
+
+    times_s: np.ndarray
+    positions_mm: np.ndarray
+    step_mm: float
+    step_time_s: float
+
+    def figures(self) -> dict:
+        x = self.positions_mm[:, 0]
+        before = x[self.times_s < self.step_time_s]
+        after = x[self.times_s >= self.step_time_s]
+        initial, final = before[-10:].mean(), after[-20:].mean()
+        change = final - initial
+        deviation = (after - final) * np.sign(change)
+        peaks = _local_maxima(deviation)
+        overshoot = float(deviation[peaks[0]] / abs(change)) if peaks.size else 0.0
+        band = np.abs(deviation) > 0.05 * abs(change)
+        return {
+            "step_mm": self.step_mm,
+            "overshoot_percent": 100 * overshoot,
+            "peak_time_s": float((peaks[0] + 1) / 40.0) if peaks.size else None,
+            **_ringing(deviation, peaks),
+            "settling_time_5pct_s": float(np.nonzero(band)[0].max() + 1) / 40.0 if band.any() else 0.0,
+        }
+
+
+def _local_maxima(signal: np.ndarray) -> np.ndarray:
+    """Indices of strict local maxima that lie above zero."""
+    inner = (signal[1:-1] > signal[:-2]) & (signal[1:-1] >= signal[2:]) & (signal[1:-1] > 0)
+    return np.nonzero(inner)[0] + 1
+
+
+def _ringing(deviation: np.ndarray, peaks: np.ndarray) -> dict:
+    """Frequency and damping ratio of the ringing from the first two overshoot peaks.
+
+    Logarithmic decrement δ = ln(p1/p2) gives ζ = δ / sqrt(4π² + δ²).
+    """
+    if peaks.size < 2:
+        return {"oscillation_hz": None, "damping_ratio": None}
+    period_s = (peaks[1] - peaks[0]) / 40.0
+    decrement = float(np.log(deviation[peaks[0]] / deviation[peaks[1]]))
+    return {
+        "oscillation_hz": 1.0 / period_s,
+        "damping_ratio": decrement / float(np.sqrt(4 * np.pi**2 + decrement**2)),
+    }
+
+
+def step_response(config: TwinConfig, step_mm: float = 4.0, duration_s: float = 4.0) -> StepResponse:
+    """Hold 0 for 1 s, then step pair A/D to ``step_mm``; record the true tip."""
+    twin = MujocoTwin(config)
+    twin.reset()
+    rate = config.control_rate_hz
+    times, positions = [], []
+    for k in range(round((1.0 + duration_s) * rate)):
+        t = k / rate
+        twin.step((step_mm if t >= 1.0 else 0.0, 0.0))
+        times.append(t)
+        positions.append(twin.tip_position_mm())
+    return StepResponse(np.array(times), np.array(positions), step_mm, 1.0)
+
+
+# --- 4. stiction: hysteresis loop ------------------------------------------------------------
+@dataclass
+class HysteresisLoop:
+    """Quasi-static triangular sweep of pair A/D, with and without tendon friction."""
+
+    commands_mm: np.ndarray
+    x_with_friction_mm: np.ndarray
+    x_without_friction_mm: np.ndarray
+    cycle: slice
+    """Indices of one closed cycle +A → -A → +A."""
+
+    @staticmethod
+    def loop_area(u: np.ndarray, x: np.ndarray) -> float:
+        """Enclosed area of the closed curve (u, x) by the shoelace formula (mm²)."""
+        return float(0.5 * abs(np.dot(u, np.roll(x, -1)) - np.dot(x, np.roll(u, -1))))
+
+    def residual_at_zero_mm(self, x: np.ndarray) -> float:
+        """Half the gap between the descending and ascending branch at u = 0."""
+        u = self.commands_mm[self.cycle]
+        xc = x[self.cycle]
+        zeros = np.nonzero(np.isclose(u, 0.0))[0]
+        return float(abs(xc[zeros[0]] - xc[zeros[-1]]) / 2)
+
+    def figures(self) -> dict:
+        u = self.commands_mm[self.cycle]
+        return {
+            "loop_area_with_friction_mm2": self.loop_area(u, self.x_with_friction_mm[self.cycle]),
+            "loop_area_without_friction_mm2": self.loop_area(u, self.x_without_friction_mm[self.cycle]),
+            "residual_at_zero_with_friction_mm": self.residual_at_zero_mm(self.x_with_friction_mm),
+            "residual_at_zero_without_friction_mm": self.residual_at_zero_mm(self.x_without_friction_mm),
+        }
+
+
+def _sweep_x(config: TwinConfig, levels: np.ndarray, hold_s: float) -> np.ndarray:
+    twin = MujocoTwin(config)
+    twin.reset()
+    return np.array([settled_position_mm(twin, (level, 0.0), hold_s, 0.5)[0] for level in levels])
+
+
+def hysteresis_loop(config: TwinConfig, step_mm: float = 0.5, hold_s: float = 1.5) -> HysteresisLoop:
+    """Sweep 0 → +L → -L → +L → 0 in ``step_mm`` increments, each held ``hold_s``.
+
+    Creep is switched off in both runs so the loop isolates stiction.
+    """
+    base = dataclasses.replace(config, creep_stiffness_ratio=0.0)
+    levels = triangle_levels(config.tendon_limit_mm, step_mm)
+    n = round(config.tendon_limit_mm / step_mm)
+    with_friction = _sweep_x(base, levels, hold_s)
+    without = _sweep_x(dataclasses.replace(base, tendon_friction_n=0.0), levels, hold_s)
+    return HysteresisLoop(levels, with_friction, without, slice(n, 5 * n))
+
+
+# --- 5. creep: the thesis's hour-long hold ----------------------------------------------------
+@dataclass
+class CreepExperiment:
+    """Rest positions after 5 resets, an hour's hold in a stressed pose, and 5 more resets.
+
+    Three runs: creep alone (friction off), neither (friction and creep off: the control),
+    and the full twin (stiction also shifts the rest position after a bent hold).
+    """
+
+    hold_command_mm: tuple[float, float]
+    hold_s: float
+    rests_mm: dict[str, tuple[np.ndarray, np.ndarray]]
+    """Per run, the rest positions (resets × 3) before and after the hold."""
+
+    @staticmethod
+    def shift(before: np.ndarray, after: np.ndarray) -> float:
+        return float(np.linalg.norm(after.mean(axis=0) - before.mean(axis=0)))
+
+    def figures(self) -> dict:
+        before, after = self.rests_mm["creep_only"]
+        return {
+            "hold_command_mm": list(self.hold_command_mm),
+            "hold_s": self.hold_s,
+            "mean_rest_before_mm": before.mean(axis=0).tolist(),
+            "mean_rest_after_mm": after.mean(axis=0).tolist(),
+            **{f"rest_shift_{run}_mm": self.shift(*rests) for run, rests in self.rests_mm.items()},
+        }
+
+
+def _resets_hold_resets(config: TwinConfig, command: tuple[float, float], hold_s: float, resets: int) -> tuple[np.ndarray, np.ndarray]:
+    twin = MujocoTwin(config)
+
+    def rest_positions() -> np.ndarray:
+        rests = []
+        for _ in range(resets):
+            twin.reset()
+            rests.append(twin.tip_position_mm())
+        return np.array(rests)
+
+    before = rest_positions()
+    twin.hold(command, hold_s)
+    return before, rest_positions()
+
+
+def creep_experiment(
+    config: TwinConfig, hold_command_mm: tuple[float, float] = (8.0, 0.0), hold_s: float = 3600.0, resets: int = 5
+) -> CreepExperiment:
+    """Thesis fig. 4.1: reset ×5, hold a bent pose for ``hold_s``, reset ×5."""
+    frictionless = dataclasses.replace(config, tendon_friction_n=0.0)
+    runs = {
+        "creep_only": frictionless,
+        "no_creep": dataclasses.replace(frictionless, creep_stiffness_ratio=0.0),
+        "full_twin": config,
+    }
+    rests = {name: _resets_hold_resets(run, hold_command_mm, hold_s, resets) for name, run in runs.items()}
+    return CreepExperiment(hold_command_mm, hold_s, rests)
+
+
+# --- 6. tracker dropouts ---------------------------------------------------------------------
+@dataclass
+class DropoutStatistics:
+    """Invalid-reading rate against tip acceleration under the thesis's excitation."""
+
+    accelerations_m_s2: np.ndarray
+    invalid: np.ndarray
+    bin_edges_m_s2: np.ndarray
+
+    def rates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Invalid fraction and sample count per acceleration bin."""
+        index = np.digitize(self.accelerations_m_s2, self.bin_edges_m_s2[1:-1])
+        counts = np.bincount(index, minlength=len(self.bin_edges_m_s2) - 1)
+        invalid = np.bincount(index, weights=self.invalid, minlength=len(counts))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(counts > 0, invalid / np.maximum(counts, 1), np.nan), counts
+
+    def figures(self) -> dict:
+        rates, counts = self.rates()
+        median = np.median(self.accelerations_m_s2)
+        low = self.invalid[self.accelerations_m_s2 <= median].mean()
+        high = self.invalid[self.accelerations_m_s2 > median].mean()
+        return {
+            "invalid_fraction": float(self.invalid.mean()),
+            "invalid_fraction_low_accel_half": float(low),
+            "invalid_fraction_high_accel_half": float(high),
+            "bin_edges_m_s2": self.bin_edges_m_s2.tolist(),
+            "invalid_fraction_per_bin": [None if np.isnan(r) else float(r) for r in rates],
+            "samples_per_bin": counts.tolist(),
+        }
+
+
+def dropout_statistics(config: TwinConfig, n_samples: int = 4800, seed: int = 2) -> DropoutStatistics:
+    """Drive the random square wave and record acceleration and validity of each reading."""
+    twin = MujocoTwin(config)
+    twin.reset()
+    commands = random_square_wave(np.random.default_rng(seed), n_samples, amplitude_mm=config.tendon_limit_mm)
+    accelerations = np.empty(n_samples)
+    invalid = np.empty(n_samples)
+    for k, command in enumerate(commands):
+        reading = twin.step(command)
+        accelerations[k] = twin.last_acceleration_m_s2
+        invalid[k] = not reading.valid
+    edges = np.array([0.0, 2.0, 5.0, 8.0, 11.0, 14.0, 18.0, 25.0, np.inf])
+    return DropoutStatistics(accelerations, invalid, edges)
+
+
+# --- all together ----------------------------------------------------------------------------
+@dataclass
+class Characterisation:
+    """Every analysis of the fidelity report."""
+
+    static_map: StaticMap
+    cross_correlation: CrossCorrelation
+    step_response: StepResponse
+    hysteresis: HysteresisLoop
+    creep: CreepExperiment
+    dropouts: DropoutStatistics
+
+    def figures(self) -> dict:
+        """Figures of merit of every analysis, JSON-ready."""
+        return {name: getattr(self, name).figures() for name in ANALYSES}
+
+
+ANALYSES = {
+    "static_map": static_map,
+    "cross_correlation": cross_correlation,
+    "step_response": step_response,
+    "hysteresis": hysteresis_loop,
+    "creep": creep_experiment,
+    "dropouts": dropout_statistics,
+}
+"""Every analysis of the report, by the name its results carry."""
+
+
+def characterise(config: TwinConfig, progress: bool = False) -> Characterisation:
+    """Run the whole fidelity report (about 10 minutes of simulated time, ~20 s here)."""
+    results = {}
+    with tqdm(ANALYSES.items(), desc="characterise", unit="analysis", disable=not progress) as bar:
+        for name, analysis in bar:
+            bar.set_postfix_str(name)
+            results[name] = analysis(config)
+    return Characterisation(**results)

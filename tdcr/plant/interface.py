@@ -1,0 +1,155 @@
+"""The plant protocol: what any tendon-driven robot, twin or bench, offers the pipeline.
+
+The protocol is synchronous at the tracker's rate: :meth:`Plant.step` sends one command
+and returns the next tracker reading one period later. A real bench implements it with a
+ROS or serial bridge; :class:`tdcr.plant.twin.MujocoTwin` implements it in MuJoCo. The plant
+knows nothing of goals or rewards (those live in the environment's task).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TENDON_NAMES = ("A", "B", "C", "D")
+"""Tendon order of every 4-vector: A (+x), B (+y), C (-y), D (-x)."""
+
+
+class PlantError(RuntimeError):
+    """Base class of faults raised by a plant."""
+
+
+class PlantDivergenceError(PlantError):
+    """The simulation became unstable (MuJoCo raised a bad-qacc/qvel/qpos warning)."""
+
+
+class PlantNotReadyError(PlantError):
+    """The plant was stepped before its first :meth:`Plant.reset`, or after a fault."""
+
+
+class InvalidCommandError(ValueError):
+    """A command is not two finite numbers, or is out of range in strict mode."""
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One tracker sample and the actuator measurements taken with it.
+
+    ``position_mm`` is ``None`` when the tracker reported an invalid sample: an invalid
+    position is never a zero or NaN that could pass as a number.
+    """
+
+    time_s: float
+    """Plant clock when the sample was taken (s since the plant was created)."""
+    position_mm: np.ndarray | None
+    """Tip position x, y, z (mm) in the plant frame, or ``None`` if invalid."""
+    tendon_displacement_mm: np.ndarray
+    """Measured (encoder) displacements of tendons A, B, C, D (mm, + = pulled)."""
+    tendon_tension_n: np.ndarray
+    """Measured tensions of tendons A, B, C, D (N)."""
+    command_mm: np.ndarray
+    """Displacement command for A and B actually sent (after clipping) (mm)."""
+    clipped: bool = False
+    """True when the requested command exceeded the tendon limit and was clipped."""
+
+    @property
+    def valid(self) -> bool:
+        """Whether the tracker returned a position for this sample."""
+        return self.position_mm is not None
+
+
+@dataclass(frozen=True)
+class PlantLimits:
+    """Limits and metadata of a plant, as data."""
+
+    rate_hz: float
+    """Tracker (and control) rate (Hz)."""
+    tendon_limit_mm: float
+    """Largest absolute displacement command per tendon pair (mm)."""
+    tension_limit_n: float
+    """Largest safe tendon tension (N)."""
+    workspace_mm: dict[str, tuple[float, float]]
+    """Range of the tip position reached at ±limit, per axis: {"x": (min, max), ...} (mm)."""
+
+    @property
+    def period_s(self) -> float:
+        """Time between readings (s)."""
+        return 1.0 / self.rate_hz
+
+    def to_dict(self) -> dict:
+        """JSON-ready form."""
+        return {
+            "rate_hz": self.rate_hz,
+            "tendon_limit_mm": self.tendon_limit_mm,
+            "tension_limit_n": self.tension_limit_n,
+            "workspace_mm": {axis: list(bounds) for axis, bounds in self.workspace_mm.items()},
+        }
+
+
+def check_command(command: object, limit_mm: float, strict: bool) -> tuple[np.ndarray, bool]:
+    """Validate a 2-D displacement command and clip it to ±``limit_mm``.
+
+    Returns the command to send and whether it was clipped. Non-finite or wrongly shaped
+    commands are refused; in ``strict`` mode out-of-range commands are refused too.
+    """
+    try:
+        array = np.asarray(command, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise InvalidCommandError(f"command must be 2 numbers (mm for tendons A, B): {error}") from error
+    if array.shape != (2,):
+        raise InvalidCommandError(
+            f"command must have shape (2,) (tendons A and B in mm). Got shape {array.shape}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise InvalidCommandError(f"command must be finite. Got {array.tolist()}; nothing was sent")
+    clipped = bool(np.any(np.abs(array) > limit_mm))
+    if clipped and strict:
+        raise InvalidCommandError(
+            f"command {array.tolist()} mm exceeds the tendon limit ±{limit_mm} mm (strict mode)"
+        )
+    return np.clip(array, -limit_mm, limit_mm), clipped
+
+
+class Plant(abc.ABC):
+    """A tendon-driven continuum robot driven as two antagonistic pairs (A/D, B/C).
+
+    Implementations must: clip commands to ±``limits.tendon_limit_mm`` and count clips
+    (or refuse them in strict mode); refuse non-finite commands; mark invalid tracker
+    samples with ``position_mm=None``.
+    """
+
+    clip_count: int = 0
+    """Commands clipped since the plant was created."""
+
+    @property
+    @abc.abstractmethod
+    def limits(self) -> PlantLimits:
+        """Limits and metadata of this plant."""
+
+    @abc.abstractmethod
+    def reset(self) -> Reading:
+        """Tension-controlled reset to neutral (equal tendon tension); returns the first reading.
+
+        The rest position after a reset depends on the history (hysteresis, creep).
+        """
+
+    @abc.abstractmethod
+    def step(self, command: object) -> Reading:
+        """Send displacements of tendons A and B (mm; D = -A, C = -B), return the next reading."""
+
+    def hold(self, command: object, duration_s: float) -> Reading:
+        """Keep sending ``command`` for ``duration_s`` seconds; return the last reading.
+
+        The default steps in real time; a simulator may override it with a faster path.
+        """
+        steps = max(1, math.ceil(duration_s * self.limits.rate_hz - 1e-9))
+        reading = self.step(command)
+        for _ in range(steps - 1):
+            reading = self.step(command)
+        return reading
+
+    def close(self) -> None:
+        """Release hardware or simulator resources (no-op by default)."""

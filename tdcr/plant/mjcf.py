@@ -1,0 +1,150 @@
+"""Build the MJCF of the twin from a :class:`TwinConfig` (a plain XML string).
+
+Structure: a holder (world) with four tendon exits, then a chain of ``n_segments`` rigid
+tube segments hanging along -z, each joined to its parent by an x and a y hinge whose
+stiffness is EI/l. Every segment ends in an acrylic spacer with four tendon holes at 90°.
+Four spatial tendons run from the holder through the holes to the tip, each pulled by a
+pull-only position actuator ("drive") with a motor lag (``timeconst``) and a transport
+``delay``; four force-free actuators with the same dynamics ("encoder") hold the motor
+positions the encoders read.
+"""
+
+from __future__ import annotations
+
+import math
+
+from tdcr.plant.config import TwinConfig
+from tdcr.plant.interface import TENDON_NAMES
+
+_HOLE_DIRECTIONS = {"A": (1.0, 0.0), "B": (0.0, 1.0), "C": (0.0, -1.0), "D": (-1.0, 0.0)}
+
+
+def _hole_sites(prefix: str, offset_m: float, z_m: float) -> list[str]:
+    return [
+        f'<site name="{prefix}_{name}" pos="{dx * offset_m:.6g} {dy * offset_m:.6g} {z_m:.6g}"/>'
+        for name, (dx, dy) in _HOLE_DIRECTIONS.items()
+    ]
+
+
+def _segment_masses(config: TwinConfig) -> tuple[float, float]:
+    """Mass of one tube segment and of one spacer disk (kg)."""
+    tube_area = math.pi / 4 * (config.outer_diameter_m**2 - config.inner_diameter_m**2)
+    tube = config.backbone_density_kg_m3 * tube_area * config.segment_length_m
+    disk = (
+        config.spacer_density_kg_m3
+        * math.pi
+        * config.spacer_radius_m**2
+        * config.spacer_thickness_m
+    )
+    return tube, disk
+
+
+def _segment_body(config: TwinConfig, index: int, inner: str) -> str:
+    length = config.segment_length_m
+    tube_mass, disk_mass = _segment_masses(config)
+    z_end = -length
+    lines = [
+        f'<body name="seg{index}" pos="0 0 {0 if index == 1 else z_end:.6g}">',
+        f'<joint name="seg{index}_x" axis="1 0 0"/>',
+        f'<joint name="seg{index}_y" axis="0 1 0"/>',
+        f'<geom name="tube{index}" type="capsule" fromto="0 0 0 0 0 {z_end:.6g}" '
+        f'size="{config.outer_diameter_m / 2:.6g}" mass="{tube_mass:.6g}" rgba="0.9 0.9 0.85 1"/>',
+        f'<geom name="spacer{index}" type="cylinder" pos="0 0 {z_end:.6g}" '
+        f'size="{config.spacer_radius_m:.6g} {config.spacer_thickness_m / 2:.6g}" '
+        f'mass="{disk_mass:.6g}" rgba="0.6 0.8 1 0.6"/>',
+        *_hole_sites(f"hole{index}", config.tendon_offset_m, z_end),
+    ]
+    if index == config.n_segments:
+        lines += [
+            f'<geom name="tip" type="sphere" pos="0 0 {z_end:.6g}" size="0.004" '
+            f'mass="{config.tip_mass_kg:.6g}" contype="1" rgba="1 0.3 0.2 1"/>',
+            f'<site name="tip" pos="0 0 {z_end:.6g}" size="0.002"/>',
+        ]
+    lines.append(inner)
+    lines.append("</body>")
+    return "\n".join(lines)
+
+
+def _tendons(config: TwinConfig) -> str:
+    parts = []
+    for name in TENDON_NAMES:
+        sites = [f'<site site="holder_{name}"/>'] + [
+            f'<site site="hole{i}_{name}"/>' for i in range(1, config.n_segments + 1)
+        ]
+        parts.append(f'<spatial name="{name}" width="0.0005">' + "".join(sites) + "</spatial>")
+    return "\n".join(parts)
+
+
+def _actuators(config: TwinConfig) -> str:
+    history = math.ceil(config.transport_delay_s / config.physics_timestep_s) + 2
+    delay = (
+        f'delay="{config.transport_delay_s:.6g}" nsample="{history}" '
+        if config.transport_delay_s > 0
+        else ""
+    )
+    dynamics = f'timeconst="{config.motor_timeconst_s:.6g}" {delay}'
+    drives = [
+        f'<position name="drive_{name}" tendon="{name}" kp="{config.tendon_stiffness_n_m:.6g}" '
+        f'kv="{config.tendon_damping_n_s_m:.6g}" {dynamics}'
+        f'forcerange="{-config.tendon_force_max_n:.6g} 0"/>'
+        for name in TENDON_NAMES
+    ]
+    # Force-free replicas with the same delay and lag: their state is the motor position
+    # the encoders measure, before the friction play of the tendon path.
+    encoders = [
+        f'<general name="encoder_{name}" tendon="{name}" dyntype="filterexact" '
+        f'dynprm="{config.motor_timeconst_s:.6g}" gainprm="0" biasprm="0 0 0" {delay}/>'
+        for name in TENDON_NAMES
+    ]
+    return "\n".join(drives + encoders)
+
+
+def _wall(config: TwinConfig) -> str:
+    if config.wall_x_m is None:
+        return ""
+    # A plane's normal is its local z; rotate it to face -x (toward the robot).
+    return (
+        f'<geom name="wall" type="plane" pos="{config.wall_x_m:.6g} 0 -0.1" size="0.2 0.2 0.01" '
+        f'zaxis="-1 0 0" contype="0" conaffinity="1" rgba="0.5 0.5 0.5 0.3"/>'
+    )
+
+
+def build_mjcf(config: TwinConfig) -> str:
+    """The complete MJCF document of the twin for ``config``.
+
+    Solver choices (CG, dense Jacobian, contacts off unless a wall exists) were measured
+    fastest on 2 cores with no change of the tip trajectory above 1e-4 mm.
+    """
+    stiffness = config.joint_stiffness_nm_rad * (1 + config.creep_stiffness_ratio)
+    damping = config.damping_time_s * config.joint_stiffness_nm_rad
+    body = ""
+    for index in range(config.n_segments, 0, -1):
+        body = _segment_body(config, index, body)
+    return f"""<mujoco model="tdcr_twin">
+<compiler angle="radian" autolimits="true"/>
+<option timestep="{config.physics_timestep_s:.6g}" integrator="implicitfast"
+        solver="CG" jacobian="dense" gravity="0 0 {-config.gravity_m_s2:.6g}">
+  <flag contact="{"enable" if config.wall_x_m is not None else "disable"}"/>
+</option>
+<default>
+  <joint type="hinge" stiffness="{stiffness:.6g}" damping="{damping:.6g}"/>
+  <geom contype="0" conaffinity="0"/>
+  <site size="0.0008"/>
+</default>
+<worldbody>
+<light pos="0 0 0.3" dir="0 0 -1"/>
+<body name="holder" pos="0 0 0">
+<geom name="holder" type="cylinder" size="0.012 0.005" pos="0 0 0.005" rgba="0.3 0.3 0.3 1"/>
+{chr(10).join(_hole_sites("holder", config.tendon_offset_m, 0.0))}
+</body>
+{body}
+{_wall(config)}
+</worldbody>
+<tendon>
+{_tendons(config)}
+</tendon>
+<actuator>
+{_actuators(config)}
+</actuator>
+</mujoco>
+"""

@@ -1,0 +1,258 @@
+"""The MuJoCo twin of the tendon-driven endoscope, behind the :class:`Plant` protocol.
+
+What each bench behaviour comes from:
+
+* antagonistic pairs and a smooth, monotone static map: four pull-only position actuators
+  on spatial tendons through the spacer holes (the released tendon goes slack);
+* motor lag and transport delay: the actuators' ``timeconst`` and ``delay``;
+* less damping than a smooth model: lightly damped hinges (first mode ≈ 3 Hz);
+* stiction in the spacer holes: tendon-sheath friction as a play (backlash) operator
+  between motor and tendon, of half-width friction / tendon stiffness. (MuJoCo's tendon
+  ``frictionloss`` is a soft constraint: at its default impedance it acts like damping,
+  and stiff enough to stick it drove a numerical limit cycle at a 2.5 ms timestep);
+* creep: each hinge has a second, relaxing spring (a Maxwell element) whose reference
+  shape follows the current shape with a time constant of minutes. MuJoCo lets us write
+  the spring reference (``qpos_spring``) at run time; we advance the reference exactly at
+  every control step, and analytically while the robot holds a pose (:meth:`hold`);
+* the EM tracker and load cells: :mod:`tdcr.plant.tracker`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import mujoco
+import numpy as np
+
+from tdcr.plant.config import TwinConfig
+from tdcr.plant.interface import (
+    Plant,
+    PlantDivergenceError,
+    PlantLimits,
+    TENDON_NAMES,
+    PlantNotReadyError,
+    Reading,
+    check_command,
+)
+from tdcr.plant.mjcf import build_mjcf
+from tdcr.plant.tracker import Tracker
+
+_DIVERGENCE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+)
+
+_HOLD_SETTLE_S = 3.0
+"""Simulated time a hold runs in full physics before creep is advanced analytically."""
+_HOLD_CHUNKS = 12
+"""Analytic creep chunks per hold; the shape is re-settled between chunks."""
+_HOLD_RESETTLE_S = 0.5
+"""Physics time simulated after each analytic chunk to follow the drifting reference."""
+
+
+def pair_to_tendons(command_mm: np.ndarray) -> np.ndarray:
+    """Displacements of A, B, C, D (mm) for a pair command (A, B): D = -A, C = -B."""
+    a, b = command_mm
+    return np.array([a, b, -b, -a])
+
+
+class MujocoTwin(Plant):
+    """A physics twin of the single-segment tendon-driven endoscope (thesis §3.2).
+
+    Args:
+        config: physical parameters; see :class:`TwinConfig` for units and defaults.
+        strict: refuse out-of-range commands instead of clipping them.
+    """
+
+    def __init__(self, config: TwinConfig | None = None, strict: bool = False) -> None:
+        self.config = config or TwinConfig()
+        self.strict = strict
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(self.config))
+        self.data = mujoco.MjData(self.model)
+        self.clip_count = 0
+        self.time_s = 0.0
+        self._tracker = Tracker(self.config.tracker, np.random.default_rng(self.config.seed))
+        self._tip_site = self.model.site("tip").id
+        self._tip_body = self.model.body(f"seg{self.config.n_segments}").id
+        self._elastic_stiffness = self.config.joint_stiffness_nm_rad
+        self._creep_ratio = self.config.creep_stiffness_ratio
+        self._creep_reference = np.zeros(self.model.nq)
+        self._zero_length_m = np.zeros(len(TENDON_NAMES))
+        self._tendon_side_mm = np.zeros(len(TENDON_NAMES))
+        self._last_velocity = np.zeros(3)
+        self.last_acceleration_m_s2 = 0.0
+        """Mean tip acceleration over the last sample interval (what the tracker saw)."""
+        self._ready = False
+        self._apply_tip_load()
+
+    # --- protocol -----------------------------------------------------------------------
+    @property
+    def limits(self) -> PlantLimits:
+        """Rate, tendon and tension limits, and the workspace measured at ±limit."""
+        return PlantLimits(
+            rate_hz=self.config.control_rate_hz,
+            tendon_limit_mm=self.config.tendon_limit_mm,
+            tension_limit_n=self.config.tension_limit_n,
+            workspace_mm=measure_workspace(self.config),
+        )
+
+    def reset(self) -> Reading:
+        """Tension-controlled reset: pull every tendon with the pretension, then re-zero.
+
+        The tension controller holds equal tension for ``reset_tension_s``; the shape the
+        backbone settles into depends on its history (stiction, creep). The displacement
+        zero is then taken there and the robot settles for ``reset_settle_s`` at zero.
+        """
+        self._ready = True
+        self._set_tension_mode(True)
+        for _ in range(self._control_steps(self.config.reset_tension_s)):
+            self.data.ctrl[:] = np.tile(self._tension_equivalent_ctrl(), 2)
+            self._advance()
+        self._zero_length_m = self._tension_equivalent_ctrl()
+        self._tendon_side_mm[:] = 0.0
+        self._set_tension_mode(False)
+        return self._step_for(np.zeros(2), self.config.reset_settle_s)
+
+    def step(self, command: object) -> Reading:
+        """Send a command for tendons A and B (mm), advance 1/rate s, return the reading."""
+        if not self._ready:
+            raise PlantNotReadyError("call reset() before step(): the plant has no displacement zero")
+        sent, clipped = check_command(command, self.config.tendon_limit_mm, self.strict)
+        self.clip_count += int(clipped)
+        motor = pair_to_tendons(sent)
+        play = self.config.friction_play_mm
+        self._tendon_side_mm = np.clip(self._tendon_side_mm, motor - play, motor + play)
+        self.data.ctrl[:4] = self._zero_length_m - self._tendon_side_mm / 1000.0
+        self.data.ctrl[4:] = self._zero_length_m - motor / 1000.0
+        self._advance()
+        return self._read(sent, clipped)
+
+    def hold(self, command: object, duration_s: float) -> Reading:
+        """Hold a command for ``duration_s``; hours cost a few seconds of compute.
+
+        The first ``3 s`` are simulated in full. The rest of the hold is a steady state in
+        which only the creep reference moves: it is advanced analytically in chunks (the
+        exact solution of its first-order relaxation for a fixed shape), re-settling the
+        physics for 0.5 s after each chunk. The tracker is not sampled during the analytic
+        part, and the plant clock advances by the full ``duration_s``.
+        """
+        if duration_s <= _HOLD_SETTLE_S:
+            return self._step_for(command, duration_s)
+        reading = self._step_for(command, _HOLD_SETTLE_S)
+        chunk_s = (duration_s - _HOLD_SETTLE_S) / _HOLD_CHUNKS
+        resettle_s = min(_HOLD_RESETTLE_S, chunk_s)
+        for _ in range(_HOLD_CHUNKS):
+            self._relax_creep(chunk_s - resettle_s)
+            self.time_s += chunk_s - resettle_s
+            reading = self._step_for(command, resettle_s)
+        return reading
+
+    # --- internals ------------------------------------------------------------------------
+    def _step_for(self, command: object, duration_s: float) -> Reading:
+        """Step with a constant command for ``duration_s`` (at least one step)."""
+        reading = self.step(command)
+        for _ in range(self._control_steps(duration_s) - 1):
+            reading = self.step(command)
+        return reading
+
+    def _control_steps(self, duration_s: float) -> int:
+        return max(1, round(duration_s * self.config.control_rate_hz))
+
+    def _apply_tip_load(self) -> None:
+        self.data.xfrc_applied[self._tip_body, :3] = self.config.tip_load_n
+
+    def _set_tension_mode(self, tension: bool) -> None:
+        """Switch the low-level loop between tension control and displacement control."""
+        kp, kv = self.config.tendon_stiffness_n_m, self.config.tendon_damping_n_s_m
+        drives = slice(0, len(TENDON_NAMES))
+        if tension:
+            self.model.actuator_gainprm[drives, 0] = 0.0
+            self.model.actuator_biasprm[drives, :3] = [-self.config.pretension_n, 0.0, -kv]
+        else:
+            self.model.actuator_gainprm[drives, 0] = kp
+            self.model.actuator_biasprm[drives, :3] = [0.0, -kp, -kv]
+            self.data.act[:] = np.tile(self._zero_length_m, 2)
+
+    def _tension_equivalent_ctrl(self) -> np.ndarray:
+        """Motor set-points that would pull each tendon with the pretension where it is now."""
+        kp = self.config.tendon_stiffness_n_m
+        return self.data.ten_length.copy() - self.config.pretension_n / kp
+
+    def _advance(self) -> None:
+        """One control period of physics, then the creep update; raise on divergence."""
+        mujoco.mj_step(self.model, self.data, nstep=self.config.substeps)
+        diverged = [w for w in _DIVERGENCE_WARNINGS if self.data.warning[w].number > 0]
+        if diverged:
+            self._ready = False
+            names = ", ".join(mujoco.mjtWarning(w).name for w in diverged)
+            raise PlantDivergenceError(
+                f"MuJoCo simulation diverged at t={self.time_s:.3f} s ({names}); "
+                "reduce physics_timestep_s or loads, then reset() or rebuild the twin"
+            )
+        self.time_s += self.config.control_period_s
+        self._relax_creep(self.config.control_period_s)
+
+    def _relax_creep(self, duration_s: float) -> None:
+        """Exact first-order relaxation of the creep reference toward the current shape."""
+        if self._creep_ratio == 0 or duration_s <= 0:
+            return
+        shape = self.data.qpos
+        decay = math.exp(-duration_s / self.config.creep_timeconst_s)
+        self._creep_reference = shape + (self._creep_reference - shape) * decay
+        ratio = self._creep_ratio
+        self.model.qpos_spring[:] = ratio * self._creep_reference / (1 + ratio)
+
+    def tip_position_mm(self) -> np.ndarray:
+        """True (noise-free) tip position (mm); for analyses, not for controllers."""
+        return self.data.site_xpos[self._tip_site] * 1000.0
+
+    def tip_velocity_m_s(self) -> np.ndarray:
+        """True linear velocity of the tip (m/s)."""
+        velocity = np.zeros(6)
+        mujoco.mj_objectVelocity(
+            self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tip_site, velocity, 0
+        )
+        return velocity[3:].copy()
+
+    def _read(self, sent: np.ndarray, clipped: bool) -> Reading:
+        velocity = self.tip_velocity_m_s()
+        acceleration = float(np.linalg.norm(velocity - self._last_velocity)) / self.config.control_period_s
+        self._last_velocity = velocity
+        self.last_acceleration_m_s2 = acceleration
+        tension = np.maximum(-self.data.actuator_force[:4], 0.0)
+        displacement = (self._zero_length_m - self.data.act[4:]) * 1000.0
+        position, measured_tension = self._tracker.sample(
+            self.tip_position_mm(), acceleration, tension
+        )
+        return Reading(
+            time_s=self.time_s,
+            position_mm=position,
+            tendon_displacement_mm=displacement,
+            tendon_tension_n=measured_tension,
+            command_mm=sent.copy(),
+            clipped=clipped,
+        )
+
+
+@functools.lru_cache(maxsize=16)
+def measure_workspace(config: TwinConfig) -> dict[str, tuple[float, float]]:
+    """Range of the true tip position (mm) over the 3×3 grid of commands {-L, 0, L}².
+
+    Each point is held 3 s from a reset on a fresh twin (ringing must die out before a
+    steady state is read). Cached per config.
+    """
+    twin = MujocoTwin(config)
+    twin.reset()
+    limit = config.tendon_limit_mm
+    points = []
+    for a in (-limit, 0.0, limit):
+        for b in (-limit, 0.0, limit):
+            twin.hold((a, b), 3.0)
+            points.append(twin.tip_position_mm())
+    stacked = np.array(points)
+    return {
+        axis: (float(stacked[:, i].min()), float(stacked[:, i].max()))
+        for i, axis in enumerate("xyz")
+    }
