@@ -305,6 +305,8 @@ class DropoutStatistics:
     """Invalid-reading rate against tip acceleration under the thesis's excitation."""
 
     accelerations_m_s2: np.ndarray
+    lateral_mm: np.ndarray
+    """Distance of the true tip from the rest axis at each sample (mm)."""
     invalid: np.ndarray
     bin_edges_m_s2: np.ndarray
 
@@ -318,17 +320,24 @@ class DropoutStatistics:
 
     def figures(self) -> dict:
         rates, counts = self.rates()
-        median = np.median(self.accelerations_m_s2)
-        low = self.invalid[self.accelerations_m_s2 <= median].mean()
-        high = self.invalid[self.accelerations_m_s2 > median].mean()
+        low, high = _split_means(self.invalid, self.accelerations_m_s2)
+        inner, outer = _split_means(self.invalid, self.lateral_mm)
         return {
             "invalid_fraction": float(self.invalid.mean()),
-            "invalid_fraction_low_accel_half": float(low),
-            "invalid_fraction_high_accel_half": float(high),
+            "invalid_fraction_low_accel_half": low,
+            "invalid_fraction_high_accel_half": high,
+            "invalid_fraction_inner_half": inner,
+            "invalid_fraction_outer_half": outer,
             "bin_edges_m_s2": self.bin_edges_m_s2.tolist(),
             "invalid_fraction_per_bin": [None if np.isnan(r) else float(r) for r in rates],
             "samples_per_bin": counts.tolist(),
         }
+
+
+def _split_means(values: np.ndarray, key: np.ndarray) -> tuple[float, float]:
+    """Mean of ``values`` where ``key`` is at most its median, and where it is above."""
+    median = np.median(key)
+    return float(values[key <= median].mean()), float(values[key > median].mean())
 
 
 def dropout_statistics(config: TwinConfig, n_samples: int = 4800, seed: int = 2) -> DropoutStatistics:
@@ -336,14 +345,14 @@ def dropout_statistics(config: TwinConfig, n_samples: int = 4800, seed: int = 2)
     twin = MujocoTwin(config)
     twin.reset()
     commands = random_square_wave(np.random.default_rng(seed), n_samples, amplitude_mm=config.tendon_limit_mm)
-    accelerations = np.empty(n_samples)
-    invalid = np.empty(n_samples)
+    accelerations, lateral, invalid = np.empty(n_samples), np.empty(n_samples), np.empty(n_samples)
     for k, command in enumerate(commands):
         reading = twin.step(command)
         accelerations[k] = twin.last_acceleration_m_s2
+        lateral[k] = np.hypot(*twin.tip_position_mm()[:2])
         invalid[k] = not reading.valid
-    edges = np.array([0.0, 2.0, 5.0, 8.0, 11.0, 14.0, 18.0, 25.0, np.inf])
-    return DropoutStatistics(accelerations, invalid, edges)
+    edges = np.array([0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 1000.0])
+    return DropoutStatistics(accelerations, lateral, invalid, edges)
 
 
 # --- all together ----------------------------------------------------------------------------

@@ -286,6 +286,8 @@ def _validate(config: TwinConfig) -> None:
         value = getattr(config, name)
         if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
             raise ConfigError(f"{name} must be a finite number >= 0. Got {value!r}")
+    if not isinstance(config.seed, int) or isinstance(config.seed, bool) or config.seed < 0:
+        raise ConfigError(f"seed must be an integer >= 0. Got {config.seed!r}")
     if not isinstance(config.n_segments, int) or config.n_segments < 2:
         raise ConfigError(f"n_segments must be an integer >= 2. Got {config.n_segments!r}")
     if config.inner_diameter_m >= config.outer_diameter_m:

@@ -106,6 +106,8 @@ class MujocoTwin(Plant):
         zero is then taken there and the robot settles for ``reset_settle_s`` at zero.
         """
         self._ready = True
+        for warning in _DIVERGENCE_WARNINGS:
+            self.data.warning[warning].number = 0
         self._set_tension_mode(True)
         for _ in range(self._control_steps(self.config.reset_tension_s)):
             self.data.ctrl[:] = np.tile(self._tension_equivalent_ctrl(), 2)

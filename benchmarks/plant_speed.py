@@ -1,0 +1,97 @@
+"""Speed of the twin: control steps/s and real-time factor, default vs cheaper variants.
+
+Each variant is driven by the same random square wave (the thesis's excitation) and
+compared with the default 20-segment twin, measured in the same run:
+  * speed: control steps per second (best of --repeats), real-time factor (× 40 Hz), ratio;
+  * static accuracy: max distance (mm) between settled tip positions on a 3×3 grid of commands;
+  * dynamic accuracy: RMS and max distance (mm) between the tip trajectories.
+
+    python benchmarks/plant_speed.py [--json] [--steps 2000] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant.characterise import ramp_and_settle_mm
+from tdcr.plant.signals import random_square_wave
+
+VARIANTS = {
+    "default (20 segments, 2.5 ms)": {},
+    "20 segments, 1.25 ms (finer)": {"physics_timestep_s": 0.00125},
+    "20 segments, 5 ms": {"physics_timestep_s": 0.005},
+    "10 segments, 2.5 ms": {"n_segments": 10},
+    "10 segments, 5 ms": {"n_segments": 10, "physics_timestep_s": 0.005},
+}
+
+
+def drive(config: TwinConfig, commands: np.ndarray) -> tuple[float, np.ndarray]:
+    """Steps/s and true tip trajectory for ``commands`` from a reset."""
+    twin = MujocoTwin(config)
+    twin.reset()
+    positions = np.empty((len(commands), 3))
+    started = time.perf_counter()
+    for k, command in enumerate(commands):
+        twin.step(command)
+        positions[k] = twin.tip_position_mm()
+    return len(commands) / (time.perf_counter() - started), positions
+
+
+def static_positions(config: TwinConfig) -> np.ndarray:
+    points = []
+    for a in (-8.0, 0.0, 8.0):
+        for b in (-8.0, 0.0, 8.0):
+            twin = MujocoTwin(config)
+            twin.reset()
+            points.append(ramp_and_settle_mm(twin, np.array([a, b])))
+    return np.array(points)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--steps", type=int, default=2000, help="control steps per timing run")
+    parser.add_argument("--repeats", type=int, default=3, help="timing runs per variant (best is kept)")
+    args = parser.parse_args()
+
+    commands = random_square_wave(np.random.default_rng(0), args.steps)
+    base = TwinConfig()
+    results = {}
+    reference_path = reference_static = None
+    for name, overrides in VARIANTS.items():
+        config = dataclasses.replace(base, **overrides)
+        runs = [drive(config, commands) for _ in range(args.repeats)]
+        speed = max(rate for rate, _ in runs)
+        path = runs[0][1]
+        static = static_positions(config)
+        if reference_path is None:
+            reference_path, reference_static = path, static
+        distance = np.linalg.norm(path - reference_path, axis=1)
+        results[name] = {
+            "steps_per_s": speed,
+            "real_time_factor": speed * config.control_period_s,
+            "static_max_diff_mm": float(np.linalg.norm(static - reference_static, axis=1).max()),
+            "dynamic_rms_diff_mm": float(np.sqrt(np.mean(distance**2))),
+            "dynamic_max_diff_mm": float(distance.max()),
+        }
+    default_speed = next(iter(results.values()))["steps_per_s"]
+    for entry in results.values():
+        entry["speed_ratio_vs_default"] = entry["steps_per_s"] / default_speed
+    if args.json:
+        print(json.dumps(results))
+        return
+    print(f"{'variant':<32}{'steps/s':>9}{'RTF':>7}{'ratio':>7}{'static mm':>11}{'dyn RMS mm':>12}{'dyn max mm':>12}")
+    for name, entry in results.items():
+        print(f"{name:<32}{entry['steps_per_s']:>9.0f}{entry['real_time_factor']:>7.1f}"
+              f"{entry['speed_ratio_vs_default']:>7.2f}{entry['static_max_diff_mm']:>11.2f}"
+              f"{entry['dynamic_rms_diff_mm']:>12.2f}{entry['dynamic_max_diff_mm']:>12.2f}")
+
+
+if __name__ == "__main__":
+    main()
