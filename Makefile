@@ -25,6 +25,7 @@ demo: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check tdcr tests benchmarks
+	$(BIN)/ruff format --check tdcr tests benchmarks
 
 test: lint
 	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)

@@ -86,11 +86,15 @@ def main() -> None:
     if args.json:
         print(json.dumps(results))
         return
-    print(f"{'variant':<32}{'steps/s':>9}{'RTF':>7}{'ratio':>7}{'static mm':>11}{'dyn RMS mm':>12}{'dyn max mm':>12}")
+    header = [("steps/s", 9), ("RTF", 7), ("ratio", 7)]
+    header += [("static mm", 11), ("dyn RMS mm", 12), ("dyn max mm", 12)]
+    print(f"{'variant':<32}" + "".join(f"{title:>{width}}" for title, width in header))
     for name, entry in results.items():
-        print(f"{name:<32}{entry['steps_per_s']:>9.0f}{entry['real_time_factor']:>7.1f}"
-              f"{entry['speed_ratio_vs_default']:>7.2f}{entry['static_max_diff_mm']:>11.2f}"
-              f"{entry['dynamic_rms_diff_mm']:>12.2f}{entry['dynamic_max_diff_mm']:>12.2f}")
+        print(
+            f"{name:<32}{entry['steps_per_s']:>9.0f}{entry['real_time_factor']:>7.1f}"
+            f"{entry['speed_ratio_vs_default']:>7.2f}{entry['static_max_diff_mm']:>11.2f}"
+            f"{entry['dynamic_rms_diff_mm']:>12.2f}{entry['dynamic_max_diff_mm']:>12.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -72,7 +72,9 @@ def prepare_output(folder: Path, force: bool, marker: str) -> Path:
 
 
 config_option = click.option(
-    "--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="JSON file of TwinConfig fields (any subset); defaults otherwise.",
 )
 seed_option = click.option("--seed", type=int, default=None, help="Override the config's seed.")
@@ -126,8 +128,13 @@ def plant_info(config_path: Path | None, seed: int | None, as_json: bool) -> Non
 
 @plant.command("export")
 @config_option
-@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=Path("tdcr_twin.xml"),
-              show_default=True, help="Where to write the MJCF.")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("tdcr_twin.xml"),
+    show_default=True,
+    help="Where to write the MJCF.",
+)
 @force_option
 def plant_export(config_path: Path | None, out: Path, force: bool) -> None:
     """Write the twin's MJCF, to open in MuJoCo's viewer (python -m mujoco.viewer --mjcf FILE)."""
@@ -165,10 +172,16 @@ def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dic
 @config_option
 @seed_option
 @click.option("--grid", type=click.IntRange(min=2), default=5, show_default=True, help="Points per axis.")
-@click.option("--extent", type=click.FloatRange(0, 1, min_open=True), default=1.0, show_default=True,
-              help="Fraction of the tendon limit the grid spans.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/sweep"),
-              show_default=True)
+@click.option(
+    "--extent",
+    type=click.FloatRange(0, 1, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Fraction of the tendon limit the grid spans.",
+)
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/sweep"), show_default=True
+)
 @force_option
 @json_option
 def plant_sweep(config_path, seed, grid, extent, out, force, as_json) -> None:
@@ -197,8 +210,12 @@ def run_characterise(config: TwinConfig, folder: Path) -> dict[str, Any]:
 @plant.command("characterise")
 @config_option
 @seed_option
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/characterise"),
-              show_default=True)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs/characterise"),
+    show_default=True,
+)
 @force_option
 @json_option
 def plant_characterise(config_path, seed, out, force, as_json) -> None:
@@ -210,8 +227,9 @@ def plant_characterise(config_path, seed, out, force, as_json) -> None:
 @plant.command("demo")
 @config_option
 @seed_option
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/demo"),
-              show_default=True)
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/demo"), show_default=True
+)
 @json_option
 def plant_demo(config_path, seed, out, as_json) -> None:
     """Info, a 5×5 sweep and the fidelity report into --out (what `make demo` runs)."""

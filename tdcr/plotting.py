@@ -8,10 +8,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
-from tdcr.io import write_bytes_atomic  # noqa: E402
+from tdcr.io import write_bytes_atomic
 
 
 def new_figure(n_rows: int = 1, n_cols: int = 1, width_in: float = 6.4, height_in: float = 4.0):

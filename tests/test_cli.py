@@ -20,12 +20,19 @@ def run_json(capsys, *args: str) -> dict:
 
 
 def test_console_script_prints_help_and_info_json():
-    help_text = subprocess.run([sys.executable, "-m", "tdcr.cli", "plant", "--help"],
-                               capture_output=True, text=True, check=True).stdout
+    help_text = subprocess.run(
+        [sys.executable, "-m", "tdcr.cli", "plant", "--help"], capture_output=True, text=True, check=True
+    ).stdout
     for command in ("info", "sweep", "characterise", "export"):
         assert command in help_text
-    info = json.loads(subprocess.run([sys.executable, "-m", "tdcr.cli", "plant", "info", "--json"],
-                                     capture_output=True, text=True, check=True).stdout)
+    info = json.loads(
+        subprocess.run(
+            [sys.executable, "-m", "tdcr.cli", "plant", "info", "--json"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
     assert info["rate_hz"] == 40.0
     assert info["tendon_limit_mm"] == 8.0
     assert set(info["workspace_mm"]) == {"x", "y", "z"}
@@ -72,8 +79,11 @@ def test_bad_config_is_one_line_and_exit_2(tmp_path, capsys):
 def test_debug_shows_the_traceback(tmp_path):
     config = tmp_path / "bad.json"
     config.write_text(json.dumps({"nope": 1}))
-    result = subprocess.run([sys.executable, "-m", "tdcr.cli", "--debug", "plant", "info", "--config", str(config)],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "tdcr.cli", "--debug", "plant", "info", "--config", str(config)],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode != 0
     assert "Traceback" in result.stderr
 
@@ -90,8 +100,14 @@ def test_characterise_writes_every_plot_and_figure(tmp_path, capsys):
     out = tmp_path / "fidelity"
     payload = run_json(capsys, "plant", "characterise", "--out", str(out))
     assert abs(payload["cross_correlation"]["peak_lag_A_to_x_samples"] - 11) <= 2
-    assert set(payload["plots"]) == {"static_map", "cross_correlation", "step_response", "hysteresis",
-                                     "creep", "dropouts"}
+    assert set(payload["plots"]) == {
+        "static_map",
+        "cross_correlation",
+        "step_response",
+        "hysteresis",
+        "creep",
+        "dropouts",
+    }
     for path in payload["plots"].values():
         assert Path(path).stat().st_size > 10_000
     saved = json.loads((out / "characterisation.json").read_text())

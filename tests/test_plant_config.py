@@ -33,12 +33,12 @@ def test_round_trip_through_json(tmp_path):
 def test_unknown_key_is_an_error_that_names_it(tmp_path):
     path = tmp_path / "twin.json"
     path.write_text(json.dumps({"youngs_modulus": 1e6}))
-    with pytest.raises(ConfigError, match=r"twin.json.*unknown key\(s\) \['youngs_modulus'\]"):
+    with pytest.raises(ConfigError, match=r"twin\.json.*unknown key\(s\) \['youngs_modulus'\]"):
         TwinConfig.load(path)
 
 
 def test_unknown_tracker_key_is_an_error():
-    with pytest.raises(ConfigError, match="tracker.*noise"):
+    with pytest.raises(ConfigError, match=r"tracker.*noise"):
         TwinConfig.from_dict({"tracker": {"noise": 1}})
 
 
@@ -60,12 +60,16 @@ def test_out_of_range_values_are_refused(field, value, message):
 def test_unreadable_file_is_a_config_error(tmp_path):
     path = tmp_path / "broken.json"
     path.write_text("{not json")
-    with pytest.raises(ConfigError, match="broken.json"):
+    with pytest.raises(ConfigError, match=r"broken\.json"):
         TwinConfig.load(path)
 
 
-@given(st.dictionaries(st.sampled_from(["seed", "youngs_modulus_pa", "n_segments", "pretension_n", "oops"]),
-                       st.one_of(st.integers(-5, 50), st.floats(allow_nan=True), st.text("ab1", max_size=3))))
+@given(
+    st.dictionaries(
+        st.sampled_from(["seed", "youngs_modulus_pa", "n_segments", "pretension_n", "oops"]),
+        st.one_of(st.integers(-5, 50), st.floats(allow_nan=True), st.text("ab1", max_size=3)),
+    )
+)
 def test_from_dict_either_builds_or_raises_config_error(values):
     try:
         config = TwinConfig.from_dict(values)

@@ -88,9 +88,10 @@ def test_step_response_rings_like_a_lightly_damped_first_mode():
 
 def test_more_joint_damping_rings_less():
     damped = dataclasses.replace(DEFAULT, damping_time_s=4 * DEFAULT.damping_time_s)
-    assert ch.step_response(damped).figures()["overshoot_percent"] < ch.step_response(DEFAULT).figures()[
-        "overshoot_percent"
-    ]
+    assert (
+        ch.step_response(damped).figures()["overshoot_percent"]
+        < ch.step_response(DEFAULT).figures()["overshoot_percent"]
+    )
 
 
 # --- 4. stiction ----------------------------------------------------------------------------------

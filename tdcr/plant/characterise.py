@@ -21,8 +21,10 @@ SETTLE_S = 3.0
 """Hold time before a steady state is read; shorter holds mistake ringing for hysteresis."""
 
 
-def settled_position_mm(twin: MujocoTwin, command: tuple[float, float], hold_s: float, average_s: float) -> np.ndarray:
-    """Hold ``command`` for ``hold_s`` and return the true tip position averaged over the last ``average_s``."""
+def settled_position_mm(
+    twin: MujocoTwin, command: tuple[float, float], hold_s: float, average_s: float
+) -> np.ndarray:
+    """Hold ``command`` for ``hold_s``; the true tip position averaged over the last ``average_s``."""
     samples = max(1, round(average_s * twin.config.control_rate_hz))
     twin.hold(command, max(hold_s - average_s, twin.config.control_period_s))
     positions = []
@@ -109,7 +111,9 @@ def normalised_correlation(a: np.ndarray, b: np.ndarray, max_lag: int) -> np.nda
     return np.array([np.dot(a[: n - lag], b[lag:]) / (n - lag) for lag in range(max_lag + 1)])
 
 
-def cross_correlation(config: TwinConfig, n_samples: int = 2400, max_lag: int = 40, seed: int = 1) -> CrossCorrelation:
+def cross_correlation(
+    config: TwinConfig, n_samples: int = 2400, max_lag: int = 40, seed: int = 1
+) -> CrossCorrelation:
     """Drive the thesis's random square wave and correlate commands with the tracked tip."""
     twin = MujocoTwin(config)
     twin.reset()
@@ -119,9 +123,14 @@ def cross_correlation(config: TwinConfig, n_samples: int = 2400, max_lag: int = 
         twin.step(command)
         positions[k] = twin.tip_position_mm()
     correlation = np.array(
-        [[normalised_correlation(commands[:, i], positions[:, j], max_lag) for j in range(3)] for i in range(2)]
+        [
+            [normalised_correlation(commands[:, i], positions[:, j], max_lag) for j in range(3)]
+            for i in range(2)
+        ]
     )
-    autocorrelation = np.array([normalised_correlation(positions[:, j], positions[:, j], max_lag) for j in range(3)])
+    autocorrelation = np.array(
+        [normalised_correlation(positions[:, j], positions[:, j], max_lag) for j in range(3)]
+    )
     return CrossCorrelation(np.arange(max_lag + 1), correlation, autocorrelation)
 
 
@@ -270,7 +279,9 @@ class CreepExperiment:
         }
 
 
-def _resets_hold_resets(config: TwinConfig, command: tuple[float, float], hold_s: float, resets: int) -> tuple[np.ndarray, np.ndarray]:
+def _resets_hold_resets(
+    config: TwinConfig, command: tuple[float, float], hold_s: float, resets: int
+) -> tuple[np.ndarray, np.ndarray]:
     twin = MujocoTwin(config)
 
     def rest_positions() -> np.ndarray:
@@ -286,7 +297,10 @@ def _resets_hold_resets(config: TwinConfig, command: tuple[float, float], hold_s
 
 
 def creep_experiment(
-    config: TwinConfig, hold_command_mm: tuple[float, float] = (8.0, 0.0), hold_s: float = 3600.0, resets: int = 5
+    config: TwinConfig,
+    hold_command_mm: tuple[float, float] = (8.0, 0.0),
+    hold_s: float = 3600.0,
+    resets: int = 5,
 ) -> CreepExperiment:
     """Thesis fig. 4.1: reset ×5, hold a bent pose for ``hold_s``, reset ×5."""
     frictionless = dataclasses.replace(config, tendon_friction_n=0.0)

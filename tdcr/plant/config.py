@@ -239,9 +239,7 @@ def _reject_unknown(cls: type, values: Mapping[str, Any], source: str) -> None:
     known = {f.name for f in fields(cls)}
     unknown = sorted(set(values) - known)
     if unknown:
-        raise ConfigError(
-            f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}"
-        )
+        raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}")
 
 
 _POSITIVE = (

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +26,11 @@ def plot_static_map(result: StaticMap, path: Path) -> Path:
     figure, ax = new_figure()
     for i, axis in enumerate(AXES):
         ax.plot(result.commands_mm, result.positions_mm[:, i], marker="o", label=f"tip {axis}")
-    ax.set(xlabel=f"tendon {'AB'[result.pair]} displacement (mm)", ylabel="tip position (mm)",
-           title="Static map (ramped, 3 s settle per level)")
+    ax.set(
+        xlabel=f"tendon {'AB'[result.pair]} displacement (mm)",
+        ylabel="tip position (mm)",
+        title="Static map (ramped, 3 s settle per level)",
+    )
     ax.legend()
     ax.grid(alpha=0.3)
     return save_figure(figure, path)
@@ -42,7 +46,9 @@ def plot_cross_correlation(result: CrossCorrelation, path: Path) -> Path:
             cross.plot(result.lags, result.correlation[i, j], label=f"{tendon}→{axis}")
     peak = result.peak_lag(0, 0)
     cross.axvline(peak, color="k", ls="--", lw=0.8, label=f"peak A→x: {peak}")
-    cross.set(xlabel="lag (samples, 25 ms)", ylabel="cross-correlation", title="Tendon command → tip (fig. 3.8)")
+    cross.set(
+        xlabel="lag (samples, 25 ms)", ylabel="cross-correlation", title="Tendon command → tip (fig. 3.8)"
+    )
     for ax in (auto, cross):
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
@@ -54,9 +60,12 @@ def plot_step_response(result: StepResponse, path: Path) -> Path:
     ax.plot(result.times_s, result.positions_mm[:, 0], label="tip x")
     ax.axvline(result.step_time_s, color="k", ls=":", lw=0.8, label=f"step of A: {result.step_mm} mm")
     figures = result.figures()
-    ax.set(xlabel="time (s)", ylabel="tip x (mm)",
-           title=f"Step response: overshoot {figures['overshoot_percent']:.0f} %, "
-                 f"ζ ≈ {figures['damping_ratio'] or float('nan'):.2f}")
+    ax.set(
+        xlabel="time (s)",
+        ylabel="tip x (mm)",
+        title=f"Step response: overshoot {figures['overshoot_percent']:.0f} %, "
+        f"ζ ≈ {figures['damping_ratio'] or float('nan'):.2f}",
+    )
     ax.legend()
     ax.grid(alpha=0.3)
     return save_figure(figure, path)
@@ -66,12 +75,23 @@ def plot_hysteresis(result: HysteresisLoop, path: Path) -> Path:
     figure, ax = new_figure()
     u = result.commands_mm[result.cycle]
     figures = result.figures()
-    ax.plot(u, result.x_with_friction_mm[result.cycle], marker=".",
-            label=f"with friction: area {figures['loop_area_with_friction_mm2']:.0f} mm²")
-    ax.plot(u, result.x_without_friction_mm[result.cycle], marker=".",
-            label=f"without: area {figures['loop_area_without_friction_mm2']:.1f} mm²")
-    ax.set(xlabel="tendon A displacement (mm)", ylabel="settled tip x (mm)",
-           title="Quasi-static loop (creep off)")
+    ax.plot(
+        u,
+        result.x_with_friction_mm[result.cycle],
+        marker=".",
+        label=f"with friction: area {figures['loop_area_with_friction_mm2']:.0f} mm²",
+    )
+    ax.plot(
+        u,
+        result.x_without_friction_mm[result.cycle],
+        marker=".",
+        label=f"without: area {figures['loop_area_without_friction_mm2']:.1f} mm²",
+    )
+    ax.set(
+        xlabel="tendon A displacement (mm)",
+        ylabel="settled tip x (mm)",
+        title="Quasi-static loop (creep off)",
+    )
     ax.legend()
     ax.grid(alpha=0.3)
     return save_figure(figure, path)
@@ -83,11 +103,19 @@ def plot_creep(result: CreepExperiment, path: Path) -> Path:
     for run, (before, after) in result.rests_mm.items():
         shift = CreepExperiment.shift(before, after)
         ax.scatter(before[:, 0], before[:, 1], marker=markers[run], facecolors="none", edgecolors="C0")
-        ax.scatter(after[:, 0], after[:, 1], marker=markers[run], color="C3",
-                   label=f"{run.replace('_', ' ')}: shift {shift:.2f} mm")
+        ax.scatter(
+            after[:, 0],
+            after[:, 1],
+            marker=markers[run],
+            color="C3",
+            label=f"{run.replace('_', ' ')}: shift {shift:.2f} mm",
+        )
     ax.ticklabel_format(useOffset=False)
-    ax.set(xlabel="rest x (mm)", ylabel="rest y (mm)",
-           title=f"Rest positions before (open) / after (filled) a {result.hold_s / 3600:.1f} h hold (fig. 4.1)")
+    ax.set(
+        xlabel="rest x (mm)",
+        ylabel="rest y (mm)",
+        title=f"Rest positions before (open) / after (filled) a {result.hold_s / 3600:.1f} h hold (fig. 4.1)",
+    )
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return save_figure(figure, path)
@@ -96,13 +124,16 @@ def plot_creep(result: CreepExperiment, path: Path) -> Path:
 def plot_dropouts(result: DropoutStatistics, path: Path) -> Path:
     rates, counts = result.rates()
     edges = result.bin_edges_m_s2
-    labels = [f"{lo:g}–{hi:g}" for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+    labels = [f"{lo:g}–{hi:g}" for lo, hi in itertools.pairwise(edges)]
     figure, ax = new_figure()
     ax.bar(labels, np.nan_to_num(rates) * 100)
     for k, count in enumerate(counts):
         ax.annotate(f"n={count}", (k, np.nan_to_num(rates[k]) * 100), ha="center", va="bottom", fontsize=7)
-    ax.set(xlabel="tip acceleration (m/s²)", ylabel="invalid readings (%)",
-           title=f"Tracker dropouts: {100 * result.invalid.mean():.1f} % overall")
+    ax.set(
+        xlabel="tip acceleration (m/s²)",
+        ylabel="invalid readings (%)",
+        title=f"Tracker dropouts: {100 * result.invalid.mean():.1f} % overall",
+    )
     ax.grid(alpha=0.3, axis="y")
     return save_figure(figure, path)
 
@@ -112,7 +143,9 @@ def plot_characterisation(result: Characterisation, folder: Path) -> dict[str, P
     folder = Path(folder)
     return {
         "static_map": plot_static_map(result.static_map, folder / "static_map.png"),
-        "cross_correlation": plot_cross_correlation(result.cross_correlation, folder / "cross_correlation.png"),
+        "cross_correlation": plot_cross_correlation(
+            result.cross_correlation, folder / "cross_correlation.png"
+        ),
         "step_response": plot_step_response(result.step_response, folder / "step_response.png"),
         "hysteresis": plot_hysteresis(result.hysteresis, folder / "hysteresis_loop.png"),
         "creep": plot_creep(result.creep, folder / "creep.png"),

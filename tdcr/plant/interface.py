@@ -151,5 +151,5 @@ class Plant(abc.ABC):
             reading = self.step(command)
         return reading
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027  (optional hook: most plants hold nothing to release)
         """Release hardware or simulator resources (no-op by default)."""

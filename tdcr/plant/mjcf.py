@@ -30,12 +30,7 @@ def _segment_masses(config: TwinConfig) -> tuple[float, float]:
     """Mass of one tube segment and of one spacer disk (kg)."""
     tube_area = math.pi / 4 * (config.outer_diameter_m**2 - config.inner_diameter_m**2)
     tube = config.backbone_density_kg_m3 * tube_area * config.segment_length_m
-    disk = (
-        config.spacer_density_kg_m3
-        * math.pi
-        * config.spacer_radius_m**2
-        * config.spacer_thickness_m
-    )
+    disk = config.spacer_density_kg_m3 * math.pi * config.spacer_radius_m**2 * config.spacer_thickness_m
     return tube, disk
 
 
@@ -78,9 +73,7 @@ def _tendons(config: TwinConfig) -> str:
 def _actuators(config: TwinConfig) -> str:
     history = math.ceil(config.transport_delay_s / config.physics_timestep_s) + 2
     delay = (
-        f'delay="{config.transport_delay_s:.6g}" nsample="{history}" '
-        if config.transport_delay_s > 0
-        else ""
+        f'delay="{config.transport_delay_s:.6g}" nsample="{history}" ' if config.transport_delay_s > 0 else ""
     )
     dynamics = f'timeconst="{config.motor_timeconst_s:.6g}" {delay}'
     drives = [

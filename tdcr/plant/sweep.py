@@ -37,7 +37,11 @@ class SteadyStateSweep:
 
 
 def steady_state_sweep(
-    plant: Plant, n_per_axis: int = 5, extent: float = 1.0, settle_s: float = 3.0, average_s: float = 0.5,
+    plant: Plant,
+    n_per_axis: int = 5,
+    extent: float = 1.0,
+    settle_s: float = 3.0,
+    average_s: float = 0.5,
     progress: bool = False,
 ) -> SteadyStateSweep:
     """Reset, ramp to each command of an ``n × n`` grid over ±extent·limit, settle, average.

@@ -12,7 +12,8 @@ from tdcr.plant.config import TrackerConfig
 def dropout_probability(config: TrackerConfig, acceleration_m_s2: float, lateral_mm: float) -> float:
     """Chance that a sample is invalid, given tip acceleration and lateral tip distance."""
     accel_term = config.dropout_max_probability / (
-        1.0 + math.exp(-(acceleration_m_s2 - config.dropout_half_accel_m_s2) / config.dropout_accel_width_m_s2)
+        1.0
+        + math.exp(-(acceleration_m_s2 - config.dropout_half_accel_m_s2) / config.dropout_accel_width_m_s2)
     )
     edge_term = config.dropout_edge_probability * (lateral_mm / config.dropout_edge_radius_mm) ** 4
     return min(1.0, accel_term + edge_term)

@@ -27,10 +27,10 @@ import numpy as np
 
 from tdcr.plant.config import TwinConfig
 from tdcr.plant.interface import (
+    TENDON_NAMES,
     Plant,
     PlantDivergenceError,
     PlantLimits,
-    TENDON_NAMES,
     PlantNotReadyError,
     Reading,
     check_command,
@@ -213,9 +213,7 @@ class MujocoTwin(Plant):
     def tip_velocity_m_s(self) -> np.ndarray:
         """True linear velocity of the tip (m/s)."""
         velocity = np.zeros(6)
-        mujoco.mj_objectVelocity(
-            self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tip_site, velocity, 0
-        )
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tip_site, velocity, 0)
         return velocity[3:].copy()
 
     def _read(self, sent: np.ndarray, clipped: bool) -> Reading:
@@ -225,9 +223,7 @@ class MujocoTwin(Plant):
         self.last_acceleration_m_s2 = acceleration
         tension = np.maximum(-self.data.actuator_force[:4], 0.0)
         displacement = (self._zero_length_m - self.data.act[4:]) * 1000.0
-        position, measured_tension = self._tracker.sample(
-            self.tip_position_mm(), acceleration, tension
-        )
+        position, measured_tension = self._tracker.sample(self.tip_position_mm(), acceleration, tension)
         return Reading(
             time_s=self.time_s,
             position_mm=position,
@@ -254,7 +250,4 @@ def measure_workspace(config: TwinConfig) -> dict[str, tuple[float, float]]:
             twin.hold((a, b), 3.0)
             points.append(twin.tip_position_mm())
     stacked = np.array(points)
-    return {
-        axis: (float(stacked[:, i].min()), float(stacked[:, i].max()))
-        for i, axis in enumerate("xyz")
-    }
+    return {axis: (float(stacked[:, i].min()), float(stacked[:, i].max())) for i, axis in enumerate("xyz")}
