@@ -1,4 +1,4 @@
-"""The ``tdcr`` command line: a thin layer over the stage packages.
+"""The ``tdcr`` command line: a thin root that mounts each stage's command group.
 
 Every command that produces numbers prints a table for people, or one JSON object on
 stdout with ``--json``. User errors (bad config, existing output, invalid input) print one
@@ -7,79 +7,25 @@ line and exit with status 2; ``tdcr --debug ...`` shows the traceback instead.
 
 from __future__ import annotations
 
-import json
 import sys
-import time
-from pathlib import Path
-from typing import Any
 
 import click
 
 from tdcr import __version__
-from tdcr.io import write_json_atomic, write_text_atomic
-from tdcr.plant import ConfigError, InvalidCommandError, MujocoTwin, PlantError, TwinConfig
+from tdcr.plant import ConfigError, InvalidCommandError, PlantError
+from tdcr.plant.cli import plant
+from tdcr.sysid.cli import sysid
 
-USER_ERRORS = (ConfigError, InvalidCommandError, PlantError, FileExistsError, FileNotFoundError, ValueError)
-"""Exceptions that describe a problem with the user's input, reported without traceback."""
-
-
-def flatten(payload: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
-    """Nested dict → (dotted key, value) rows for a human table."""
-    rows: list[tuple[str, Any]] = []
-    for key, value in payload.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            rows += flatten(value, f"{name}.")
-        else:
-            rows.append((name, value))
-    return rows
-
-
-def format_value(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(format_value(v) for v in value) + "]"
-    return str(value)
-
-
-def emit(payload: dict[str, Any], as_json: bool) -> None:
-    """Print ``payload`` as one JSON object or as an aligned two-column table."""
-    if as_json:
-        click.echo(json.dumps(payload))
-        return
-    rows = flatten(payload)
-    width = max((len(key) for key, _ in rows), default=0)
-    for key, value in rows:
-        click.echo(f"{key:<{width}}  {format_value(value)}")
-
-
-def load_config(path: Path | None, seed: int | None) -> TwinConfig:
-    """The twin config from ``path`` (defaults if none), with ``seed`` overriding."""
-    config = TwinConfig.load(path) if path else TwinConfig()
-    if seed is not None:
-        config = TwinConfig.from_dict({**config.to_dict(), "seed": seed})
-    return config
-
-
-def prepare_output(folder: Path, force: bool, marker: str) -> Path:
-    """Create ``folder``; refuse to overwrite a previous result (``marker``) without --force."""
-    folder = Path(folder)
-    if (folder / marker).exists() and not force:
-        raise FileExistsError(f"{folder / marker} exists; choose another --out or pass --force to overwrite")
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
-
-
-config_option = click.option(
-    "--config",
-    "config_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="JSON file of TwinConfig fields (any subset); defaults otherwise.",
+USER_ERRORS = (
+    ConfigError,
+    InvalidCommandError,
+    PlantError,
+    FileExistsError,
+    FileNotFoundError,
+    ValueError,
+    RuntimeError,
 )
-seed_option = click.option("--seed", type=int, default=None, help="Override the config's seed.")
-json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
-force_option = click.option("--force", is_flag=True, help="Overwrite results already in --out.")
+"""Exceptions that describe a problem with the user's input or data, reported without traceback."""
 
 
 @click.group()
@@ -94,155 +40,8 @@ def cli(context: click.Context, debug: bool) -> None:
     context.obj = {"debug": debug}
 
 
-@cli.group()
-def plant() -> None:
-    """The plant: the MuJoCo twin of the endoscope, its limits, sweeps and fidelity report."""
-
-
-def plant_info_payload(config: TwinConfig) -> dict[str, Any]:
-    """Limits, measured workspace and key parameters of the twin."""
-    limits = MujocoTwin(config).limits
-    return {
-        **limits.to_dict(),
-        "tendons": "A (+x), B (+y), C (-y) = -B, D (-x) = -A",
-        "backbone_length_mm": 1000 * config.backbone_length_m,
-        "n_segments": config.n_segments,
-        "joint_stiffness_nm_rad": config.joint_stiffness_nm_rad,
-        "transport_delay_s": config.transport_delay_s,
-        "motor_timeconst_s": config.motor_timeconst_s,
-        "friction_play_mm": config.friction_play_mm,
-        "creep_timeconst_s": config.creep_timeconst_s,
-        "physics_timestep_s": config.physics_timestep_s,
-        "seed": config.seed,
-    }
-
-
-@plant.command("info")
-@config_option
-@seed_option
-@json_option
-def plant_info(config_path: Path | None, seed: int | None, as_json: bool) -> None:
-    """Parameters, limits and the measured workspace (mm ranges at ±limit)."""
-    emit(plant_info_payload(load_config(config_path, seed)), as_json)
-
-
-@plant.command("export")
-@config_option
-@click.option(
-    "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("tdcr_twin.xml"),
-    show_default=True,
-    help="Where to write the MJCF.",
-)
-@force_option
-def plant_export(config_path: Path | None, out: Path, force: bool) -> None:
-    """Write the twin's MJCF, to open in MuJoCo's viewer (python -m mujoco.viewer --mjcf FILE)."""
-    from tdcr.plant.mjcf import build_mjcf
-
-    if out.exists() and not force:
-        raise FileExistsError(f"{out} exists; pass --force to overwrite")
-    write_text_atomic(out, build_mjcf(load_config(config_path, None)))
-    click.echo(f"wrote {out}")
-
-
-def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dict[str, Any]:
-    from tdcr.plant.figures import plot_sweep
-    from tdcr.plant.sweep import steady_state_sweep
-
-    result = steady_state_sweep(MujocoTwin(config), n_per_axis=grid, extent=extent, progress=True)
-    result.to_csv(folder / "sweep.csv")
-    plot_sweep(result, folder / "sweep.png")
-    config.save(folder / "config.json")
-    payload = {
-        "grid": grid,
-        "extent": extent,
-        "points": len(result.positions_mm),
-        "range_mm": {
-            axis: [float(result.positions_mm[:, i].min()), float(result.positions_mm[:, i].max())]
-            for i, axis in enumerate("xyz")
-        },
-        "files": {"data": str(folder / "sweep.csv"), "plot": str(folder / "sweep.png")},
-    }
-    write_json_atomic(folder / "sweep.json", payload)
-    return payload
-
-
-@plant.command("sweep")
-@config_option
-@seed_option
-@click.option("--grid", type=click.IntRange(min=2), default=5, show_default=True, help="Points per axis.")
-@click.option(
-    "--extent",
-    type=click.FloatRange(0, 1, min_open=True),
-    default=1.0,
-    show_default=True,
-    help="Fraction of the tendon limit the grid spans.",
-)
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/sweep"), show_default=True
-)
-@force_option
-@json_option
-def plant_sweep(config_path, seed, grid, extent, out, force, as_json) -> None:
-    """Steady states over a grid of tendon displacements (thesis fig. 3.10): CSV + plot."""
-    folder = prepare_output(out, force, "sweep.csv")
-    emit(run_sweep(load_config(config_path, seed), folder, grid, extent), as_json)
-
-
-def run_characterise(config: TwinConfig, folder: Path) -> dict[str, Any]:
-    from tdcr.plant.characterise import characterise
-    from tdcr.plant.figures import plot_characterisation
-
-    started = time.perf_counter()
-    result = characterise(config, progress=True)
-    plots = plot_characterisation(result, folder)
-    config.save(folder / "config.json")
-    payload = {
-        **result.figures(),
-        "plots": {name: str(path) for name, path in plots.items()},
-        "wall_time_s": time.perf_counter() - started,
-    }
-    write_json_atomic(folder / "characterisation.json", payload)
-    return payload
-
-
-@plant.command("characterise")
-@config_option
-@seed_option
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs/characterise"),
-    show_default=True,
-)
-@force_option
-@json_option
-def plant_characterise(config_path, seed, out, force, as_json) -> None:
-    """The twin's fidelity report: delay, ringing, stiction loop, creep, dropouts (plots + JSON)."""
-    folder = prepare_output(out, force, "characterisation.json")
-    emit(run_characterise(load_config(config_path, seed), folder), as_json)
-
-
-@plant.command("demo")
-@config_option
-@seed_option
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/demo"), show_default=True
-)
-@json_option
-def plant_demo(config_path, seed, out, as_json) -> None:
-    """Info, a 5×5 sweep and the fidelity report into --out (what `make demo` runs)."""
-    config = load_config(config_path, seed)
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "info": plant_info_payload(config),
-        "sweep": run_sweep(config, folder, 5, 1.0),
-        "characterisation": run_characterise(config, folder),
-    }
-    write_json_atomic(folder / "demo.json", payload)
-    emit(payload, as_json)
+cli.add_command(plant)
+cli.add_command(sysid)
 
 
 def main(argv: list[str] | None = None) -> int:

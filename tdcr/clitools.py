@@ -1,0 +1,70 @@
+"""Shared pieces of the command line: output for people or JSON, options, output folders."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+from tdcr.plant import TwinConfig
+
+
+def flatten(payload: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """Nested dict → (dotted key, value) rows for a human table."""
+    rows: list[tuple[str, Any]] = []
+    for key, value in payload.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            rows += flatten(value, f"{name}.")
+        else:
+            rows.append((name, value))
+    return rows
+
+
+def format_value(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(format_value(v) for v in value) + "]"
+    return str(value)
+
+
+def emit(payload: dict[str, Any], as_json: bool) -> None:
+    """Print ``payload`` as one JSON object or as an aligned two-column table."""
+    if as_json:
+        click.echo(json.dumps(payload))
+        return
+    rows = flatten(payload)
+    width = max((len(key) for key, _ in rows), default=0)
+    for key, value in rows:
+        click.echo(f"{key:<{width}}  {format_value(value)}")
+
+
+def load_config(path: Path | None, seed: int | None) -> TwinConfig:
+    """The twin config from ``path`` (defaults if none), with ``seed`` overriding."""
+    config = TwinConfig.load(path) if path else TwinConfig()
+    if seed is not None:
+        config = TwinConfig.from_dict({**config.to_dict(), "seed": seed})
+    return config
+
+
+def prepare_output(folder: Path, force: bool, marker: str) -> Path:
+    """Create ``folder``; refuse to overwrite a previous result (``marker``) without --force."""
+    folder = Path(folder)
+    if (folder / marker).exists() and not force:
+        raise FileExistsError(f"{folder / marker} exists; choose another --out or pass --force to overwrite")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+config_option = click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="JSON file of TwinConfig fields (any subset); defaults otherwise.",
+)
+seed_option = click.option("--seed", type=int, default=None, help="Override the config's seed.")
+json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
+force_option = click.option("--force", is_flag=True, help="Overwrite results already in --out.")

@@ -1,0 +1,33 @@
+"""Correlation analysis of a recording (thesis fig. 3.8): it justifies the NARX delays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tdcr.plant.characterise import CrossCorrelation, normalised_correlation
+from tdcr.sysid.recording import Recording
+
+
+def correlation_analysis(recording: Recording, max_lag: int = 40) -> CrossCorrelation:
+    """Autocorrelation of each tip axis, cross-correlation of commands A, B with each axis.
+
+    Needs every position known (run it on a repaired recording).
+    """
+    positions = recording.positions_mm
+    if not np.all(np.isfinite(positions)):
+        raise ValueError("the recording has invalid samples; repair it first (`tdcr sysid repair`)")
+    if len(recording) <= 2 * max_lag:
+        raise ValueError(
+            f"the recording has {len(recording)} samples; need more than {2 * max_lag} for lag {max_lag}"
+        )
+    commands = recording.commands_mm
+    correlation = np.array(
+        [
+            [normalised_correlation(commands[:, i], positions[:, j], max_lag) for j in range(3)]
+            for i in range(2)
+        ]
+    )
+    autocorrelation = np.array(
+        [normalised_correlation(positions[:, j], positions[:, j], max_lag) for j in range(3)]
+    )
+    return CrossCorrelation(np.arange(max_lag + 1), correlation, autocorrelation)

@@ -1,0 +1,84 @@
+"""Plots of system identification (thesis figs. 3.8, 4.2, 4.3, 4.4, B.1)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tdcr.plotting import new_figure, save_figure
+from tdcr.sysid.repair import ReconstructionCheck
+from tdcr.sysid.validate import StepComparison, Validation
+
+AXES = "xyz"
+
+
+def plot_reconstruction_check(check: ReconstructionCheck, path: Path) -> Path:
+    """Error of reconstructing removed samples per gap length (fig. 4.2b)."""
+    figure, ax = new_figure()
+    ax.boxplot(check.errors_mm, tick_labels=[str(int(g)) for g in check.gap_lengths], showfliers=False)
+    ax.plot(np.arange(1, len(check.gap_lengths) + 1), [e.mean() for e in check.errors_mm], "o-", label="mean")
+    ax.set(
+        xlabel="consecutive samples removed",
+        ylabel="reconstruction error (mm)",
+        title="Gap repair on deliberately removed valid samples (fig. 4.2)",
+    )
+    ax.axvline(3.5, color="k", ls=":", lw=0.8)
+    ax.annotate("recurrence | quadratic", (3.5, ax.get_ylim()[1] * 0.9), ha="center", fontsize=8)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return save_figure(figure, path)
+
+
+def plot_validation(result: Validation, path: Path) -> Path:
+    """Measured vs free-run predicted tip position over the validation run (fig. 4.3)."""
+    figure, axes = new_figure(3, 1, width_in=9, height_in=7)
+    for i, (ax, axis) in enumerate(zip(axes, AXES, strict=True)):
+        ax.plot(result.time_s, result.measured_mm[:, i], lw=0.8, label="measured")
+        ax.plot(result.time_s, result.predicted_mm[:, i], lw=0.8, label="NARX free run")
+        repaired = result.repaired
+        ax.scatter(
+            result.time_s[repaired], result.measured_mm[repaired, i], s=4, color="C3", label="repaired"
+        )
+        ax.set_ylabel(f"{axis} (mm)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncols=3)
+    axes[0].set_title("Validation run: free-run prediction (fig. 4.3)")
+    axes[-1].set_xlabel("time (s)")
+    return save_figure(figure, path)
+
+
+def plot_validation_errors(result: Validation, path: Path) -> Path:
+    """Free-run error per axis through the validation run (fig. B.1)."""
+    figure, axes = new_figure(3, 1, width_in=9, height_in=6)
+    errors = result.errors_mm
+    times = result.time_s[result.seeds :]
+    figures = result.figures()
+    for i, (ax, axis) in enumerate(zip(axes, AXES, strict=True)):
+        ax.plot(times, errors[:, i], lw=0.7)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel(f"error {axis} (mm)")
+        ax.set_title(
+            f"max {figures['free_run_max_error_percent_of_range'][axis]:.1f} % of range, "
+            f"mean {figures['free_run_mean_error_mm'][axis]:+.2f} mm",
+            fontsize=8,
+        )
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    return save_figure(figure, path)
+
+
+def plot_step_comparison(result: StepComparison, path: Path) -> Path:
+    """Step response of plant and model (fig. 4.4)."""
+    figure, ax = new_figure()
+    figures = result.figures()
+    for name, response in (("plant", result.plant), ("model", result.model)):
+        ax.plot(
+            response.times_s,
+            response.positions_mm[:, 0],
+            label=f"{name}: overshoot {figures[name]['overshoot_percent']:.0f} %",
+        )
+    ax.set(xlabel="time (s)", ylabel="tip x (mm)", title="Step response, plant vs NARX (fig. 4.4)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return save_figure(figure, path)

@@ -1,0 +1,341 @@
+"""The NARX network (thesis §3.3.4): NumPy inference, normalisation, and a portable file.
+
+``y[t] = W2 · relu(W1 · z[t] + b1) + b2`` with the regressor
+``z[t] = [u[t-d] for d in input_delays] + [y[t-d] for d in feedback_delays]`` (inputs: tendon
+A and B commands; outputs: tip x, y, z), everything min–max normalised to 0..1 with the
+training run's extrema. Input delay 1 is the command sent right after reading ``t - 1``,
+i.e. the one that produced reading ``t`` (MATLAB's ``narxnet`` convention).
+
+Two simulators: :class:`NarxSimulator` steps one environment, :class:`BatchNarxSimulator`
+steps many at once; both need only NumPy. The model file is a NumPy ``.npz`` (loaded with
+``allow_pickle=False``) holding the weights and a JSON string with delays, normalisation,
+training metadata and metrics.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tdcr import __version__
+from tdcr.io import write_bytes_atomic
+
+MODEL_FORMAT = "tdcr-narx"
+MODEL_FORMAT_VERSION = 1
+N_INPUTS = 2
+N_OUTPUTS = 3
+
+
+class ModelFileError(ValueError):
+    """A model file is unreadable, of another version, or misses fields."""
+
+
+@dataclass(frozen=True)
+class NarxStructure:
+    """Delays and size of the network."""
+
+    input_delays: tuple[int, ...] = tuple(range(1, 11))
+    """Delays (samples) of the tendon commands in the regressor (thesis: 1..10)."""
+    feedback_delays: tuple[int, ...] = tuple(range(1, 11))
+    """Delays (samples) of the tip position fed back (thesis: 1..10)."""
+    hidden: int = 20
+    """ReLU units in the hidden layer (thesis: 20)."""
+
+    def __post_init__(self) -> None:
+        for name in ("input_delays", "feedback_delays"):
+            delays = getattr(self, name)
+            if not delays or any((not isinstance(d, int | np.integer)) or d < 1 for d in delays):
+                raise ValueError(f"{name} must be a non-empty list of integers >= 1. Got {delays!r}")
+            if len(set(delays)) != len(delays):
+                raise ValueError(f"{name} must not repeat a delay. Got {delays!r}")
+        if self.hidden < 1:
+            raise ValueError(f"hidden must be >= 1. Got {self.hidden}")
+
+    @property
+    def max_delay(self) -> int:
+        return max(max(self.input_delays), max(self.feedback_delays))
+
+    @property
+    def n_regressors(self) -> int:
+        return N_INPUTS * len(self.input_delays) + N_OUTPUTS * len(self.feedback_delays)
+
+    @property
+    def n_parameters(self) -> int:
+        return self.hidden * (self.n_regressors + 1) + N_OUTPUTS * (self.hidden + 1)
+
+
+@dataclass(frozen=True)
+class Normaliser:
+    """Min–max scaling of inputs (mm) and outputs (mm) to 0..1."""
+
+    u_min: np.ndarray
+    u_max: np.ndarray
+    y_min: np.ndarray
+    y_max: np.ndarray
+
+    @classmethod
+    def fit(cls, commands_mm: np.ndarray, positions_mm: np.ndarray) -> Normaliser:
+        """Extrema of a training run; a constant channel gets a unit span (no division by 0)."""
+        u_min, u_max = commands_mm.min(axis=0), commands_mm.max(axis=0)
+        y_min, y_max = positions_mm.min(axis=0), positions_mm.max(axis=0)
+        u_max = np.where(u_max > u_min, u_max, u_min + 1.0)
+        y_max = np.where(y_max > y_min, y_max, y_min + 1.0)
+        return cls(u_min, u_max, y_min, y_max)
+
+    def u(self, commands_mm: np.ndarray) -> np.ndarray:
+        return (commands_mm - self.u_min) / (self.u_max - self.u_min)
+
+    def y(self, positions_mm: np.ndarray) -> np.ndarray:
+        return (positions_mm - self.y_min) / (self.y_max - self.y_min)
+
+    def y_mm(self, normalised: np.ndarray) -> np.ndarray:
+        return self.y_min + normalised * (self.y_max - self.y_min)
+
+    @property
+    def y_range_mm(self) -> np.ndarray:
+        return self.y_max - self.y_min
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {name: getattr(self, name).tolist() for name in ("u_min", "u_max", "y_min", "y_max")}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, list[float]]) -> Normaliser:
+        return cls(
+            **{name: np.asarray(data[name], dtype=float) for name in ("u_min", "u_max", "y_min", "y_max")}
+        )
+
+
+@dataclass
+class NarxWeights:
+    """The network's parameters; ``flat``/``from_flat`` give the order LM works in."""
+
+    w1: np.ndarray
+    b1: np.ndarray
+    w2: np.ndarray
+    b2: np.ndarray
+
+    @classmethod
+    def initial(cls, structure: NarxStructure, rng: np.random.Generator) -> NarxWeights:
+        """He-initialised hidden layer with a small positive bias (units start alive)."""
+        n_in, hidden = structure.n_regressors, structure.hidden
+        return cls(
+            w1=rng.normal(0.0, np.sqrt(2.0 / n_in), (hidden, n_in)),
+            b1=np.full(hidden, 0.1),
+            w2=rng.normal(0.0, np.sqrt(1.0 / hidden), (N_OUTPUTS, hidden)),
+            b2=np.full(N_OUTPUTS, 0.5),
+        )
+
+    @property
+    def flat(self) -> np.ndarray:
+        return np.concatenate([self.w1.ravel(), self.b1, self.w2.ravel(), self.b2])
+
+    @classmethod
+    def from_flat(cls, theta: np.ndarray, structure: NarxStructure) -> NarxWeights:
+        n_in, hidden = structure.n_regressors, structure.hidden
+        sizes = np.cumsum([hidden * n_in, hidden, N_OUTPUTS * hidden])
+        return cls(
+            w1=theta[: sizes[0]].reshape(hidden, n_in),
+            b1=theta[sizes[0] : sizes[1]],
+            w2=theta[sizes[1] : sizes[2]].reshape(N_OUTPUTS, hidden),
+            b2=theta[sizes[2] :],
+        )
+
+    def forward(self, regressors: np.ndarray) -> np.ndarray:
+        """Outputs for a (..., n_regressors) array of regressors."""
+        return np.maximum(regressors @ self.w1.T + self.b1, 0.0) @ self.w2.T + self.b2
+
+
+def regressor_matrix(structure: NarxStructure, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Series-parallel regressors for t = max_delay..T-1 from measured (normalised) u, y."""
+    start, length = structure.max_delay, len(u)
+    parts = [u[start - d : length - d] for d in structure.input_delays]
+    parts += [y[start - d : length - d] for d in structure.feedback_delays]
+    return np.concatenate(parts, axis=1)
+
+
+@dataclass
+class NarxModel:
+    """A trained NARX model with everything needed to use it."""
+
+    structure: NarxStructure
+    normaliser: Normaliser
+    weights: NarxWeights
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    # --- prediction -----------------------------------------------------------------------
+    def one_step_mm(self, commands_mm: np.ndarray, positions_mm: np.ndarray) -> np.ndarray:
+        """One-step-ahead predictions (mm) for t = max_delay..T-1 from measured data."""
+        z = regressor_matrix(self.structure, self.normaliser.u(commands_mm), self.normaliser.y(positions_mm))
+        return self.normaliser.y_mm(self.weights.forward(z))
+
+    def free_run_mm(self, commands_mm: np.ndarray, initial_positions_mm: np.ndarray) -> np.ndarray:
+        """Free-run (parallel) prediction of positions for the whole command sequence.
+
+        The first ``max_delay`` positions are the measured ``initial_positions_mm`` (seeds);
+        the rest are the model's own, fed back. Returns (T, 3) mm.
+        """
+        seeds = self.structure.max_delay
+        if len(initial_positions_mm) < seeds:
+            raise ValueError(
+                f"need {seeds} initial positions to seed the delays. Got {len(initial_positions_mm)}"
+            )
+        simulator = NarxSimulator(self)
+        simulator.reset(commands_mm[: seeds - 1], initial_positions_mm[:seeds])
+        predicted = [np.asarray(p, dtype=float) for p in initial_positions_mm[:seeds]]
+        for command in commands_mm[seeds - 1 : -1]:
+            predicted.append(simulator.step(command))
+        return np.array(predicted)
+
+    # --- persistence ----------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        """Write ``path`` (.npz: weights + JSON metadata), atomically."""
+        meta = {
+            "format": MODEL_FORMAT,
+            "format_version": MODEL_FORMAT_VERSION,
+            "tdcr_version": __version__,
+            "structure": {**asdict(self.structure)},
+            "normaliser": self.normaliser.to_dict(),
+            "metadata": self.metadata,
+        }
+        buffer = io.BytesIO()
+        np.savez(
+            buffer,
+            w1=self.weights.w1,
+            b1=self.weights.b1,
+            w2=self.weights.w2,
+            b2=self.weights.b2,
+            meta=np.array(json.dumps(meta)),
+        )
+        write_bytes_atomic(Path(path), buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: Path) -> NarxModel:
+        """Read a model file; errors name the file and what is wrong with it."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                arrays = {name: archive[name] for name in archive.files}
+        except FileNotFoundError:
+            raise
+        except (OSError, ValueError) as error:
+            raise ModelFileError(f"{path}: not a NARX model file ({error})") from error
+        missing = [name for name in ("w1", "b1", "w2", "b2", "meta") if name not in arrays]
+        if missing:
+            raise ModelFileError(f"{path}: model file misses {missing}; re-run `tdcr sysid identify`")
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except json.JSONDecodeError as error:
+            raise ModelFileError(f"{path}: metadata is not JSON ({error})") from error
+        if meta.get("format") != MODEL_FORMAT:
+            raise ModelFileError(f"{path}: not a {MODEL_FORMAT} file")
+        if meta.get("format_version") != MODEL_FORMAT_VERSION:
+            raise ModelFileError(
+                f"{path}: model format version {meta.get('format_version')!r}; this tdcr reads "
+                f"{MODEL_FORMAT_VERSION}. Re-identify the model with this version"
+            )
+        try:
+            structure_data = meta["structure"]
+            structure = NarxStructure(
+                input_delays=tuple(structure_data["input_delays"]),
+                feedback_delays=tuple(structure_data["feedback_delays"]),
+                hidden=int(structure_data["hidden"]),
+            )
+            normaliser = Normaliser.from_dict(meta["normaliser"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise ModelFileError(f"{path}: model metadata misses or has a bad field ({error})") from error
+        weights = NarxWeights(arrays["w1"], arrays["b1"], arrays["w2"], arrays["b2"])
+        expected = (structure.hidden, structure.n_regressors)
+        if weights.w1.shape != expected or weights.w2.shape != (N_OUTPUTS, structure.hidden):
+            raise ModelFileError(
+                f"{path}: weight shapes {weights.w1.shape} do not match the delays {expected}"
+            )
+        return cls(structure, normaliser, weights, meta.get("metadata", {}))
+
+
+class NarxSimulator:
+    """Steps one environment: give it a command (mm), get the next tip position (mm).
+
+    :meth:`reset` seeds the delay lines with the last ``max_delay`` positions and the
+    ``max_delay - 1`` commands sent between them (oldest first); the next :meth:`step`
+    gives the command sent after the newest position. Only NumPy.
+    """
+
+    def __init__(self, model: NarxModel) -> None:
+        self.model = model
+        s = model.structure
+        self._u_delays = np.array(s.input_delays) - 1
+        self._y_delays = np.array(s.feedback_delays) - 1
+        self._depth = s.max_delay
+        self._u = np.zeros((self._depth, N_INPUTS))
+        self._y = np.zeros((self._depth, N_OUTPUTS))
+        self._w1t, self._b1 = model.weights.w1.T.copy(), model.weights.b1
+        self._w2t, self._b2 = model.weights.w2.T.copy(), model.weights.b2
+
+    def reset(self, commands_mm: np.ndarray, positions_mm: np.ndarray) -> None:
+        """Seed with ``max_delay - 1`` past commands and ``max_delay`` past positions (oldest first)."""
+        n = self._depth
+        if len(commands_mm) < n - 1 or len(positions_mm) < n:
+            raise ValueError(f"reset needs {n - 1} past commands and {n} past positions")
+        norm = self.model.normaliser
+        # Row r holds delay r + 1 at the next prediction; step() shifts commands in first.
+        self._u[:] = 0.0
+        if n > 1:
+            self._u[: n - 1] = norm.u(np.asarray(commands_mm[len(commands_mm) - (n - 1) :], dtype=float))[
+                ::-1
+            ]
+        self._y[:] = norm.y(np.asarray(positions_mm[-n:], dtype=float))[::-1]
+
+    def step(self, command_mm: np.ndarray) -> np.ndarray:
+        """Apply ``command_mm`` (tendons A, B); return the predicted next position (mm)."""
+        norm = self.model.normaliser
+        self._u[1:] = self._u[:-1]
+        self._u[0] = (np.asarray(command_mm, dtype=float) - norm.u_min) / (norm.u_max - norm.u_min)
+        z = np.concatenate([self._u[self._u_delays].ravel(), self._y[self._y_delays].ravel()])
+        y = np.maximum(z @ self._w1t + self._b1, 0.0) @ self._w2t + self._b2
+        self._y[1:] = self._y[:-1]
+        self._y[0] = y
+        return norm.y_min + y * (norm.y_max - norm.y_min)
+
+
+class BatchNarxSimulator:
+    """Steps ``n`` environments at once; state arrays of shape (n, max_delay, channels)."""
+
+    def __init__(self, model: NarxModel, n: int) -> None:
+        self.model = model
+        s = model.structure
+        self.n = n
+        self._u_delays = np.array(s.input_delays) - 1
+        self._y_delays = np.array(s.feedback_delays) - 1
+        self._u = np.zeros((n, s.max_delay, N_INPUTS))
+        self._y = np.zeros((n, s.max_delay, N_OUTPUTS))
+        self._w1t, self._w2t = model.weights.w1.T.copy(), model.weights.w2.T.copy()
+
+    def reset(
+        self, commands_mm: np.ndarray, positions_mm: np.ndarray, index: np.ndarray | slice = slice(None)
+    ) -> None:
+        """Seed environments ``index``: (..., max_delay - 1, 2) commands, (..., max_delay, 3) positions."""
+        norm = self.model.normaliser
+        depth = self._y.shape[1]
+        self._u[index] = 0.0
+        if depth > 1:
+            self._u[index, : depth - 1] = norm.u(np.asarray(commands_mm, dtype=float))[..., ::-1, :]
+        self._y[index] = norm.y(np.asarray(positions_mm, dtype=float))[..., ::-1, :]
+
+    def step(self, commands_mm: np.ndarray) -> np.ndarray:
+        """Commands (n, 2) mm → next positions (n, 3) mm."""
+        norm = self.model.normaliser
+        self._u = np.roll(self._u, 1, axis=1)
+        self._u[:, 0] = (commands_mm - norm.u_min) / (norm.u_max - norm.u_min)
+        z = np.concatenate(
+            [self._u[:, self._u_delays].reshape(self.n, -1), self._y[:, self._y_delays].reshape(self.n, -1)],
+            axis=1,
+        )
+        y = np.maximum(z @ self._w1t + self.model.weights.b1, 0.0) @ self._w2t + self.model.weights.b2
+        self._y = np.roll(self._y, 1, axis=1)
+        self._y[:, 0] = y
+        return norm.y_min + y * (norm.y_max - norm.y_min)

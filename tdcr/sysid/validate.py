@@ -1,0 +1,103 @@
+"""Validation of a NARX model on a physically separate run (thesis §3.3.6, figs. 4.3, 4.4, B.1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tdcr.plant.characterise import StepResponse
+from tdcr.sysid.narx import NarxModel
+from tdcr.sysid.recording import Recording
+
+
+def _require_known(recording: Recording, what: str) -> None:
+    if not np.all(np.isfinite(recording.positions_mm)):
+        raise ValueError(f"the {what} run has invalid samples; repair it first (`tdcr sysid repair`)")
+
+
+@dataclass
+class Validation:
+    """Free-run and one-step predictions of a run, against what was measured."""
+
+    time_s: np.ndarray
+    measured_mm: np.ndarray
+    predicted_mm: np.ndarray
+    """Free run, seeded with the first ``seeds`` measured samples."""
+    one_step_mm: np.ndarray
+    seeds: int
+    range_mm: np.ndarray
+    """Each coordinate's range in the model's normalisation (extrema of the training run)."""
+    repaired: np.ndarray
+
+    @property
+    def errors_mm(self) -> np.ndarray:
+        return (self.predicted_mm - self.measured_mm)[self.seeds :]
+
+    def figures(self) -> dict:
+        errors = self.errors_mm
+        one_step = self.one_step_mm - self.measured_mm[self.seeds :]
+        max_error = np.abs(errors).max(axis=0)
+        return {
+            "free_run_rmse_mm": dict(zip("xyz", np.sqrt(np.mean(errors**2, axis=0)).tolist(), strict=True)),
+            "free_run_max_error_mm": dict(zip("xyz", max_error.tolist(), strict=True)),
+            "free_run_max_error_percent_of_range": dict(
+                zip("xyz", (100 * max_error / self.range_mm).tolist(), strict=True)
+            ),
+            "free_run_mean_error_mm": dict(zip("xyz", errors.mean(axis=0).tolist(), strict=True)),
+            "one_step_rmse_mm": dict(zip("xyz", np.sqrt(np.mean(one_step**2, axis=0)).tolist(), strict=True)),
+            "samples": len(errors),
+            "thesis_max_error_percent_of_range": 20.0,
+        }
+
+
+def validate(model: NarxModel, recording: Recording) -> Validation:
+    """Predict the whole run from its commands (free run) and one step ahead."""
+    _require_known(recording, "validation")
+    seeds = model.structure.max_delay
+    predicted = model.free_run_mm(recording.commands_mm, recording.positions_mm[:seeds])
+    one_step = model.one_step_mm(recording.commands_mm, recording.positions_mm)
+    return Validation(
+        recording.time_s - recording.time_s[0],
+        recording.positions_mm,
+        predicted,
+        one_step,
+        seeds,
+        model.normaliser.y_range_mm,
+        recording.repaired,
+    )
+
+
+@dataclass
+class StepComparison:
+    """Plant and model step responses on the same command sequence."""
+
+    plant: StepResponse
+    model: StepResponse
+
+    def figures(self) -> dict:
+        plant, model = self.plant.figures(), self.model.figures()
+        return {
+            "plant": plant,
+            "model": model,
+            "overshoot_error_percent_points": model["overshoot_percent"] - plant["overshoot_percent"],
+            "rmse_mm": float(np.sqrt(np.mean((self.model.positions_mm - self.plant.positions_mm) ** 2))),
+        }
+
+
+def step_comparison(model: NarxModel, step_run: Recording) -> StepComparison:
+    """Free-run the model through a recorded step run (excitation kind ``step``)."""
+    _require_known(step_run, "step")
+    excitation = step_run.metadata.get("excitation", {})
+    if excitation.get("kind") != "step":
+        raise ValueError("the step run must be recorded with the 'step' excitation")
+    seeds = model.structure.max_delay
+    times = step_run.time_s - step_run.time_s[0]
+    predicted = model.free_run_mm(step_run.commands_mm, step_run.positions_mm[:seeds])
+    step_mm, step_time = float(excitation["amplitude_mm"]), float(excitation["step_time_s"])
+    # The command row t produces reading t + 1: the response to a step sent at t0 starts at t0 + 1 sample.
+    step_time += 1.0 / step_run.metadata.get("rate_hz", 40.0)
+    return StepComparison(
+        StepResponse(times, step_run.positions_mm, step_mm, step_time),
+        StepResponse(times, predicted, step_mm, step_time),
+    )
