@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from tdcr import __version__
+from tdcr.io import atomic_path
 from tdcr.plant import Reading
 
 FORMAT = "tdcr-recording"
@@ -113,19 +113,8 @@ class Recording:
         path = Path(path)
         if path.exists() and not force:
             raise FileExistsError(f"{path} exists; pass --force to overwrite it")
-        _write_parquet_atomic(self.to_table(), path)
-
-
-def _write_parquet_atomic(table: pa.Table, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(handle)
-    try:
-        pq.write_table(table, temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+        with atomic_path(path) as temporary:
+            pq.write_table(self.to_table(), temporary)
 
 
 def base_metadata(kind: str, **fields: Any) -> dict[str, Any]:

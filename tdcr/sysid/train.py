@@ -22,6 +22,7 @@ import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from scipy.linalg import blas
 from tqdm import tqdm
 
 from tdcr.sysid.narx import N_OUTPUTS, NarxModel, NarxStructure, NarxWeights, Normaliser, regressor_matrix
@@ -31,7 +32,7 @@ CHUNK = 2000
 """Samples per block of Jacobian rows when accumulating JᵀJ."""
 
 
-class TrainingError(RuntimeError):
+class TrainingError(ValueError):
     """Training cannot proceed (non-finite errors, a diverging free run, too little data)."""
 
 
@@ -109,9 +110,8 @@ def series_parallel_normal_equations(
     for start in range(0, len(z), CHUNK):
         stop = start + CHUNK
         jacobian = output_jacobian(weights, z[start:stop], structure).reshape(-1, p)
-        jtj += jacobian.T @ jacobian
-        jte += jacobian.T @ errors[start:stop].ravel()
-    return errors, jtj, jte
+        accumulate_normal_equations(jtj, jte, jacobian, errors[start:stop].ravel())
+    return errors, symmetrise_upper(jtj), jte
 
 
 def _feedback_columns(structure: NarxStructure) -> np.ndarray:
@@ -132,6 +132,19 @@ def free_run(weights: NarxWeights, structure: NarxStructure, u: np.ndarray, y: n
     return predicted[n:]
 
 
+def accumulate_normal_equations(
+    jtj: np.ndarray, jte: np.ndarray, jacobian: np.ndarray, errors: np.ndarray
+) -> None:
+    """jtj += JᵀJ (BLAS ``syrk``: one triangle, half the flops; symmetrised later), jte += Jᵀe."""
+    jtj[:] = blas.dsyrk(1.0, jacobian, beta=1.0, c=jtj, trans=1, lower=0, overwrite_c=1)
+    jte += jacobian.T @ errors
+
+
+def symmetrise_upper(matrix: np.ndarray) -> np.ndarray:
+    """Fill the lower triangle of an upper-triangular accumulation."""
+    return np.triu(matrix) + np.triu(matrix, 1).T
+
+
 def free_run_normal_equations(
     weights: NarxWeights, structure: NarxStructure, u: np.ndarray, y: np.ndarray, keep_jacobian: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -139,53 +152,65 @@ def free_run_normal_equations(
 
     S_t = ∂ŷ_t/∂θ = D_t + Σ_d (∂ŷ_t/∂ŷ_{t−d}) S_{t−d}, where D_t is the derivative with the
     regressor held fixed and the sum runs over feedback delays that point at predictions
-    (seeds are measurements and do not depend on θ).
+    (seeds are measurements and do not depend on θ). The last ``max_delay`` sensitivities
+    live twice in a buffer of length 2·max_delay, so the window the sum needs is always one
+    contiguous block (no copies per step).
     """
-    n, p = structure.max_delay, structure.n_parameters
-    length = len(u)
+    depth, p = structure.max_delay, structure.n_parameters
+    length, hidden, n_in = len(u), structure.hidden, structure.n_regressors
     u_delays, y_delays = np.array(structure.input_delays), np.array(structure.feedback_delays)
-    feedback = _feedback_columns(structure)
-    w1_feedback = weights.w1[:, feedback]  # (H, 3·n_fb)
+    w1_feedback = weights.w1[:, _feedback_columns(structure)]  # (H, 3·n_fb)
+    window_rows = depth - y_delays  # window row k holds the sample depth - k steps back
+    s_w1, s_b1, s_w2, s_b2 = _parameter_slices(structure)
     predicted = np.array(y, dtype=float)
-    sensitivity = np.zeros((length, N_OUTPUTS, p)) if keep_jacobian else np.zeros((n + 1, N_OUTPUTS, p))
-    ring = len(sensitivity)
+    history = np.zeros((2 * depth, N_OUTPUTS, p))
+    through = np.zeros((N_OUTPUTS, depth, N_OUTPUTS))
+    direct = np.zeros((N_OUTPUTS, p))
+    direct[:, s_b2] = np.eye(N_OUTPUTS)
+    direct_w1 = direct[:, s_w1].reshape(N_OUTPUTS, hidden, n_in)
+    if not np.shares_memory(direct_w1, direct):
+        raise AssertionError("the W1 block of the direct Jacobian must be a view")
     chunk = np.zeros((CHUNK, N_OUTPUTS, p))
     chunk_errors = np.zeros((CHUNK, N_OUTPUTS))
     jtj, jte = np.zeros((p, p)), np.zeros(p)
-    errors = np.zeros((length - n, N_OUTPUTS))
+    errors = np.zeros((length - depth, N_OUTPUTS))
+    jacobian = np.zeros((length - depth, N_OUTPUTS, p)) if keep_jacobian else None
     filled = 0
-
-    def flush(count: int) -> None:
-        block = chunk[:count].reshape(-1, p)
-        jtj[:] += block.T @ block
-        jte[:] += block.T @ chunk_errors[:count].ravel()
-
-    for t in range(n, length):
-        z = np.concatenate([u[t - u_delays].ravel(), predicted[t - y_delays].ravel()])[None, :]
-        direct = output_jacobian(weights, z, structure)[0]  # (3, P)
-        pre = z[0] @ weights.w1.T + weights.b1
-        gain = weights.w2 * (pre > 0)  # (3, H)
-        through = (gain @ w1_feedback).reshape(N_OUTPUTS, len(y_delays), N_OUTPUTS)  # [j, d, k]
-        total = direct
-        for index, d in enumerate(y_delays):
-            if t - d >= n:
-                total = total + through[:, index, :] @ sensitivity[(t - d) % ring]
-        sensitivity[t % ring] = total
-        predicted[t] = np.maximum(pre, 0.0) @ weights.w2.T + weights.b2
-        errors[t - n] = predicted[t] - y[t]
-        chunk[filled], chunk_errors[filled] = total, errors[t - n]
+    for t in range(depth, length):
+        z = np.concatenate([u[t - u_delays].ravel(), predicted[t - y_delays].ravel()])
+        pre = weights.w1 @ z + weights.b1
+        active = pre > 0
+        activation = np.where(active, pre, 0.0)
+        gain = weights.w2 * active  # ∂ŷ/∂pre, (3, H)
+        np.multiply(gain[:, :, None], z[None, None, :], out=direct_w1)
+        direct[:, s_b1] = gain
+        for j in range(N_OUTPUTS):
+            direct[j, s_w2.start + j * hidden : s_w2.start + (j + 1) * hidden] = activation
+        # Only delays that point at predictions (t - d >= depth) carry sensitivity; the
+        # others point at seeds, whose window rows are still zero.
+        through[:, window_rows, :] = (gain @ w1_feedback).reshape(N_OUTPUTS, len(y_delays), N_OUTPUTS)
+        slot = (t - depth) % depth
+        window = history[slot : slot + depth]  # samples t - depth .. t - 1, oldest first
+        total = direct + np.tensordot(through, window, axes=([1, 2], [0, 1]))
+        history[slot] = total
+        history[slot + depth] = total
+        predicted[t] = activation @ weights.w2.T + weights.b2
+        error = predicted[t] - y[t]
+        errors[t - depth] = error
+        if jacobian is not None:
+            jacobian[t - depth] = total
+        chunk[filled], chunk_errors[filled] = total, error
         filled += 1
-        if filled == CHUNK:
-            flush(filled)
+        if filled == CHUNK or t == length - 1:
+            accumulate_normal_equations(
+                jtj, jte, chunk[:filled].reshape(-1, p), chunk_errors[:filled].ravel()
+            )
             filled = 0
-    if filled:
-        flush(filled)
     if not np.all(np.isfinite(errors)):
         raise TrainingError(
             "the free run diverged (non-finite predictions); train stage 1 longer or use more data"
         )
-    jacobian = sensitivity[n:].reshape(-1, p) if keep_jacobian else None
-    return errors, jtj, jte, jacobian
+    return errors, symmetrise_upper(jtj), jte, None if jacobian is None else jacobian.reshape(-1, p)
 
 
 # --- stage 1: Bayesian-regularised LM ---------------------------------------------------------
