@@ -79,7 +79,8 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    results = {}
+    results: dict = {}
+    models, validation_runs = {}, {}
     for kind in ("square", "multisine"):
         folder = args.data / kind
         folder.mkdir(parents=True, exist_ok=True)
@@ -90,6 +91,7 @@ def main() -> None:
         model = identify(identification, TrainConfig(), progress=True)
         fit_seconds = time.perf_counter() - started
         model.save(folder / "model.npz")
+        models[kind], validation_runs[kind] = model, validation_run
         checks = validate(model, validation_run).figures()
         step = step_comparison(model, step_run).figures()
         results[kind] = {
@@ -107,6 +109,18 @@ def main() -> None:
         }
         if kind == "square":
             results["jacobian_timing"] = time_jacobians(model, identification)
+    results["cross_validation_max_percent_of_range"] = {
+        f"{trained}_model_on_{run}_run": validate(model, validation_runs[run]).figures()[
+            "free_run_max_error_percent_of_range"
+        ]
+        for trained, model in models.items()
+        for run in validation_runs
+    }
+    results["cross_validation_rmse_mm"] = {
+        f"{trained}_model_on_{run}_run": validate(model, validation_runs[run]).figures()["free_run_rmse_mm"]
+        for trained, model in models.items()
+        for run in validation_runs
+    }
     if args.json:
         print(json.dumps(results))
         return
@@ -130,6 +144,14 @@ def main() -> None:
             f"{r['step_overshoot_model_percent']:.1f} %; ζ plant {r['step_damping_ratio_plant']:.3f} "
             f"vs model {r['step_damping_ratio_model'] or float('nan'):.3f}; "
             f"step RMSE {r['step_rmse_mm']:.2f} mm"
+        )
+    for name, percent in results["cross_validation_max_percent_of_range"].items():
+        rmse = results["cross_validation_rmse_mm"][name]
+        print(
+            f"   {name}: max % of range "
+            + " ".join(f"{a}={percent[a]:.1f}" for a in "xyz")
+            + " | RMSE mm "
+            + " ".join(f"{a}={rmse[a]:.2f}" for a in "xyz")
         )
     jac = results["jacobian_timing"]
     print(

@@ -12,6 +12,7 @@ import sys
 import click
 
 from tdcr import __version__
+from tdcr.agents.cli import evaluate, train
 from tdcr.plant import ConfigError, InvalidCommandError, PlantError
 from tdcr.plant.cli import plant
 from tdcr.sysid.cli import sysid
@@ -42,6 +43,8 @@ def cli(context: click.Context, debug: bool) -> None:
 
 cli.add_command(plant)
 cli.add_command(sysid)
+cli.add_command(train)
+cli.add_command(evaluate)
 
 
 def main(argv: list[str] | None = None) -> int:

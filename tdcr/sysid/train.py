@@ -420,6 +420,8 @@ def identify(recording: Recording, config: TrainConfig, progress: bool = False) 
         "recording": {
             key: recording.metadata.get(key) for key in ("kind", "seed", "excitation", "n_samples")
         },
+        "workspace_mm": recording.metadata.get("plant", {}).get("limits", {}).get("workspace_mm"),
+        "rest_position_mm": positions[0].tolist(),
         "blocks": {name: [s.start, s.stop] for name, s in blocks.items()},
         "stage1": stage1.to_dict(),
         "stage2": stage2.to_dict() if stage2 else None,

@@ -1,0 +1,129 @@
+"""Policy files: the weights of a SAC actor and what they expect, without pickle.
+
+A policy file is a ``torch.save`` of a plain dict (tensors, strings, numbers, lists),
+read back with ``torch.load(weights_only=True)``, so loading never runs code. It holds the
+actor's ``state_dict`` (``latent_pi``, ``mu``, ``log_std``), the observation and action
+sizes, the hidden layers and free-form metadata (how it was made).
+
+A warm start (:func:`warm_start`) copies these weights into a new SB3 SAC actor. That is
+the thesis's method: the actor is initialised; the critics, their targets, the entropy
+coefficient, the optimiser states and the replay buffer are not (they start as in a run
+from scratch).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from tdcr.io import atomic_path
+
+POLICY_FORMAT = "tdcr-policy"
+POLICY_FORMAT_VERSION = 1
+
+
+class PolicyFileError(ValueError):
+    """A policy file is unreadable, of another version, or does not fit the environment."""
+
+
+def save_policy(path: Path, actor: torch.nn.Module, observation_size: int, action_size: int,
+                net_arch: list[int], metadata: dict[str, Any] | None = None) -> Path:
+    """Write an actor's weights and shape as a policy file (atomically)."""
+    payload = {
+        "format": POLICY_FORMAT,
+        "format_version": POLICY_FORMAT_VERSION,
+        "observation_size": int(observation_size),
+        "action_size": int(action_size),
+        "net_arch": [int(n) for n in net_arch],
+        "state_dict": {name: tensor.detach().cpu().clone() for name, tensor in actor.state_dict().items()},
+        "metadata": metadata or {},
+    }
+    with atomic_path(Path(path)) as temporary:
+        torch.save(payload, temporary)
+    return Path(path)
+
+
+def load_policy(path: Path) -> dict[str, Any]:
+    """Read a policy file; errors name the file and the problem."""
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such policy file") from None
+    except Exception as error:  # torch raises many types for a bad file
+        raise PolicyFileError(f"{path}: not a readable policy file ({type(error).__name__}: {error})") from error
+    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+        raise PolicyFileError(f"{path}: not a {POLICY_FORMAT} file")
+    if payload.get("format_version") != POLICY_FORMAT_VERSION:
+        raise PolicyFileError(
+            f"{path}: policy format version {payload.get('format_version')!r}; this tdcr reads "
+            f"{POLICY_FORMAT_VERSION}"
+        )
+    missing = [k for k in ("observation_size", "action_size", "net_arch", "state_dict") if k not in payload]
+    if missing:
+        raise PolicyFileError(f"{path}: policy file misses {missing}")
+    return payload
+
+
+def check_fits(payload: dict[str, Any], observation_size: int, action_size: int, net_arch: list[int],
+               source: str) -> None:
+    """Refuse a policy made for another observation/action size or network."""
+    if payload["observation_size"] != observation_size:
+        raise PolicyFileError(
+            f"{source}: policy expects observations of size {payload['observation_size']}, the environment "
+            f"gives {observation_size}; train or clone a policy for this environment"
+        )
+    if payload["action_size"] != action_size:
+        raise PolicyFileError(f"{source}: policy has {payload['action_size']} actions, the environment {action_size}")
+    if list(payload["net_arch"]) != list(net_arch):
+        raise PolicyFileError(
+            f"{source}: policy layers {payload['net_arch']} differ from the agent's {list(net_arch)}; "
+            "set the same net_arch"
+        )
+
+
+def warm_start(model, path: Path) -> dict[str, Any]:
+    """Load a policy file's weights into ``model.actor`` (SB3 SAC); returns its metadata."""
+    payload = load_policy(path)
+    observation_size = int(model.observation_space.shape[0])
+    action_size = int(model.action_space.shape[0])
+    check_fits(payload, observation_size, action_size, model.policy.net_arch["pi"]
+               if isinstance(model.policy.net_arch, dict) else model.policy.net_arch, str(path))
+    missing, unexpected = model.actor.load_state_dict(payload["state_dict"], strict=False)
+    if [m for m in missing if not m.startswith("features_extractor")] or unexpected:
+        raise PolicyFileError(f"{path}: weights do not match the actor (missing {missing}, unexpected {unexpected})")
+    return payload["metadata"]
+
+
+def save_actor_of(model, path: Path, metadata: dict[str, Any] | None = None) -> Path:
+    """Save an SB3 SAC model's actor as a policy file."""
+    net_arch = model.policy.net_arch["pi"] if isinstance(model.policy.net_arch, dict) else model.policy.net_arch
+    return save_policy(path, model.actor, int(model.observation_space.shape[0]), int(model.action_space.shape[0]),
+                       list(net_arch), metadata)
+
+
+class PolicyFile:
+    """A deterministic policy read from a policy file (no SB3 model needed)."""
+
+    def __init__(self, path: Path) -> None:
+        payload = load_policy(path)
+        layers, size = [], payload["observation_size"]
+        for width in payload["net_arch"]:
+            layers += [torch.nn.Linear(size, width), torch.nn.ReLU()]
+            size = width
+        self.latent_pi = torch.nn.Sequential(*layers)
+        self.mu = torch.nn.Linear(size, payload["action_size"])
+        state = payload["state_dict"]
+        self.latent_pi.load_state_dict({k.removeprefix("latent_pi."): v for k, v in state.items()
+                                        if k.startswith("latent_pi.")})
+        self.mu.load_state_dict({k.removeprefix("mu."): v for k, v in state.items() if k.startswith("mu.")})
+        self.observation_size = payload["observation_size"]
+        self.metadata = payload["metadata"]
+
+    def __call__(self, observation):
+        """The mean action, squashed by tanh as SAC does."""
+        with torch.no_grad():
+            tensor = torch.as_tensor(observation, dtype=torch.float32).reshape(-1, self.observation_size)
+            return torch.tanh(self.mu(self.latent_pi(tensor))).numpy().reshape(-1)

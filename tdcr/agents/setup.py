@@ -1,0 +1,123 @@
+"""Assemble backend, task, environment and evaluator for a training or evaluation run."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.monitor import Monitor
+
+from tdcr.envs import ENV_ID, Backend, GlobalTask, LocalTask, NarxBackend, PlantBackend, TrackTask
+from tdcr.envs.evaluation import (
+    evaluation_goals,
+    goal_evaluator,
+    reference_evaluator,
+    skew_sine_reference,
+    step_reference,
+)
+from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.sysid.narx import NarxModel
+
+DEFAULT_LOCAL_COMMAND_MM = (4.0, 4.0)
+"""Default local goal: where the backend settles at this command (a reachable point)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Where a policy runs and what it is asked to do."""
+
+    backend: Literal["model", "plant"] = "model"
+    model_path: str | None = None
+    """NARX model file (model backend)."""
+    twin_config: dict = field(default_factory=dict)
+    """TwinConfig fields (plant backend: the built-in twin)."""
+    task: Literal["local", "global", "track"] = "local"
+    goal_mm: tuple[float, float, float] | None = None
+    """Local goal; default: the backend's settled position at ``DEFAULT_LOCAL_COMMAND_MM``."""
+    grid: int = 3
+    """Global/track: points per axis of the command grid whose settled positions are the targets."""
+    grid_extent: float = 0.75
+    """Fraction of the tendon limit the grid spans (the thesis kept away from the edge)."""
+    reward_axes: str = "xyz"
+    """Axes rewarded (the global plant policy of the thesis: ``xz``)."""
+    invalid_mode: Literal["extrapolate", "valid_only"] = "extrapolate"
+    action_delay_steps: int | None = None
+    """None: 1 on the plant (the thesis's synchronisation), 0 on the model."""
+    motion_penalty: float = 0.0
+    action_penalty: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def reward_weights(self) -> np.ndarray:
+        if not self.reward_axes or set(self.reward_axes) - set("xyz"):
+            raise ValueError(f"reward_axes must be letters of 'xyz'. Got {self.reward_axes!r}")
+        return np.array([1.0 if axis in self.reward_axes else 0.0 for axis in "xyz"])
+
+
+def make_backend(spec: RunSpec, plant=None) -> Backend:
+    """The dynamics for ``spec`` (a given ``plant`` is shared, as a bench would be)."""
+    if spec.backend == "model":
+        if not spec.model_path:
+            raise ValueError("the model backend needs a NARX model file (--model PATH)")
+        return NarxBackend(NarxModel.load(Path(spec.model_path)), action_delay_steps=spec.action_delay_steps or 0)
+    if spec.backend == "plant":
+        plant = plant or MujocoTwin(TwinConfig.from_dict(spec.twin_config, source="twin config"))
+        delay = 1 if spec.action_delay_steps is None else spec.action_delay_steps
+        return PlantBackend(plant, invalid_mode=spec.invalid_mode, action_delay_steps=delay)
+    raise ValueError(f"backend must be 'model' or 'plant'. Got {spec.backend!r}")
+
+
+def settled_position(backend: Backend, command_mm) -> np.ndarray:
+    """Where the backend comes to rest holding ``command_mm``."""
+    return backend.reset(np.asarray(command_mm, dtype=float)).position_mm
+
+
+def target_points(backend: Backend, spec: RunSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Commands of the grid and the positions the backend settles at (measured now)."""
+    levels = np.linspace(-spec.grid_extent, spec.grid_extent, spec.grid) * backend.tendon_limit_mm
+    commands = np.array([(a, b) for a in levels for b in levels])
+    return commands, np.array([settled_position(backend, c) for c in commands])
+
+
+@dataclass
+class Assembled:
+    env: gym.Env
+    backend: Backend
+    evaluator: object
+    description: dict
+
+
+def assemble(spec: RunSpec, plant=None) -> Assembled:
+    """Backend, task, the (TimeLimit, Monitor) env and its evaluator for ``spec``."""
+    backend = make_backend(spec, plant)
+    weights = spec.reward_weights
+    kwargs = {"motion_penalty": spec.motion_penalty, "action_penalty": spec.action_penalty}
+    description: dict = {"workspace_mm": backend.workspace.bounds_mm.tolist()}
+    if spec.task == "local":
+        goal = np.asarray(spec.goal_mm if spec.goal_mm is not None else settled_position(
+            backend, DEFAULT_LOCAL_COMMAND_MM), dtype=float)
+        task = LocalTask(goal, reward_weights=weights)
+        evaluator = goal_evaluator(backend, goal, weights)
+        description["goal_mm"] = goal.tolist()
+    else:
+        commands, positions = target_points(backend, spec)
+        goals = evaluation_goals(positions)
+        neutral = settled_position(backend, (0.0, 0.0))
+        description.update(points_commands_mm=commands.tolist(), points_mm=positions.tolist(),
+                           evaluation_goals_mm=goals.tolist())
+        if spec.task == "global":
+            task = GlobalTask(commands, positions, reward_weights=weights)
+            evaluator = reference_evaluator(backend, step_reference(goals), weights)
+        elif spec.task == "track":
+            reference = skew_sine_reference(goals, neutral)
+            task = TrackTask(reference, reward_weights=weights)
+            evaluator = reference_evaluator(backend, reference, weights)
+        else:
+            raise ValueError(f"task must be 'local', 'global' or 'track'. Got {spec.task!r}")
+    env = gym.make(ENV_ID, backend=backend, task=task, max_episode_steps=task.episode_steps, **kwargs)
+    return Assembled(Monitor(env), backend, evaluator, description)

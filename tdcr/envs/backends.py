@@ -1,0 +1,210 @@
+"""Dynamics behind the environment: the NARX model or any :class:`Plant`.
+
+A backend turns tendon commands (mm) into tip positions (mm), one tracker period at a
+time, and always returns a usable position: on the plant an invalid reading is either
+extrapolated online (thesis eq. 3.7, clipped to the workspace) or skipped until a valid
+one arrives ("valid only", a varying rate), as the thesis did for its two kinds of policy.
+"""
+
+from __future__ import annotations
+
+import abc
+import collections
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from tdcr.envs.coordinates import Workspace
+from tdcr.plant import Plant, PlantError
+from tdcr.sysid.narx import NarxModel, NarxSimulator
+from tdcr.sysid.repair import OnlineExtrapolator
+
+InvalidMode = Literal["extrapolate", "valid_only"]
+
+
+class TrackerLostError(PlantError):
+    """No valid tracker reading for too many consecutive samples."""
+
+
+@dataclass
+class BackendStep:
+    """What one backend step produced."""
+
+    position_mm: np.ndarray
+    measured: bool = True
+    """False when the position was extrapolated from earlier ones."""
+    clipped: bool = False
+    skipped_readings: int = 0
+    """Invalid readings waited through (valid-only mode)."""
+    deadline_missed: bool = False
+    """Real-time mode: this step started after its 25 ms slot."""
+
+
+class Backend(abc.ABC):
+    """Commands in, positions out, one tracker period at a time."""
+
+    workspace: Workspace
+    tendon_limit_mm: float
+    rate_hz: float = 40.0
+
+    def __init__(self, action_delay_steps: int) -> None:
+        if action_delay_steps < 0:
+            raise ValueError(f"action_delay_steps must be >= 0. Got {action_delay_steps}")
+        self.action_delay_steps = action_delay_steps
+        self._pending: collections.deque = collections.deque()
+
+    def _delayed(self, command_mm: np.ndarray) -> np.ndarray:
+        """The command to send now: the one decided ``action_delay_steps`` steps ago."""
+        self._pending.append(np.asarray(command_mm, dtype=float))
+        return self._pending.popleft()
+
+    def _reset_delay(self, hold_mm: np.ndarray) -> None:
+        self._pending = collections.deque([np.asarray(hold_mm, dtype=float)] * self.action_delay_steps)
+
+    @abc.abstractmethod
+    def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
+        """Return to neutral (or settle at ``start_command_mm``); the first position."""
+
+    @abc.abstractmethod
+    def step(self, command_mm: np.ndarray) -> BackendStep:
+        """Apply a command (tendons A, B in mm), return the next position."""
+
+
+class NarxBackend(Backend):
+    """The identified NARX model as the dynamics (thesis: the simulated environment).
+
+    Neutral is the model's own equilibrium at zero command, reached by settling from the
+    identification run's rest position; a start command is settled for ``settle_s``.
+    """
+
+    def __init__(self, model: NarxModel, action_delay_steps: int = 0, settle_s: float = 3.0,
+                 workspace: Workspace | None = None) -> None:
+        super().__init__(action_delay_steps)
+        self.model = model
+        self.simulator = NarxSimulator(model)
+        self.tendon_limit_mm = float(np.max(np.abs(np.column_stack([model.normaliser.u_min, model.normaliser.u_max]))))
+        workspace_mm = model.metadata.get("workspace_mm")
+        self.workspace = workspace or (
+            Workspace.from_dict(workspace_mm) if workspace_mm else Workspace(model.normaliser.y_min,
+                                                                            model.normaliser.y_max)
+        )
+        self.settle_steps = round(settle_s * self.rate_hz)
+        self._settled: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+        rest = model.metadata.get("rest_position_mm")
+        self.rest_mm = np.asarray(rest, dtype=float) if rest is not None else (model.normaliser.y_min
+                                                                             + model.normaliser.y_max) / 2
+
+    def settled_state(self, command_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Delay-line contents after holding ``command_mm`` from rest (cached per command)."""
+        key = (float(command_mm[0]), float(command_mm[1]))
+        if key not in self._settled:
+            depth = self.model.structure.max_delay
+            self.simulator.reset(np.zeros((depth - 1, 2)), np.tile(self.rest_mm, (depth, 1)))
+            positions = [self.rest_mm] * depth
+            for _ in range(self.settle_steps):
+                positions.append(self.simulator.step(np.array(key)))
+            self._settled[key] = (np.tile(key, (depth - 1, 1)), np.array(positions[-depth:]))
+        return self._settled[key]
+
+    def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
+        start = np.zeros(2) if start_command_mm is None else np.asarray(start_command_mm, dtype=float)
+        commands, positions = self.settled_state(start)
+        self.simulator.reset(commands, positions)
+        self._reset_delay(start)
+        return BackendStep(positions[-1].copy())
+
+    def step(self, command_mm: np.ndarray) -> BackendStep:
+        limit = self.tendon_limit_mm
+        clipped = bool(np.any(np.abs(command_mm) > limit))
+        sent = np.clip(self._delayed(command_mm), -limit, limit)
+        return BackendStep(self.simulator.step(sent), clipped=clipped)
+
+
+class PlantBackend(Backend):
+    """Any :class:`Plant` (the twin or a bench) as the dynamics.
+
+    Args:
+        plant: the robot.
+        invalid_mode: ``extrapolate`` (eq. 3.7, clipped to the workspace) or ``valid_only``
+            (keep the command and wait for the next valid reading).
+        action_delay_steps: tracker periods between deciding and sending an action; 1 is the
+            thesis's synchronisation (the action computed from reading k goes out with k+1).
+        settle_s: time a start command is held before an episode begins.
+        realtime: pace steps at the tracker rate in wall-clock time and count missed slots.
+        max_invalid_run: consecutive invalid readings after which the tracker is lost.
+    """
+
+    def __init__(self, plant: Plant, invalid_mode: InvalidMode = "extrapolate", action_delay_steps: int = 1,
+                 settle_s: float = 2.0, realtime: bool = False, max_invalid_run: int = 40) -> None:
+        super().__init__(action_delay_steps)
+        if invalid_mode not in ("extrapolate", "valid_only"):
+            raise ValueError(f"invalid_mode must be 'extrapolate' or 'valid_only'. Got {invalid_mode!r}")
+        self.plant = plant
+        limits = plant.limits
+        self.workspace = Workspace.from_dict(limits.workspace_mm)
+        self.tendon_limit_mm = limits.tendon_limit_mm
+        self.rate_hz = limits.rate_hz
+        self.invalid_mode = invalid_mode
+        self.settle_s = settle_s
+        self.realtime = realtime
+        self.max_invalid_run = max_invalid_run
+        self.extrapolator = OnlineExtrapolator(self.workspace.bounds_mm)
+        self.deadline_misses = 0
+        self._next_deadline: float | None = None
+        self._invalid_run = 0
+
+    def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
+        reading = self.plant.reset()
+        start = np.zeros(2) if start_command_mm is None else np.asarray(start_command_mm, dtype=float)
+        if start_command_mm is not None:
+            reading = self.plant.hold(start, self.settle_s)
+        self.extrapolator.reset()
+        skipped = 0
+        while not reading.valid:
+            skipped = self._count_invalid(skipped)
+            reading = self.plant.step(start)
+        self.extrapolator.update(reading.position_mm)
+        self._reset_delay(start)
+        self._next_deadline = None
+        self._invalid_run = 0
+        return BackendStep(reading.position_mm.copy(), skipped_readings=skipped)
+
+    def _count_invalid(self, run: int) -> int:
+        if run + 1 >= self.max_invalid_run:
+            raise TrackerLostError(f"no valid tracker reading for {self.max_invalid_run} samples")
+        return run + 1
+
+    def _pace(self) -> bool:
+        """Wait for this step's slot in real-time mode; True if the slot was already past."""
+        if not self.realtime:
+            return False
+        now = time.perf_counter()
+        period = 1.0 / self.rate_hz
+        if self._next_deadline is None:
+            self._next_deadline = now + period
+            return False
+        missed = now > self._next_deadline
+        if missed:
+            self.deadline_misses += 1
+            self._next_deadline = now + period
+        else:
+            time.sleep(self._next_deadline - now)
+            self._next_deadline += period
+        return missed
+
+    def step(self, command_mm: np.ndarray) -> BackendStep:
+        sent = self._delayed(command_mm)
+        missed = self._pace()
+        reading = self.plant.step(sent)
+        skipped = 0
+        if self.invalid_mode == "valid_only":
+            while not reading.valid:
+                skipped = self._count_invalid(skipped)
+                reading = self.plant.step(sent)
+            self.extrapolator.update(reading.position_mm)
+            return BackendStep(reading.position_mm.copy(), True, reading.clipped, skipped, missed)
+        position, extrapolated = self.extrapolator.update(reading.position_mm)
+        self._invalid_run = self._count_invalid(self._invalid_run) if extrapolated else 0
+        return BackendStep(position.copy(), not extrapolated, reading.clipped, 0, missed)

@@ -1,0 +1,194 @@
+"""The evaluation protocol (thesis §3.5.2, figs. 4.11, 4.12, 4.17).
+
+Two references visit 12 goals near, but not equal to, the training points, 5 s each
+(60 s): the *step* reference jumps between goals; the *practical* reference moves between
+them along skew sines, like a joystick. A deterministic policy (the mean action) follows
+each reference from the neutral pose; the metrics are defined here once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tdcr.envs.backends import Backend
+from tdcr.envs.reach import ReachEnv
+from tdcr.envs.tasks import TrackTask
+
+STEPS_PER_GOAL = 200
+SETTLE_WINDOW = 40
+"""Steady-state error: the last 1 s (40 samples) at each goal."""
+OSCILLATION_WINDOW = 80
+"""Oscillation index: the last 2 s at each goal."""
+
+
+def snake_order(n_points: int) -> list[int]:
+    """Visit a √n × √n grid (row-major indices) row by row, reversing every other row."""
+    side = round(np.sqrt(n_points))
+    if side * side != n_points:
+        return list(range(n_points))
+    rows = [list(range(r * side, (r + 1) * side)) for r in range(side)]
+    return [i for r, row in enumerate(rows) for i in (row if r % 2 == 0 else row[::-1])]
+
+
+def evaluation_goals(points_mm: np.ndarray, n_goals: int = 12, blend: float = 0.25) -> np.ndarray:
+    """Goals near but not equal to the training points.
+
+    The points are toured in snake order (cyclically); goal i lies ``blend`` of the way
+    from tour point i to tour point i + 1.
+    """
+    points = np.asarray(points_mm, dtype=float)
+    tour = points[snake_order(len(points))]
+    index = np.arange(n_goals)
+    return (1 - blend) * tour[index % len(tour)] + blend * tour[(index + 1) % len(tour)]
+
+
+def step_reference(goals_mm: np.ndarray, steps_per_goal: int = STEPS_PER_GOAL) -> np.ndarray:
+    """Each goal held for ``steps_per_goal`` samples."""
+    return np.repeat(goals_mm, steps_per_goal, axis=0)
+
+
+def skew_sine(tau: np.ndarray) -> np.ndarray:
+    """The skew-sine (cycloidal) profile 0 → 1 with zero slope at both ends: τ − sin(2πτ)/2π."""
+    return tau - np.sin(2 * np.pi * tau) / (2 * np.pi)
+
+
+def skew_sine_reference(goals_mm: np.ndarray, start_mm: np.ndarray, steps_per_goal: int = STEPS_PER_GOAL,
+                        move_fraction: float = 0.5) -> np.ndarray:
+    """From ``start_mm`` through every goal: a skew-sine move over the first ``move_fraction``
+    of each goal's slot, then a hold (the same goals and timing as the step reference)."""
+    move = max(1, round(move_fraction * steps_per_goal))
+    profile = np.concatenate([skew_sine(np.arange(1, move + 1) / move), np.ones(steps_per_goal - move)])
+    segments, previous = [], np.asarray(start_mm, dtype=float)
+    for goal in goals_mm:
+        segments.append(previous + profile[:, None] * (goal - previous))
+        previous = goal
+    return np.concatenate(segments)
+
+
+@dataclass
+class Rollout:
+    """One evaluation rollout."""
+
+    reference_mm: np.ndarray
+    positions_mm: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    steps_per_goal: int
+
+    @property
+    def errors_mm(self) -> np.ndarray:
+        return np.linalg.norm(self.positions_mm - self.reference_mm, axis=1)
+
+    def metrics(self) -> dict:
+        """Tracking metrics (mm), each defined once here.
+
+        * ``mean_error_mm`` / ``rms_error_mm``: over the whole rollout.
+        * ``steady_state_error_mm``: mean error over the last 1 s at each goal.
+        * ``overshoot_mm``: per goal, how far the tip went past the goal along the direction it
+          came from (0 if never past), averaged over goals.
+        * ``oscillation_index_mm_s``: per goal, the RMS tip speed over the last 2 s of its
+          slot, averaged; a settled tip scores ≈ 0, a ringing one its ringing speed.
+        * ``return``: sum of rewards.
+        """
+        errors = self.errors_mm
+        n_goals = len(errors) // self.steps_per_goal
+        slots = [slice(g * self.steps_per_goal, (g + 1) * self.steps_per_goal) for g in range(n_goals)]
+        steady = [errors[s][-SETTLE_WINDOW:].mean() for s in slots]
+        speeds = np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1) * 40.0
+        oscillation = [np.sqrt(np.mean(speeds[s.stop - OSCILLATION_WINDOW : s.stop - 1] ** 2)) for s in slots]
+        overshoot = []
+        for g, s in enumerate(slots):
+            goal = self.reference_mm[s.stop - 1]
+            start = self.positions_mm[s.start - 1] if g > 0 else self.positions_mm[0]
+            direction = goal - start
+            length = np.linalg.norm(direction)
+            if length < 1e-9:
+                overshoot.append(0.0)
+                continue
+            past = (self.positions_mm[s] - goal) @ (direction / length)
+            overshoot.append(float(max(0.0, past.max())))
+        return {
+            "mean_error_mm": float(errors.mean()),
+            "rms_error_mm": float(np.sqrt(np.mean(errors**2))),
+            "steady_state_error_mm": float(np.mean(steady)),
+            "overshoot_mm": float(np.mean(overshoot)),
+            "oscillation_index_mm_s": float(np.mean(oscillation)),
+            "return": float(self.rewards.sum()),
+        }
+
+
+Policy = Callable[[np.ndarray], np.ndarray]
+"""Observation → action in [-1, 1]² (deterministic)."""
+
+
+def as_policy(model) -> Policy:
+    """Wrap anything with SB3's ``predict(obs, deterministic=True)``."""
+    return lambda observation: model.predict(observation, deterministic=True)[0]
+
+
+def rollout(policy: Policy, backend: Backend, reference_mm: np.ndarray, reward_weights=(1.0, 1.0, 1.0),
+            steps_per_goal: int = STEPS_PER_GOAL, **env_kwargs) -> Rollout:
+    """Follow ``reference_mm`` from the neutral pose with ``policy``."""
+    env = ReachEnv(backend, TrackTask(reference_mm, reward_weights=np.asarray(reward_weights)), **env_kwargs)
+    observation, _ = env.reset(seed=0)
+    positions, actions, rewards = [], [], []
+    for _ in range(len(reference_mm)):
+        action = np.asarray(policy(observation), dtype=float)
+        observation, reward, _, _, info = env.step(action)
+        positions.append(info["position_mm"])
+        actions.append(action)
+        rewards.append(reward)
+    return Rollout(np.asarray(reference_mm), np.array(positions), np.array(actions), np.array(rewards),
+                   steps_per_goal)
+
+
+def plot_rollout(result: Rollout, path: Path, title: str) -> Path:
+    """x, y, z against the reference and the error norm (figs. 4.11, 4.12)."""
+    from tdcr.plotting import new_figure, save_figure
+
+    figure, axes = new_figure(4, 1, width_in=9, height_in=8)
+    t = np.arange(len(result.positions_mm)) / 40.0
+    for i, axis in enumerate("xyz"):
+        axes[i].plot(t, result.reference_mm[:, i], "k--", lw=0.8, label="reference")
+        axes[i].plot(t, result.positions_mm[:, i], lw=0.9, label="tip")
+        axes[i].set_ylabel(f"{axis} (mm)")
+        axes[i].grid(alpha=0.3)
+    metrics = result.metrics()
+    axes[3].plot(t, result.errors_mm, color="C3", lw=0.8)
+    axes[3].set(ylabel="error (mm)", xlabel="time (s)")
+    axes[3].grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title(f"{title}: RMS {metrics['rms_error_mm']:.1f} mm, steady state "
+                      f"{metrics['steady_state_error_mm']:.1f} mm, oscillation {metrics['oscillation_index_mm_s']:.0f}"
+                      " mm/s", fontsize=9)
+    return save_figure(figure, path)
+
+
+def goal_evaluator(backend: Backend, goal_mm: np.ndarray, reward_weights=(1.0, 1.0, 1.0),
+                   steps: int = STEPS_PER_GOAL) -> Callable[[Policy], dict]:
+    """Evaluator of a local policy: one deterministic episode from neutral to ``goal_mm``.
+
+    Its ``score_mm`` is the steady-state error (last 1 s), the thesis's local criterion.
+    """
+    reference = np.tile(np.asarray(goal_mm, dtype=float), (steps, 1))
+
+    def evaluate(policy: Policy) -> dict:
+        metrics = rollout(policy, backend, reference, reward_weights, steps_per_goal=steps).metrics()
+        return {"score_mm": metrics["steady_state_error_mm"], **metrics}
+
+    return evaluate
+
+
+def reference_evaluator(backend: Backend, reference_mm: np.ndarray, reward_weights=(1.0, 1.0, 1.0),
+                        steps_per_goal: int = STEPS_PER_GOAL) -> Callable[[Policy], dict]:
+    """Evaluator that follows a reference; ``score_mm`` is the RMS tracking error."""
+
+    def evaluate(policy: Policy) -> dict:
+        metrics = rollout(policy, backend, reference_mm, reward_weights, steps_per_goal).metrics()
+        return {"score_mm": metrics["rms_error_mm"], **metrics}
+
+    return evaluate

@@ -1,0 +1,158 @@
+"""The reaching environment (thesis §3.5.1), with a model or plant backend and a task."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from tdcr.envs.backends import Backend, BackendStep
+from tdcr.envs.tasks import Task
+
+FRAME = 9
+"""Values per observation frame: position (3), previous action (2), unit vector (3), distance (1)."""
+
+
+class ReachEnv(gym.Env):
+    """Move the tip of the tendon-driven endoscope to a goal (or along a reference).
+
+    ## Action space
+
+    ``Box(-1, 1, (2,), float32)``, scaled to ±``tendon_limit_mm`` (8 mm):
+
+    | index | action                         | unit            |
+    |-------|--------------------------------|-----------------|
+    | 0     | displacement of tendon A (D = -A) | × limit mm    |
+    | 1     | displacement of tendon B (C = -B) | × limit mm    |
+
+    ## Observation space
+
+    ``Box((90,), float32)``: the last ``history`` = 10 frames, newest first
+    (``obs.reshape(10, 9)[0]`` is the current frame). Each frame is thesis eq. 3.5 in
+    normalised coordinates (0..1 per axis between the extrema reached at ±8 mm):
+
+    | index in frame | observation                                  | range      |
+    |----------------|----------------------------------------------|------------|
+    | 0-2            | tip position x, y, z (normalised)            | [-2, 3]    |
+    | 3-4            | previous action (A, B)                       | [-1, 1]    |
+    | 5-7            | unit vector from tip to goal (normalised)    | [-1, 1]    |
+    | 8              | distance tip–goal (normalised)               | [0, 5]     |
+
+    At reset the stack is filled with copies of the first frame. Values are clipped to the
+    ranges above (the tip can overshoot the static workspace).
+
+    ## Reward
+
+    ``-‖w ∘ (x - x_d)‖`` in normalised units (thesis eq. 3.6), with the task's per-axis
+    weights ``w`` (the global plant policy rewards x and z only). Optional shaping
+    (``motion_penalty``, ``action_penalty``, off by default) subtracts
+    ``motion_penalty·‖x_k - x_{k-1}‖ + action_penalty·‖a_k - a_{k-1}‖``.
+
+    ## Starting state
+
+    The backend is reset to neutral (tension reset on the plant; the model's rest), or to
+    the task's start command held for a while (global task).
+
+    ## Episode end
+
+    Never terminates; truncation after the task's ``episode_steps`` (200 = 5 s) through
+    ``TimeLimit`` when made with ``gymnasium.make("tdcr/Reach-v0", ...)``.
+
+    ## Info
+
+    ``position_mm``, ``goal_mm``, ``error_mm`` (unweighted distance), ``measured`` (False
+    when the position was extrapolated), ``clipped``, ``skipped_readings``,
+    ``deadline_missed``.
+
+    ## Arguments
+
+    ``backend`` (:mod:`tdcr.envs.backends`), ``task`` (:mod:`tdcr.envs.tasks`),
+    ``history`` (frames stacked, 10), ``motion_penalty``, ``action_penalty``.
+
+    ## Version history
+
+    * v0: initial version.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, backend: Backend, task: Task, history: int = 10, motion_penalty: float = 0.0,
+                 action_penalty: float = 0.0) -> None:
+        if history < 1:
+            raise ValueError(f"history must be >= 1. Got {history}")
+        self.backend, self.task, self.history = backend, task, history
+        self.motion_penalty, self.action_penalty = motion_penalty, action_penalty
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        frame_low = np.array([-2, -2, -2, -1, -1, -1, -1, -1, 0], dtype=np.float32)
+        frame_high = np.array([3, 3, 3, 1, 1, 1, 1, 1, 5], dtype=np.float32)
+        self._frame_low, self._frame_high = frame_low, frame_high
+        self.observation_space = spaces.Box(np.tile(frame_low, history), np.tile(frame_high, history),
+                                            dtype=np.float32)
+        self._frames = np.zeros((history, FRAME), dtype=np.float32)
+        self._step = 0
+        self._position = np.zeros(3)
+        self._action = np.zeros(2)
+
+    # --- observation and reward -----------------------------------------------------------
+    def _frame(self, position_mm: np.ndarray, previous_action: np.ndarray, goal_mm: np.ndarray) -> np.ndarray:
+        workspace = self.backend.workspace
+        position = workspace.normalise(position_mm)
+        offset = workspace.normalise(goal_mm) - position
+        distance = float(np.linalg.norm(offset))
+        direction = offset / distance if distance > 1e-12 else np.zeros(3)
+        frame = np.concatenate([position, previous_action, direction, [distance]])
+        return np.clip(frame, self._frame_low, self._frame_high).astype(np.float32)
+
+    def _push(self, frame: np.ndarray) -> np.ndarray:
+        self._frames[1:] = self._frames[:-1]
+        self._frames[0] = frame
+        return self._frames.ravel().copy()
+
+    def reward_of(self, position_mm: np.ndarray, goal_mm: np.ndarray) -> float:
+        """−‖w ∘ (x − x_d)‖ in normalised units."""
+        workspace = self.backend.workspace
+        difference = workspace.normalise(position_mm) - workspace.normalise(goal_mm)
+        return -float(np.linalg.norm(self.task.reward_weights * difference))
+
+    def _info(self, result: BackendStep, goal_mm: np.ndarray) -> dict[str, Any]:
+        return {
+            "position_mm": np.array(result.position_mm, dtype=float),
+            "goal_mm": np.array(goal_mm, dtype=float),
+            "error_mm": float(np.linalg.norm(result.position_mm - goal_mm)),
+            "measured": result.measured,
+            "clipped": result.clipped,
+            "skipped_readings": result.skipped_readings,
+            "deadline_missed": result.deadline_missed,
+        }
+
+    # --- gymnasium API ------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        start = self.task.reset(self.np_random)
+        result = self.backend.reset(start)
+        self._step = 0
+        self._action = np.zeros(2) if start is None else np.asarray(start) / self.backend.tendon_limit_mm
+        self._position = result.position_mm
+        goal = self.task.goal_mm(0)
+        frame = self._frame(result.position_mm, self._action, goal)
+        self._frames[:] = frame
+        return self._frames.ravel().copy(), self._info(result, goal)
+
+    def step(self, action):
+        action = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite. Got {action.tolist()}")
+        result = self.backend.step(action * self.backend.tendon_limit_mm)
+        self._step += 1
+        goal = self.task.goal_mm(self._step)
+        reward = self.reward_of(result.position_mm, goal)
+        if self.motion_penalty or self.action_penalty:
+            workspace = self.backend.workspace
+            motion = np.linalg.norm(workspace.normalise(result.position_mm) - workspace.normalise(self._position))
+            reward -= self.motion_penalty * float(motion) + self.action_penalty * float(np.linalg.norm(action
+                                                                                                      - self._action))
+        observation = self._push(self._frame(result.position_mm, action, goal))
+        self._action, self._position = action, result.position_mm
+        return observation, reward, False, False, self._info(result, goal)

@@ -1,0 +1,107 @@
+"""Tasks: where each episode starts and which goal it pursues (the plant knows none of this).
+
+A task says, per episode, which tendon command the robot starts from (``None``: neutral)
+and the goal at every step, plus the reward's per-axis weights.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class Task(abc.ABC):
+    """Start and goals of an episode."""
+
+    reward_weights: np.ndarray
+    """Per-axis weights of the distance in the reward (1, 1, 1: plain −‖x − x_d‖)."""
+    episode_steps: int = 200
+    """Steps per episode (200 = 5 s at 40 Hz); the env truncates there (never terminates)."""
+
+    @abc.abstractmethod
+    def reset(self, rng: np.random.Generator) -> np.ndarray | None:
+        """Start a new episode; return the tendon command to start from (``None``: neutral)."""
+
+    @abc.abstractmethod
+    def goal_mm(self, step: int) -> np.ndarray:
+        """Goal tip position (mm) at ``step`` of the current episode."""
+
+
+def _weights(values) -> np.ndarray:
+    weights = np.asarray(values, dtype=float)
+    if weights.shape != (3,) or np.any(weights < 0) or not np.any(weights > 0):
+        raise ValueError(f"reward weights must be 3 non-negative numbers, not all 0. Got {values!r}")
+    return weights
+
+
+@dataclass
+class LocalTask(Task):
+    """From the neutral pose to one fixed goal (thesis: local policy)."""
+
+    goal: np.ndarray
+    reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
+    episode_steps: int = 200
+
+    def __post_init__(self) -> None:
+        self.goal = np.asarray(self.goal, dtype=float)
+        self.reward_weights = _weights(self.reward_weights)
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray | None:
+        return None
+
+    def goal_mm(self, step: int) -> np.ndarray:
+        return self.goal
+
+
+@dataclass
+class GlobalTask(Task):
+    """Start and goal drawn each episode from known (command, position) pairs; may coincide.
+
+    The start is reached by applying that pair's tendon command (thesis §3.5.2).
+    """
+
+    commands_mm: np.ndarray
+    positions_mm: np.ndarray
+    reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
+    episode_steps: int = 200
+    _goal: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.commands_mm = np.asarray(self.commands_mm, dtype=float)
+        self.positions_mm = np.asarray(self.positions_mm, dtype=float)
+        if len(self.commands_mm) != len(self.positions_mm) or len(self.commands_mm) == 0:
+            raise ValueError("a global task needs as many commands as positions, at least one")
+        self.reward_weights = _weights(self.reward_weights)
+        self._goal = self.positions_mm[0]
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray | None:
+        start, goal = rng.integers(len(self.commands_mm), size=2)
+        self._goal = self.positions_mm[goal]
+        return self.commands_mm[start]
+
+    def goal_mm(self, step: int) -> np.ndarray:
+        return self._goal
+
+
+@dataclass
+class TrackTask(Task):
+    """Follow a reference trajectory (one goal per step) from the neutral pose."""
+
+    reference_mm: np.ndarray
+    reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
+    episode_steps: int = 0
+
+    def __post_init__(self) -> None:
+        self.reference_mm = np.asarray(self.reference_mm, dtype=float)
+        if self.reference_mm.ndim != 2 or self.reference_mm.shape[1] != 3 or len(self.reference_mm) == 0:
+            raise ValueError(f"reference must be (T, 3) mm. Got shape {self.reference_mm.shape}")
+        self.reward_weights = _weights(self.reward_weights)
+        self.episode_steps = len(self.reference_mm)
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray | None:
+        return None
+
+    def goal_mm(self, step: int) -> np.ndarray:
+        return self.reference_mm[min(step, len(self.reference_mm) - 1)]

@@ -1,0 +1,155 @@
+"""The reaching environment: checkers, observation layout, reward, truncation, delays, dropouts."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import ScriptedPlant, linear_narx
+from gymnasium.utils.env_checker import check_env as gymnasium_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from tdcr.envs import ENV_ID, GlobalTask, LocalTask, NarxBackend, PlantBackend, ReachEnv, TrackerLostError
+from tdcr.plant import MujocoTwin
+
+GOAL = np.array([35.0, -17.5, -185.0])
+
+
+def model_env(**kwargs) -> ReachEnv:
+    return ReachEnv(NarxBackend(linear_narx()), LocalTask(GOAL), **kwargs)
+
+
+def test_model_env_passes_both_checkers():
+    gymnasium_check_env(model_env())
+    sb3_check_env(model_env())
+
+
+def test_plant_env_passes_sb3_checker():
+    # Gymnasium's checker also demands identical observations after two resets with the
+    # same seed, which a plant with hysteresis (like the bench) cannot give.
+    sb3_check_env(ReachEnv(PlantBackend(MujocoTwin()), LocalTask(GOAL)))
+
+
+def test_observation_layout_matches_a_hand_computed_step():
+    env = model_env()
+    env.reset(seed=0)
+    observation, reward, terminated, truncated, info = env.step(np.array([0.5, -0.25]))
+    frames = observation.reshape(10, 9)
+    # Linear model: from rest (0.5, 0.5, 0.5) with u_norm = (0.75, 0.375): y = 0.7·0.5 + 0.3·u.
+    position = np.array([0.7 * 0.5 + 0.3 * 0.75, 0.7 * 0.5 + 0.3 * 0.375, 0.5])
+    goal = np.array([(35 + 70) / 140, (-17.5 + 70) / 140, (-185 + 200) / 40])
+    distance = np.linalg.norm(goal - position)
+    expected = np.concatenate([position, [0.5, -0.25], (goal - position) / distance, [distance]])
+    np.testing.assert_allclose(frames[0], expected, rtol=1e-6)
+    rest = np.array([0.5, 0.5, 0.5])
+    rest_distance = np.linalg.norm(goal - rest)
+    expected_rest = np.concatenate([rest, [0, 0], (goal - rest) / rest_distance, [rest_distance]])
+    for k in range(1, 10):  # older frames: copies of the reset frame
+        np.testing.assert_allclose(frames[k], expected_rest, rtol=1e-6)
+    assert reward == pytest.approx(-distance, rel=1e-6)
+    np.testing.assert_allclose(info["position_mm"], [-70 + 140 * position[0], -70 + 140 * position[1], -180])
+    assert info["error_mm"] == pytest.approx(np.linalg.norm(info["position_mm"] - GOAL))
+    assert not terminated and not truncated
+
+
+def test_reward_weights_drop_an_axis():
+    env = ReachEnv(NarxBackend(linear_narx()), LocalTask(GOAL, reward_weights=[1.0, 0.0, 1.0]))
+    env.reset(seed=0)
+    _, reward, *_ = env.step(np.zeros(2))
+    assert reward == pytest.approx(-np.hypot(0.5 - 0.75, 0.5 - 0.375), rel=1e-6)
+
+
+def test_registered_env_truncates_at_200_steps_and_never_terminates():
+    env = gym.make(ENV_ID, backend=NarxBackend(linear_narx()), task=LocalTask(GOAL))
+    env.reset(seed=0)
+    for step in range(1, 201):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        assert not terminated
+        assert truncated == (step == 200)
+
+
+def test_same_seed_same_episode():
+    def episode(seed):
+        commands = np.array([[a, b] for a in (-4.0, 0.0, 4.0) for b in (-4.0, 0.0, 4.0)])
+        positions = np.column_stack([commands * 70 / 8, np.full(9, -180.0)])
+        env = ReachEnv(NarxBackend(linear_narx()), GlobalTask(commands, positions))
+        observation, _ = env.reset(seed=seed)
+        env.action_space.seed(seed)
+        trace = [observation]
+        for _ in range(20):
+            trace.append(env.step(env.action_space.sample())[0])
+        return np.array(trace)
+
+    np.testing.assert_array_equal(episode(3), episode(3))
+    assert not np.array_equal(episode(3), episode(4))
+
+
+def test_shaping_penalises_motion_and_actuation():
+    plain, shaped = model_env(), model_env(motion_penalty=1.0, action_penalty=1.0)
+    for env in (plain, shaped):
+        env.reset(seed=0)
+    action = np.array([1.0, -1.0])
+    difference = plain.step(action)[1] - shaped.step(action)[1]
+    assert difference == pytest.approx(np.hypot(0.3 * 0.5, 0.3 * 0.5) + np.linalg.norm(action), rel=1e-6)
+
+
+def test_plant_backend_sends_each_action_one_step_late():
+    plant = ScriptedPlant()
+    env = ReachEnv(PlantBackend(plant, action_delay_steps=1), LocalTask(GOAL))
+    env.reset(seed=0)
+    actions = [np.array([0.5, 0.0]), np.array([0.0, 0.25]), np.array([-1.0, 1.0])]
+    for action in actions:
+        env.step(action)
+    np.testing.assert_allclose(plant.sent, [[0, 0], [4, 0], [0, 2]])
+
+
+def test_invalid_readings_are_extrapolated_with_the_recurrence():
+    plant = ScriptedPlant(invalid_steps={4})
+    backend = PlantBackend(plant, action_delay_steps=0)
+    env = ReachEnv(backend, LocalTask(GOAL))
+    env.reset(seed=0)
+    infos = [env.step(np.array([k / 8, 0.0]))[4] for k in range(1, 5)]
+    x = [info["position_mm"][0] for info in infos]
+    # Ramp 5, 10, 15 mm measured; the 4th is invalid: 2.5·15 − 2·10 + 0.5·5 = 20.
+    assert x == pytest.approx([5.0, 10.0, 15.0, 20.0])
+    assert [info["measured"] for info in infos] == [True, True, True, False]
+
+
+def test_valid_only_mode_waits_for_a_valid_reading():
+    plant = ScriptedPlant(invalid_steps={2, 3})
+    env = ReachEnv(PlantBackend(plant, invalid_mode="valid_only", action_delay_steps=0), LocalTask(GOAL))
+    env.reset(seed=0)
+    env.step(np.array([0.25, 0.0]))
+    info = env.step(np.array([0.5, 0.0]))[4]
+    assert info["skipped_readings"] == 2 and info["measured"]
+    assert plant.steps == 4  # one plant sample per step plus the two skipped ones
+    assert info["position_mm"][0] == pytest.approx(20.0)
+
+
+def test_a_lost_tracker_stops_the_episode():
+    plant = ScriptedPlant(invalid_steps=set(range(2, 100)))
+    env = ReachEnv(PlantBackend(plant, action_delay_steps=0, max_invalid_run=5), LocalTask(GOAL))
+    env.reset(seed=0)
+    with pytest.raises(TrackerLostError, match="5 samples"):
+        for _ in range(10):
+            env.step(np.zeros(2))
+
+
+def test_realtime_mode_paces_at_the_tracker_rate_and_counts_misses():
+    backend = PlantBackend(ScriptedPlant(), action_delay_steps=0, realtime=True)
+    env = ReachEnv(backend, LocalTask(GOAL))
+    env.reset(seed=0)
+    started = time.perf_counter()
+    for _ in range(21):
+        env.step(np.zeros(2))
+    assert time.perf_counter() - started >= 20 * 0.025 - 0.005
+    assert backend.deadline_misses == 0
+    slow = PlantBackend(ScriptedPlant(), action_delay_steps=0, realtime=True)
+    env = ReachEnv(slow, LocalTask(GOAL))
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.zeros(2))
+        time.sleep(0.03)  # the "policy" takes longer than a tracker period
+    assert slow.deadline_misses >= 3
