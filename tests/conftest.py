@@ -25,9 +25,15 @@ def linear_narx(pole: float = 0.7) -> NarxModel:
     bias = np.array([0.0, 0.0, 0.5 * (1 - pole)])
     w1 = np.vstack([np.eye(5), -np.eye(5)])
     weights = NarxWeights(w1=w1, b1=np.zeros(10), w2=np.hstack([linear, -linear]), b2=bias)
-    norm = Normaliser(np.array([-8.0, -8.0]), np.array([8.0, 8.0]), np.array([-70.0, -70.0, -200.0]),
-                      np.array([70.0, 70.0, -160.0]))
-    return NarxModel(structure, norm, weights, {"workspace_mm": WORKSPACE_MM, "rest_position_mm": [0.0, 0.0, -180.0]})
+    norm = Normaliser(
+        np.array([-8.0, -8.0]),
+        np.array([8.0, 8.0]),
+        np.array([-70.0, -70.0, -200.0]),
+        np.array([70.0, 70.0, -160.0]),
+    )
+    return NarxModel(
+        structure, norm, weights, {"workspace_mm": WORKSPACE_MM, "rest_position_mm": [0.0, 0.0, -180.0]}
+    )
 
 
 @pytest.fixture

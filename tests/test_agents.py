@@ -32,8 +32,9 @@ def local_env():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_tiny_sac_run_reduces_the_error_on_an_easy_goal(tmp_path, seed):
     evaluator = goal_evaluator(NarxBackend(linear_narx()), GOAL)
-    result = train_sac(local_env(), SacConfig(seed=seed), 1000, tmp_path / "run", evaluator, [0, 1000],
-                       checkpoint_every=0)
+    result = train_sac(
+        local_env(), SacConfig(seed=seed), 1000, tmp_path / "run", evaluator, [0, 1000], checkpoint_every=0
+    )
     before, after = (e["score_mm"] for e in result.state.evaluations)
     assert after < 0.8 * before
     for name in ("run.json", "evaluations.csv", "policy.pt", "model.zip", "result.json"):
@@ -46,7 +47,9 @@ def test_policy_file_reproduces_the_deterministic_action(tmp_path):
     path = save_actor_of(model, tmp_path / "policy.pt", {"made_by": "test"})
     policy = PolicyFile(path)
     observation = model.observation_space.sample()
-    np.testing.assert_allclose(policy(observation), model.predict(observation, deterministic=True)[0], atol=1e-6)
+    np.testing.assert_allclose(
+        policy(observation), model.predict(observation, deterministic=True)[0], atol=1e-6
+    )
     assert policy.metadata == {"made_by": "test"}
 
 
@@ -64,8 +67,11 @@ def test_warm_start_copies_the_actor_and_leaves_the_critics_alone(tmp_path):
 
 
 def test_policy_for_another_observation_size_is_refused(tmp_path):
-    small = TdcrSAC("MlpPolicy", Monitor(ReachEnv(NarxBackend(linear_narx()), LocalTask(GOAL), history=3)),
-                    **SacConfig().sb3_kwargs())
+    small = TdcrSAC(
+        "MlpPolicy",
+        Monitor(ReachEnv(NarxBackend(linear_narx()), LocalTask(GOAL), history=3)),
+        **SacConfig().sb3_kwargs(),
+    )
     path = save_actor_of(small, tmp_path / "small.pt")
     target = TdcrSAC("MlpPolicy", local_env(), **SacConfig().sb3_kwargs())
     with pytest.raises(PolicyFileError, match="observations of size 27, the environment gives 90"):
@@ -91,8 +97,9 @@ def test_evaluation_schedule_is_denser_early_and_on_episode_ends():
 
 @pytest.mark.parametrize("warmup", [False, True])
 def test_policy_warmup_acts_with_the_policy_before_learning_starts(warmup):
-    model = TdcrSAC("MlpPolicy", local_env(), **SacConfig(seed=0, learning_starts=100,
-                                                          policy_warmup=warmup).sb3_kwargs())
+    model = TdcrSAC(
+        "MlpPolicy", local_env(), **SacConfig(seed=0, learning_starts=100, policy_warmup=warmup).sb3_kwargs()
+    )
     with torch.no_grad():  # a policy that always pushes both tendons to +limit
         model.actor.mu.bias.fill_(5.0)
         model.actor.log_std.bias.fill_(-10.0)
@@ -109,9 +116,29 @@ def test_killed_training_resumes_from_its_checkpoint(tmp_path):
     model_path = tmp_path / "linear.npz"
     linear_narx().save(model_path)
     out = tmp_path / "run"
-    command = [sys.executable, "-m", "tdcr.cli", "train", "--model", str(model_path), "--goal", "35", "-17.5",
-               "-180", "--steps", "2000", "--evaluations", "6", "--eval-early", "1", "--checkpoint-every", "400",
-               "--out", str(out), "--json"]
+    command = [
+        sys.executable,
+        "-m",
+        "tdcr.cli",
+        "train",
+        "--model",
+        str(model_path),
+        "--goal",
+        "35",
+        "-17.5",
+        "-180",
+        "--steps",
+        "2000",
+        "--evaluations",
+        "6",
+        "--eval-early",
+        "1",
+        "--checkpoint-every",
+        "400",
+        "--out",
+        str(out),
+        "--json",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     state = out / "checkpoint" / "state.json"
     deadline = time.time() + 120

@@ -10,30 +10,66 @@ import click
 
 from tdcr.clitools import emit, json_option, load_config
 
-backend_option = click.option("--backend", type=click.Choice(["model", "plant"]), default="model", show_default=True,
-                              help="Dynamics: the NARX model (--model) or the plant (the built-in twin).")
-model_option = click.option("--model", "model_path", type=click.Path(exists=True, dir_okay=False), default=None,
-                            help="NARX model file for the model backend.")
-twin_option = click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-                           help="Twin config (plant backend).")
-task_option = click.option("--task", type=click.Choice(["local", "global", "track"]), default="local",
-                           show_default=True)
-goal_option = click.option("--goal", type=float, nargs=3, default=None,
-                           help="Local goal x y z (mm); default: where the backend settles at (4, 4) mm.")
-axes_option = click.option("--reward-axes", default="xyz", show_default=True,
-                           help="Axes in the reward (the thesis's global plant policy: xz).")
-invalid_option = click.option("--invalid", "invalid_mode", type=click.Choice(["extrapolate", "valid_only"]),
-                              default="extrapolate", show_default=True,
-                              help="Plant: extrapolate invalid readings (eq. 3.7) or wait for valid ones.")
+backend_option = click.option(
+    "--backend",
+    type=click.Choice(["model", "plant"]),
+    default="model",
+    show_default=True,
+    help="Dynamics: the NARX model (--model) or the plant (the built-in twin).",
+)
+model_option = click.option(
+    "--model",
+    "model_path",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="NARX model file for the model backend.",
+)
+twin_option = click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Twin config (plant backend).",
+)
+task_option = click.option(
+    "--task", type=click.Choice(["local", "global", "track"]), default="local", show_default=True
+)
+goal_option = click.option(
+    "--goal",
+    type=float,
+    nargs=3,
+    default=None,
+    help="Local goal x y z (mm); default: where the backend settles at (4, 4) mm.",
+)
+axes_option = click.option(
+    "--reward-axes",
+    default="xyz",
+    show_default=True,
+    help="Axes in the reward (the thesis's global plant policy: xz).",
+)
+invalid_option = click.option(
+    "--invalid",
+    "invalid_mode",
+    type=click.Choice(["extrapolate", "valid_only"]),
+    default="extrapolate",
+    show_default=True,
+    help="Plant: extrapolate invalid readings (eq. 3.7) or wait for valid ones.",
+)
 
 
 def make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode, **extra):
     from tdcr.agents.setup import RunSpec
 
     twin = load_config(config_path, None).to_dict() if backend == "plant" else {}
-    return RunSpec(backend=backend, model_path=model_path, twin_config=twin, task=task,
-                   goal_mm=tuple(goal) if goal else None, reward_axes=reward_axes, invalid_mode=invalid_mode,
-                   **extra)
+    return RunSpec(
+        backend=backend,
+        model_path=model_path,
+        twin_config=twin,
+        task=task,
+        goal_mm=tuple(goal) if goal else None,
+        reward_axes=reward_axes,
+        invalid_mode=invalid_mode,
+        **extra,
+    )
 
 
 @click.command("train")
@@ -44,25 +80,75 @@ def make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid
 @goal_option
 @axes_option
 @invalid_option
-@click.option("--init", default="random", show_default=True,
-              help="'random' or a policy file whose weights initialise the actor (critics stay random).")
-@click.option("--steps", type=click.IntRange(min=1), default=20_000, show_default=True, help="Environment steps.")
+@click.option(
+    "--init",
+    default="random",
+    show_default=True,
+    help="'random' or a policy file whose weights initialise the actor (critics stay random).",
+)
+@click.option(
+    "--steps", type=click.IntRange(min=1), default=20_000, show_default=True, help="Environment steps."
+)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--evaluations", type=click.IntRange(min=2), default=13, show_default=True,
-              help="Deterministic evaluations over the run, the first at step 0.")
-@click.option("--eval-early", type=click.FloatRange(min=1.0), default=2.0, show_default=True,
-              help="Spacing exponent of the evaluations: 1 even, larger = denser early.")
-@click.option("--checkpoint-every", type=click.IntRange(min=0), default=2000, show_default=True,
-              help="Steps between checkpoints (0: none).")
-@click.option("--utd", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Gradient steps per environment step.")
-@click.option("--sac-config", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="JSON of SacConfig fields overriding the SB2 defaults.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/train"), show_default=True)
+@click.option(
+    "--evaluations",
+    type=click.IntRange(min=2),
+    default=13,
+    show_default=True,
+    help="Deterministic evaluations over the run, the first at step 0.",
+)
+@click.option(
+    "--eval-early",
+    type=click.FloatRange(min=1.0),
+    default=2.0,
+    show_default=True,
+    help="Spacing exponent of the evaluations: 1 even, larger = denser early.",
+)
+@click.option(
+    "--checkpoint-every",
+    type=click.IntRange(min=0),
+    default=2000,
+    show_default=True,
+    help="Steps between checkpoints (0: none).",
+)
+@click.option(
+    "--utd",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Gradient steps per environment step.",
+)
+@click.option(
+    "--sac-config",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="JSON of SacConfig fields overriding the SB2 defaults.",
+)
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/train"), show_default=True
+)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @json_option
-def train(backend, model_path, config_path, task, goal, reward_axes, invalid_mode, init, steps, seed, evaluations,
-          eval_early, checkpoint_every, utd, sac_config, out, resume, as_json) -> None:
+def train(
+    backend,
+    model_path,
+    config_path,
+    task,
+    goal,
+    reward_axes,
+    invalid_mode,
+    init,
+    steps,
+    seed,
+    evaluations,
+    eval_early,
+    checkpoint_every,
+    utd,
+    sac_config,
+    out,
+    resume,
+    as_json,
+) -> None:
     """Train SAC (Stable-Baselines3) on the model or the plant; writes policy.pt, model.zip, logs."""
     from dataclasses import replace
 
@@ -75,15 +161,31 @@ def train(backend, model_path, config_path, task, goal, reward_axes, invalid_mod
     config = replace(config, seed=seed, gradient_steps=utd)
     assembled = assemble(spec)
     schedule = evaluation_schedule(steps, evaluations, early=eval_early)
-    result = train_sac(assembled.env, config, steps, out, assembled.evaluator, schedule,
-                       init_policy=None if init == "random" else Path(init), checkpoint_every=checkpoint_every,
-                       resume=resume, progress=True,
-                       run_metadata={"spec": spec.to_dict(), "task_description": assembled.description})
+    result = train_sac(
+        assembled.env,
+        config,
+        steps,
+        out,
+        assembled.evaluator,
+        schedule,
+        init_policy=None if init == "random" else Path(init),
+        checkpoint_every=checkpoint_every,
+        resume=resume,
+        progress=True,
+        run_metadata={"spec": spec.to_dict(), "task_description": assembled.description},
+    )
     evaluations_done = result.state.evaluations
-    emit({"out": str(out), "steps": int(result.model.num_timesteps), "wall_seconds": result.state.wall_seconds,
-          "initial_score_mm": evaluations_done[0]["score_mm"] if evaluations_done else None,
-          "final_score_mm": evaluations_done[-1]["score_mm"] if evaluations_done else None,
-          "policy": str(out / "policy.pt")}, as_json)
+    emit(
+        {
+            "out": str(out),
+            "steps": int(result.model.num_timesteps),
+            "wall_seconds": result.state.wall_seconds,
+            "initial_score_mm": evaluations_done[0]["score_mm"] if evaluations_done else None,
+            "final_score_mm": evaluations_done[-1]["score_mm"] if evaluations_done else None,
+            "policy": str(out / "policy.pt"),
+        },
+        as_json,
+    )
 
 
 @click.command("evaluate")
@@ -95,13 +197,23 @@ def train(backend, model_path, config_path, task, goal, reward_axes, invalid_mod
 @goal_option
 @axes_option
 @invalid_option
-@click.option("--reference", type=click.Choice(["step", "skew"]), default="step", show_default=True,
-              help="Global/track: the 12-goal step reference or its skew-sine version.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/evaluate"),
-              show_default=True)
+@click.option(
+    "--reference",
+    type=click.Choice(["step", "skew"]),
+    default="step",
+    show_default=True,
+    help="Global/track: the 12-goal step reference or its skew-sine version.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs/evaluate"),
+    show_default=True,
+)
 @json_option
-def evaluate(policy, backend, model_path, config_path, task, goal, reward_axes, invalid_mode, reference, out,
-             as_json) -> None:
+def evaluate(
+    policy, backend, model_path, config_path, task, goal, reward_axes, invalid_mode, reference, out, as_json
+) -> None:
     """Run a policy file deterministically: metrics (mm) and a plot like thesis figs. 4.11/4.12."""
     import numpy as np
 
@@ -123,6 +235,11 @@ def evaluate(policy, backend, model_path, config_path, task, goal, reward_axes, 
     out.mkdir(parents=True, exist_ok=True)
     plot = plot_rollout(result, out / "rollout.png", f"{policy.name} on the {backend} ({reference})")
     payload: dict[str, Any] = {"policy": str(policy), **result.metrics(), "plot": str(plot)}
-    np.savez(out / "rollout.npz", reference_mm=result.reference_mm, positions_mm=result.positions_mm,
-             actions=result.actions, rewards=result.rewards)
+    np.savez(
+        out / "rollout.npz",
+        reference_mm=result.reference_mm,
+        positions_mm=result.positions_mm,
+        actions=result.actions,
+        rewards=result.rewards,
+    )
     emit(payload, as_json)

@@ -28,8 +28,14 @@ class PolicyFileError(ValueError):
     """A policy file is unreadable, of another version, or does not fit the environment."""
 
 
-def save_policy(path: Path, actor: torch.nn.Module, observation_size: int, action_size: int,
-                net_arch: list[int], metadata: dict[str, Any] | None = None) -> Path:
+def save_policy(
+    path: Path,
+    actor: torch.nn.Module,
+    observation_size: int,
+    action_size: int,
+    net_arch: list[int],
+    metadata: dict[str, Any] | None = None,
+) -> Path:
     """Write an actor's weights and shape as a policy file (atomically)."""
     payload = {
         "format": POLICY_FORMAT,
@@ -53,7 +59,9 @@ def load_policy(path: Path) -> dict[str, Any]:
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such policy file") from None
     except Exception as error:  # torch raises many types for a bad file
-        raise PolicyFileError(f"{path}: not a readable policy file ({type(error).__name__}: {error})") from error
+        raise PolicyFileError(
+            f"{path}: not a readable policy file ({type(error).__name__}: {error})"
+        ) from error
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         raise PolicyFileError(f"{path}: not a {POLICY_FORMAT} file")
     if payload.get("format_version") != POLICY_FORMAT_VERSION:
@@ -67,8 +75,9 @@ def load_policy(path: Path) -> dict[str, Any]:
     return payload
 
 
-def check_fits(payload: dict[str, Any], observation_size: int, action_size: int, net_arch: list[int],
-               source: str) -> None:
+def check_fits(
+    payload: dict[str, Any], observation_size: int, action_size: int, net_arch: list[int], source: str
+) -> None:
     """Refuse a policy made for another observation/action size or network."""
     if payload["observation_size"] != observation_size:
         raise PolicyFileError(
@@ -76,7 +85,9 @@ def check_fits(payload: dict[str, Any], observation_size: int, action_size: int,
             f"gives {observation_size}; train or clone a policy for this environment"
         )
     if payload["action_size"] != action_size:
-        raise PolicyFileError(f"{source}: policy has {payload['action_size']} actions, the environment {action_size}")
+        raise PolicyFileError(
+            f"{source}: policy has {payload['action_size']} actions, the environment {action_size}"
+        )
     if list(payload["net_arch"]) != list(net_arch):
         raise PolicyFileError(
             f"{source}: policy layers {payload['net_arch']} differ from the agent's {list(net_arch)}; "
@@ -89,19 +100,34 @@ def warm_start(model, path: Path) -> dict[str, Any]:
     payload = load_policy(path)
     observation_size = int(model.observation_space.shape[0])
     action_size = int(model.action_space.shape[0])
-    check_fits(payload, observation_size, action_size, model.policy.net_arch["pi"]
-               if isinstance(model.policy.net_arch, dict) else model.policy.net_arch, str(path))
+    check_fits(
+        payload,
+        observation_size,
+        action_size,
+        model.policy.net_arch["pi"] if isinstance(model.policy.net_arch, dict) else model.policy.net_arch,
+        str(path),
+    )
     missing, unexpected = model.actor.load_state_dict(payload["state_dict"], strict=False)
     if [m for m in missing if not m.startswith("features_extractor")] or unexpected:
-        raise PolicyFileError(f"{path}: weights do not match the actor (missing {missing}, unexpected {unexpected})")
+        raise PolicyFileError(
+            f"{path}: weights do not match the actor (missing {missing}, unexpected {unexpected})"
+        )
     return payload["metadata"]
 
 
 def save_actor_of(model, path: Path, metadata: dict[str, Any] | None = None) -> Path:
     """Save an SB3 SAC model's actor as a policy file."""
-    net_arch = model.policy.net_arch["pi"] if isinstance(model.policy.net_arch, dict) else model.policy.net_arch
-    return save_policy(path, model.actor, int(model.observation_space.shape[0]), int(model.action_space.shape[0]),
-                       list(net_arch), metadata)
+    net_arch = (
+        model.policy.net_arch["pi"] if isinstance(model.policy.net_arch, dict) else model.policy.net_arch
+    )
+    return save_policy(
+        path,
+        model.actor,
+        int(model.observation_space.shape[0]),
+        int(model.action_space.shape[0]),
+        list(net_arch),
+        metadata,
+    )
 
 
 class PolicyFile:
@@ -116,8 +142,9 @@ class PolicyFile:
         self.latent_pi = torch.nn.Sequential(*layers)
         self.mu = torch.nn.Linear(size, payload["action_size"])
         state = payload["state_dict"]
-        self.latent_pi.load_state_dict({k.removeprefix("latent_pi."): v for k, v in state.items()
-                                        if k.startswith("latent_pi.")})
+        self.latent_pi.load_state_dict(
+            {k.removeprefix("latent_pi."): v for k, v in state.items() if k.startswith("latent_pi.")}
+        )
         self.mu.load_state_dict({k.removeprefix("mu."): v for k, v in state.items() if k.startswith("mu.")})
         self.observation_size = payload["observation_size"]
         self.metadata = payload["metadata"]

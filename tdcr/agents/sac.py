@@ -42,7 +42,9 @@ def deterministic(model: SAC) -> Callable[[np.ndarray], np.ndarray]:
     return lambda observation: model.predict(observation, deterministic=True)[0]
 
 
-def evaluation_schedule(total_steps: int, n_evaluations: int, episode_steps: int = 200, early: float = 2.0) -> list[int]:
+def evaluation_schedule(
+    total_steps: int, n_evaluations: int, episode_steps: int = 200, early: float = 2.0
+) -> list[int]:
     """``n_evaluations`` step counts from 0 (the initial policy) to ``total_steps``.
 
     Evaluation k of n sits at total·(k/(n−1))^early rounded to an episode end; ``early = 1``
@@ -68,8 +70,14 @@ class TrainState:
 class EvaluationCallback(BaseCallback):
     """Evaluate the deterministic policy at the scheduled step counts; log CSV + TensorBoard."""
 
-    def __init__(self, evaluator: Evaluator, schedule: list[int], state: TrainState, csv_path: Path,
-                 reset_after: bool = True) -> None:
+    def __init__(
+        self,
+        evaluator: Evaluator,
+        schedule: list[int],
+        state: TrainState,
+        csv_path: Path,
+        reset_after: bool = True,
+    ) -> None:
         super().__init__()
         self.evaluator, self.state, self.csv_path = evaluator, state, csv_path
         done = {e["step"] for e in state.evaluations}
@@ -116,11 +124,15 @@ class CheckpointCallback(BaseCallback):
         with atomic_path(self.folder / "replay_buffer.pkl") as temporary:
             self.model.save_replay_buffer(temporary)
         buffer = io.BytesIO()
-        torch.save({"torch": torch.get_rng_state(), "numpy": json.dumps(np.random.get_state()[1].tolist())}, buffer)
+        torch.save(
+            {"torch": torch.get_rng_state(), "numpy": json.dumps(np.random.get_state()[1].tolist())}, buffer
+        )
         with atomic_path(self.folder / "rng.pt") as temporary:
             temporary.write_bytes(buffer.getvalue())
-        write_json_atomic(self.folder / "state.json", {"num_timesteps": int(self.model.num_timesteps),
-                                                        "evaluations": self.state.evaluations})
+        write_json_atomic(
+            self.folder / "state.json",
+            {"num_timesteps": int(self.model.num_timesteps), "evaluations": self.state.evaluations},
+        )
 
     def _on_step(self) -> bool:
         if self.every and self.num_timesteps % self.every == 0:
@@ -137,8 +149,14 @@ class ProgressCallback(BaseCallback):
         self.bar: tqdm | None = None
 
     def _on_training_start(self) -> None:
-        self.bar = tqdm(total=self.total, initial=int(self.num_timesteps), desc="SAC", unit="step",
-                        disable=not self.enabled, mininterval=1.0)
+        self.bar = tqdm(
+            total=self.total,
+            initial=int(self.num_timesteps),
+            desc="SAC",
+            unit="step",
+            disable=not self.enabled,
+            mininterval=1.0,
+        )
 
     def _on_step(self) -> bool:
         assert self.bar is not None
@@ -192,20 +210,32 @@ def train_sac(
         raise FileNotFoundError(f"{checkpoint / 'model.zip'}: no checkpoint to resume from")
     else:
         if (folder / "policy.pt").exists() or (checkpoint / "model.zip").exists():
-            raise FileExistsError(f"{folder} already holds a run; pass --resume to continue it or choose another --out")
+            raise FileExistsError(
+                f"{folder} already holds a run; pass --resume to continue it or choose another --out"
+            )
         folder.mkdir(parents=True, exist_ok=True)
         model = TdcrSAC("MlpPolicy", env, **kwargs)
         init_metadata = warm_start(model, init_policy) if init_policy else None
-        write_json_atomic(folder / "run.json", {"sac": config.to_dict(), "total_steps": total_steps,
-                                                "schedule": schedule, "init": str(init_policy or "random"),
-                                                "init_metadata": init_metadata, **(run_metadata or {})})
+        write_json_atomic(
+            folder / "run.json",
+            {
+                "sac": config.to_dict(),
+                "total_steps": total_steps,
+                "schedule": schedule,
+                "init": str(init_policy or "random"),
+                "init_metadata": init_metadata,
+                **(run_metadata or {}),
+            },
+        )
     model.set_logger(configure(str(folder / "logs"), ["csv", "tensorboard"]))
     evaluation = EvaluationCallback(evaluator, schedule, state, folder / "evaluations.csv")
-    callbacks = CallbackList([
-        evaluation,
-        CheckpointCallback(checkpoint, checkpoint_every, state),
-        ProgressCallback(total_steps, state, progress),
-    ])
+    callbacks = CallbackList(
+        [
+            evaluation,
+            CheckpointCallback(checkpoint, checkpoint_every, state),
+            ProgressCallback(total_steps, state, progress),
+        ]
+    )
     started = time.perf_counter()
     if not resume and 0 in schedule:
         evaluation.init_callback(model)
@@ -216,8 +246,15 @@ def train_sac(
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False)
     state.wall_seconds = time.perf_counter() - started
     model.save(folder / "model.zip")
-    save_actor_of(model, folder / "policy.pt", {"trained_steps": int(model.num_timesteps), **(run_metadata or {})})
-    write_json_atomic(folder / "result.json", {"num_timesteps": int(model.num_timesteps),
-                                               "evaluations": state.evaluations,
-                                               "wall_seconds": state.wall_seconds})
+    save_actor_of(
+        model, folder / "policy.pt", {"trained_steps": int(model.num_timesteps), **(run_metadata or {})}
+    )
+    write_json_atomic(
+        folder / "result.json",
+        {
+            "num_timesteps": int(model.num_timesteps),
+            "evaluations": state.evaluations,
+            "wall_seconds": state.wall_seconds,
+        },
+    )
     return TrainResult(model, state, folder)

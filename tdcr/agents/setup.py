@@ -64,7 +64,9 @@ def make_backend(spec: RunSpec, plant=None) -> Backend:
     if spec.backend == "model":
         if not spec.model_path:
             raise ValueError("the model backend needs a NARX model file (--model PATH)")
-        return NarxBackend(NarxModel.load(Path(spec.model_path)), action_delay_steps=spec.action_delay_steps or 0)
+        return NarxBackend(
+            NarxModel.load(Path(spec.model_path)), action_delay_steps=spec.action_delay_steps or 0
+        )
     if spec.backend == "plant":
         plant = plant or MujocoTwin(TwinConfig.from_dict(spec.twin_config, source="twin config"))
         delay = 1 if spec.action_delay_steps is None else spec.action_delay_steps
@@ -99,8 +101,10 @@ def assemble(spec: RunSpec, plant=None) -> Assembled:
     kwargs = {"motion_penalty": spec.motion_penalty, "action_penalty": spec.action_penalty}
     description: dict = {"workspace_mm": backend.workspace.bounds_mm.tolist()}
     if spec.task == "local":
-        goal = np.asarray(spec.goal_mm if spec.goal_mm is not None else settled_position(
-            backend, DEFAULT_LOCAL_COMMAND_MM), dtype=float)
+        goal = np.asarray(
+            spec.goal_mm if spec.goal_mm is not None else settled_position(backend, DEFAULT_LOCAL_COMMAND_MM),
+            dtype=float,
+        )
         task = LocalTask(goal, reward_weights=weights)
         evaluator = goal_evaluator(backend, goal, weights)
         description["goal_mm"] = goal.tolist()
@@ -108,8 +112,11 @@ def assemble(spec: RunSpec, plant=None) -> Assembled:
         commands, positions = target_points(backend, spec)
         goals = evaluation_goals(positions)
         neutral = settled_position(backend, (0.0, 0.0))
-        description.update(points_commands_mm=commands.tolist(), points_mm=positions.tolist(),
-                           evaluation_goals_mm=goals.tolist())
+        description.update(
+            points_commands_mm=commands.tolist(),
+            points_mm=positions.tolist(),
+            evaluation_goals_mm=goals.tolist(),
+        )
         if spec.task == "global":
             task = GlobalTask(commands, positions, reward_weights=weights)
             evaluator = reference_evaluator(backend, step_reference(goals), weights)

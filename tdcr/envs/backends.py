@@ -79,22 +79,33 @@ class NarxBackend(Backend):
     identification run's rest position; a start command is settled for ``settle_s``.
     """
 
-    def __init__(self, model: NarxModel, action_delay_steps: int = 0, settle_s: float = 3.0,
-                 workspace: Workspace | None = None) -> None:
+    def __init__(
+        self,
+        model: NarxModel,
+        action_delay_steps: int = 0,
+        settle_s: float = 3.0,
+        workspace: Workspace | None = None,
+    ) -> None:
         super().__init__(action_delay_steps)
         self.model = model
         self.simulator = NarxSimulator(model)
-        self.tendon_limit_mm = float(np.max(np.abs(np.column_stack([model.normaliser.u_min, model.normaliser.u_max]))))
+        self.tendon_limit_mm = float(
+            np.max(np.abs(np.column_stack([model.normaliser.u_min, model.normaliser.u_max])))
+        )
         workspace_mm = model.metadata.get("workspace_mm")
         self.workspace = workspace or (
-            Workspace.from_dict(workspace_mm) if workspace_mm else Workspace(model.normaliser.y_min,
-                                                                            model.normaliser.y_max)
+            Workspace.from_dict(workspace_mm)
+            if workspace_mm
+            else Workspace(model.normaliser.y_min, model.normaliser.y_max)
         )
         self.settle_steps = round(settle_s * self.rate_hz)
         self._settled: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
         rest = model.metadata.get("rest_position_mm")
-        self.rest_mm = np.asarray(rest, dtype=float) if rest is not None else (model.normaliser.y_min
-                                                                             + model.normaliser.y_max) / 2
+        self.rest_mm = (
+            np.asarray(rest, dtype=float)
+            if rest is not None
+            else (model.normaliser.y_min + model.normaliser.y_max) / 2
+        )
 
     def settled_state(self, command_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Delay-line contents after holding ``command_mm`` from rest (cached per command)."""
@@ -136,8 +147,15 @@ class PlantBackend(Backend):
         max_invalid_run: consecutive invalid readings after which the tracker is lost.
     """
 
-    def __init__(self, plant: Plant, invalid_mode: InvalidMode = "extrapolate", action_delay_steps: int = 1,
-                 settle_s: float = 2.0, realtime: bool = False, max_invalid_run: int = 40) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        invalid_mode: InvalidMode = "extrapolate",
+        action_delay_steps: int = 1,
+        settle_s: float = 2.0,
+        realtime: bool = False,
+        max_invalid_run: int = 40,
+    ) -> None:
         super().__init__(action_delay_steps)
         if invalid_mode not in ("extrapolate", "valid_only"):
             raise ValueError(f"invalid_mode must be 'extrapolate' or 'valid_only'. Got {invalid_mode!r}")

@@ -56,8 +56,12 @@ def skew_sine(tau: np.ndarray) -> np.ndarray:
     return tau - np.sin(2 * np.pi * tau) / (2 * np.pi)
 
 
-def skew_sine_reference(goals_mm: np.ndarray, start_mm: np.ndarray, steps_per_goal: int = STEPS_PER_GOAL,
-                        move_fraction: float = 0.5) -> np.ndarray:
+def skew_sine_reference(
+    goals_mm: np.ndarray,
+    start_mm: np.ndarray,
+    steps_per_goal: int = STEPS_PER_GOAL,
+    move_fraction: float = 0.5,
+) -> np.ndarray:
     """From ``start_mm`` through every goal: a skew-sine move over the first ``move_fraction``
     of each goal's slot, then a hold (the same goals and timing as the step reference)."""
     move = max(1, round(move_fraction * steps_per_goal))
@@ -130,8 +134,14 @@ def as_policy(model) -> Policy:
     return lambda observation: model.predict(observation, deterministic=True)[0]
 
 
-def rollout(policy: Policy, backend: Backend, reference_mm: np.ndarray, reward_weights=(1.0, 1.0, 1.0),
-            steps_per_goal: int = STEPS_PER_GOAL, **env_kwargs) -> Rollout:
+def rollout(
+    policy: Policy,
+    backend: Backend,
+    reference_mm: np.ndarray,
+    reward_weights=(1.0, 1.0, 1.0),
+    steps_per_goal: int = STEPS_PER_GOAL,
+    **env_kwargs,
+) -> Rollout:
     """Follow ``reference_mm`` from the neutral pose with ``policy``."""
     env = ReachEnv(backend, TrackTask(reference_mm, reward_weights=np.asarray(reward_weights)), **env_kwargs)
     observation, _ = env.reset(seed=0)
@@ -142,8 +152,9 @@ def rollout(policy: Policy, backend: Backend, reference_mm: np.ndarray, reward_w
         positions.append(info["position_mm"])
         actions.append(action)
         rewards.append(reward)
-    return Rollout(np.asarray(reference_mm), np.array(positions), np.array(actions), np.array(rewards),
-                   steps_per_goal)
+    return Rollout(
+        np.asarray(reference_mm), np.array(positions), np.array(actions), np.array(rewards), steps_per_goal
+    )
 
 
 def plot_rollout(result: Rollout, path: Path, title: str) -> Path:
@@ -162,14 +173,18 @@ def plot_rollout(result: Rollout, path: Path, title: str) -> Path:
     axes[3].set(ylabel="error (mm)", xlabel="time (s)")
     axes[3].grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    axes[0].set_title(f"{title}: RMS {metrics['rms_error_mm']:.1f} mm, steady state "
-                      f"{metrics['steady_state_error_mm']:.1f} mm, oscillation {metrics['oscillation_index_mm_s']:.0f}"
-                      " mm/s", fontsize=9)
+    axes[0].set_title(
+        f"{title}: RMS {metrics['rms_error_mm']:.1f} mm, steady state "
+        f"{metrics['steady_state_error_mm']:.1f} mm, oscillation {metrics['oscillation_index_mm_s']:.0f}"
+        " mm/s",
+        fontsize=9,
+    )
     return save_figure(figure, path)
 
 
-def goal_evaluator(backend: Backend, goal_mm: np.ndarray, reward_weights=(1.0, 1.0, 1.0),
-                   steps: int = STEPS_PER_GOAL) -> Callable[[Policy], dict]:
+def goal_evaluator(
+    backend: Backend, goal_mm: np.ndarray, reward_weights=(1.0, 1.0, 1.0), steps: int = STEPS_PER_GOAL
+) -> Callable[[Policy], dict]:
     """Evaluator of a local policy: one deterministic episode from neutral to ``goal_mm``.
 
     Its ``score_mm`` is the steady-state error (last 1 s), the thesis's local criterion.
@@ -183,8 +198,12 @@ def goal_evaluator(backend: Backend, goal_mm: np.ndarray, reward_weights=(1.0, 1
     return evaluate
 
 
-def reference_evaluator(backend: Backend, reference_mm: np.ndarray, reward_weights=(1.0, 1.0, 1.0),
-                        steps_per_goal: int = STEPS_PER_GOAL) -> Callable[[Policy], dict]:
+def reference_evaluator(
+    backend: Backend,
+    reference_mm: np.ndarray,
+    reward_weights=(1.0, 1.0, 1.0),
+    steps_per_goal: int = STEPS_PER_GOAL,
+) -> Callable[[Policy], dict]:
     """Evaluator that follows a reference; ``score_mm`` is the RMS tracking error."""
 
     def evaluate(policy: Policy) -> dict:

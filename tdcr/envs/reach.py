@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -76,10 +76,16 @@ class ReachEnv(gym.Env):
     * v0: initial version.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
-    def __init__(self, backend: Backend, task: Task, history: int = 10, motion_penalty: float = 0.0,
-                 action_penalty: float = 0.0) -> None:
+    def __init__(
+        self,
+        backend: Backend,
+        task: Task,
+        history: int = 10,
+        motion_penalty: float = 0.0,
+        action_penalty: float = 0.0,
+    ) -> None:
         if history < 1:
             raise ValueError(f"history must be >= 1. Got {history}")
         self.backend, self.task, self.history = backend, task, history
@@ -88,8 +94,9 @@ class ReachEnv(gym.Env):
         frame_low = np.array([-2, -2, -2, -1, -1, -1, -1, -1, 0], dtype=np.float32)
         frame_high = np.array([3, 3, 3, 1, 1, 1, 1, 1, 5], dtype=np.float32)
         self._frame_low, self._frame_high = frame_low, frame_high
-        self.observation_space = spaces.Box(np.tile(frame_low, history), np.tile(frame_high, history),
-                                            dtype=np.float32)
+        self.observation_space = spaces.Box(
+            np.tile(frame_low, history), np.tile(frame_high, history), dtype=np.float32
+        )
         self._frames = np.zeros((history, FRAME), dtype=np.float32)
         self._step = 0
         self._position = np.zeros(3)
@@ -150,9 +157,12 @@ class ReachEnv(gym.Env):
         reward = self.reward_of(result.position_mm, goal)
         if self.motion_penalty or self.action_penalty:
             workspace = self.backend.workspace
-            motion = np.linalg.norm(workspace.normalise(result.position_mm) - workspace.normalise(self._position))
-            reward -= self.motion_penalty * float(motion) + self.action_penalty * float(np.linalg.norm(action
-                                                                                                      - self._action))
+            motion = np.linalg.norm(
+                workspace.normalise(result.position_mm) - workspace.normalise(self._position)
+            )
+            reward -= self.motion_penalty * float(motion) + self.action_penalty * float(
+                np.linalg.norm(action - self._action)
+            )
         observation = self._push(self._frame(result.position_mm, action, goal))
         self._action, self._position = action, result.position_mm
         return observation, reward, False, False, self._info(result, goal)
