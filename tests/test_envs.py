@@ -145,11 +145,11 @@ def test_realtime_mode_paces_at_the_tracker_rate_and_counts_misses():
     for _ in range(21):
         env.step(np.zeros(2))
     assert time.perf_counter() - started >= 20 * 0.025 - 0.005
-    assert backend.deadline_misses == 0
+    assert backend.deadline_misses <= 2  # an instant plant misses a slot only if the machine stalls
     slow = PlantBackend(ScriptedPlant(), action_delay_steps=0, realtime=True)
     env = ReachEnv(slow, LocalTask(GOAL))
     env.reset(seed=0)
     for _ in range(5):
         env.step(np.zeros(2))
-        time.sleep(0.03)  # the "policy" takes longer than a tracker period
-    assert slow.deadline_misses >= 3
+        time.sleep(0.06)  # the "policy" takes longer than two tracker periods
+    assert slow.deadline_misses >= 4

@@ -257,85 +257,105 @@ class NarxModel:
         return cls(structure, normaliser, weights, meta.get("metadata", {}))
 
 
+def full_layout_weights(model: NarxModel) -> np.ndarray:
+    """W1 re-indexed onto the full delay line ``[u[t-1..t-D], y[t-1..t-D]]`` (D = max delay).
+
+    Columns of delays the model does not use stay zero, so the simulators can shift one
+    contiguous delay line in place whatever the delays are.
+    """
+    structure, depth = model.structure, model.structure.max_delay
+    columns = [(d - 1) * N_INPUTS + c for d in structure.input_delays for c in range(N_INPUTS)]
+    columns += [N_INPUTS * depth + (d - 1) * N_OUTPUTS + c for d in structure.feedback_delays for c in range(N_OUTPUTS)]
+    full = np.zeros((structure.hidden, (N_INPUTS + N_OUTPUTS) * depth))
+    full[:, columns] = model.weights.w1
+    return full
+
+
+class _DelayLine:
+    """Shared state of the simulators: the full-layout delay line, one column per environment.
+
+    Stored as (5·D, n) so that shifting the line is a move of contiguous rows.
+    """
+
+    def __init__(self, model: NarxModel, n: int) -> None:
+        self.model = model
+        self.depth = model.structure.max_delay
+        self.n_u = N_INPUTS * self.depth
+        self.line = np.zeros(((N_INPUTS + N_OUTPUTS) * self.depth, n))
+        self._w1 = full_layout_weights(model)
+        self._b1 = model.weights.b1[:, None].copy()
+        self._w2 = model.weights.w2.copy()
+        self._b2 = model.weights.b2[:, None].copy()
+        self._hidden = np.zeros((model.structure.hidden, n))
+        self._output = np.zeros((N_OUTPUTS, n))
+        norm = model.normaliser
+        self._u_offset, self._u_scale = norm.u_min[:, None], 1.0 / (norm.u_max - norm.u_min)[:, None]
+        self._y_offset, self._y_scale = norm.y_min, norm.y_max - norm.y_min
+
+    def seed(self, commands_mm: np.ndarray, positions_mm: np.ndarray, index) -> None:
+        """``commands_mm`` (k, D-1, 2) and ``positions_mm`` (k, D, 3), oldest first, for columns ``index``."""
+        norm = self.model.normaliser
+        commands = norm.u(np.asarray(commands_mm, dtype=float))[..., ::-1, :]
+        positions = norm.y(np.asarray(positions_mm, dtype=float))[..., ::-1, :]
+        column = np.zeros((*commands.shape[:-2], self.line.shape[0]))
+        # Slot 0 is filled by the next step's command; older commands follow.
+        column[..., N_INPUTS : self.n_u] = commands.reshape(*commands.shape[:-2], -1)
+        column[..., self.n_u :] = positions.reshape(*positions.shape[:-2], -1)
+        self.line[:, index] = column.T
+
+    def advance(self, commands_mm: np.ndarray) -> np.ndarray:
+        """Shift the commands (n, 2) in, predict, shift the predictions in; positions (n, 3) mm."""
+        line, n_u = self.line, self.n_u
+        line[N_INPUTS:n_u] = line[: n_u - N_INPUTS]
+        np.multiply(np.subtract(commands_mm.T, self._u_offset), self._u_scale, out=line[:N_INPUTS])
+        np.dot(self._w1, line, out=self._hidden)
+        self._hidden += self._b1
+        np.maximum(self._hidden, 0.0, out=self._hidden)
+        np.dot(self._w2, self._hidden, out=self._output)
+        self._output += self._b2
+        line[n_u + N_OUTPUTS :] = line[n_u:-N_OUTPUTS]
+        line[n_u : n_u + N_OUTPUTS] = self._output
+        return self._y_offset + self._output.T * self._y_scale
+
+
 class NarxSimulator:
     """Steps one environment: give it a command (mm), get the next tip position (mm).
 
-    :meth:`reset` seeds the delay lines with the last ``max_delay`` positions and the
+    :meth:`reset` seeds the delay line with the last ``max_delay`` positions and the
     ``max_delay - 1`` commands sent between them (oldest first); the next :meth:`step`
-    gives the command sent after the newest position. Only NumPy.
+    gives the command sent after the newest position. Only NumPy, no allocation per step
+    but the returned position.
     """
 
     def __init__(self, model: NarxModel) -> None:
         self.model = model
-        s = model.structure
-        self._u_delays = np.array(s.input_delays) - 1
-        self._y_delays = np.array(s.feedback_delays) - 1
-        self._depth = s.max_delay
-        self._u = np.zeros((self._depth, N_INPUTS))
-        self._y = np.zeros((self._depth, N_OUTPUTS))
-        self._w1t, self._b1 = model.weights.w1.T.copy(), model.weights.b1
-        self._w2t, self._b2 = model.weights.w2.T.copy(), model.weights.b2
+        self._line = _DelayLine(model, 1)
 
     def reset(self, commands_mm: np.ndarray, positions_mm: np.ndarray) -> None:
         """Seed with ``max_delay - 1`` past commands and ``max_delay`` past positions (oldest first)."""
-        n = self._depth
-        if len(commands_mm) < n - 1 or len(positions_mm) < n:
-            raise ValueError(f"reset needs {n - 1} past commands and {n} past positions")
-        norm = self.model.normaliser
-        # Row r holds delay r + 1 at the next prediction; step() shifts commands in first.
-        self._u[:] = 0.0
-        if n > 1:
-            self._u[: n - 1] = norm.u(np.asarray(commands_mm[len(commands_mm) - (n - 1) :], dtype=float))[
-                ::-1
-            ]
-        self._y[:] = norm.y(np.asarray(positions_mm[-n:], dtype=float))[::-1]
+        depth = self._line.depth
+        if len(commands_mm) < depth - 1 or len(positions_mm) < depth:
+            raise ValueError(f"reset needs {depth - 1} past commands and {depth} past positions")
+        commands = np.asarray(commands_mm, dtype=float)[len(commands_mm) - (depth - 1) :].reshape(depth - 1, 2)
+        self._line.seed(commands[None], np.asarray(positions_mm, dtype=float)[-depth:][None], [0])
 
     def step(self, command_mm: np.ndarray) -> np.ndarray:
         """Apply ``command_mm`` (tendons A, B); return the predicted next position (mm)."""
-        norm = self.model.normaliser
-        self._u[1:] = self._u[:-1]
-        self._u[0] = (np.asarray(command_mm, dtype=float) - norm.u_min) / (norm.u_max - norm.u_min)
-        z = np.concatenate([self._u[self._u_delays].ravel(), self._y[self._y_delays].ravel()])
-        y = np.maximum(z @ self._w1t + self._b1, 0.0) @ self._w2t + self._b2
-        self._y[1:] = self._y[:-1]
-        self._y[0] = y
-        return norm.y_min + y * (norm.y_max - norm.y_min)
+        return self._line.advance(np.asarray(command_mm, dtype=float)[None, :])[0]
 
 
 class BatchNarxSimulator:
-    """Steps ``n`` environments at once; state arrays of shape (n, max_delay, channels)."""
+    """Steps ``n`` environments at once (one matrix product per layer per step)."""
 
     def __init__(self, model: NarxModel, n: int) -> None:
         self.model = model
-        s = model.structure
         self.n = n
-        self._u_delays = np.array(s.input_delays) - 1
-        self._y_delays = np.array(s.feedback_delays) - 1
-        self._u = np.zeros((n, s.max_delay, N_INPUTS))
-        self._y = np.zeros((n, s.max_delay, N_OUTPUTS))
-        self._w1t, self._w2t = model.weights.w1.T.copy(), model.weights.w2.T.copy()
+        self._line = _DelayLine(model, n)
 
-    def reset(
-        self, commands_mm: np.ndarray, positions_mm: np.ndarray, index: np.ndarray | slice = slice(None)
-    ) -> None:
+    def reset(self, commands_mm: np.ndarray, positions_mm: np.ndarray, index: np.ndarray | slice = slice(None)) -> None:
         """Seed environments ``index``: (..., max_delay - 1, 2) commands, (..., max_delay, 3) positions."""
-        norm = self.model.normaliser
-        depth = self._y.shape[1]
-        self._u[index] = 0.0
-        if depth > 1:
-            self._u[index, : depth - 1] = norm.u(np.asarray(commands_mm, dtype=float))[..., ::-1, :]
-        self._y[index] = norm.y(np.asarray(positions_mm, dtype=float))[..., ::-1, :]
+        self._line.seed(commands_mm, positions_mm, index)
 
     def step(self, commands_mm: np.ndarray) -> np.ndarray:
         """Commands (n, 2) mm → next positions (n, 3) mm."""
-        norm = self.model.normaliser
-        self._u = np.roll(self._u, 1, axis=1)
-        self._u[:, 0] = (commands_mm - norm.u_min) / (norm.u_max - norm.u_min)
-        z = np.concatenate(
-            [self._u[:, self._u_delays].reshape(self.n, -1), self._y[:, self._y_delays].reshape(self.n, -1)],
-            axis=1,
-        )
-        y = np.maximum(z @ self._w1t + self.model.weights.b1, 0.0) @ self._w2t + self.model.weights.b2
-        self._y = np.roll(self._y, 1, axis=1)
-        self._y[:, 0] = y
-        return norm.y_min + y * (norm.y_max - norm.y_min)
+        return self._line.advance(np.asarray(commands_mm, dtype=float))
