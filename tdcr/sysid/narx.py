@@ -265,7 +265,11 @@ def full_layout_weights(model: NarxModel) -> np.ndarray:
     """
     structure, depth = model.structure, model.structure.max_delay
     columns = [(d - 1) * N_INPUTS + c for d in structure.input_delays for c in range(N_INPUTS)]
-    columns += [N_INPUTS * depth + (d - 1) * N_OUTPUTS + c for d in structure.feedback_delays for c in range(N_OUTPUTS)]
+    columns += [
+        N_INPUTS * depth + (d - 1) * N_OUTPUTS + c
+        for d in structure.feedback_delays
+        for c in range(N_OUTPUTS)
+    ]
     full = np.zeros((structure.hidden, (N_INPUTS + N_OUTPUTS) * depth))
     full[:, columns] = model.weights.w1
     return full
@@ -336,7 +340,9 @@ class NarxSimulator:
         depth = self._line.depth
         if len(commands_mm) < depth - 1 or len(positions_mm) < depth:
             raise ValueError(f"reset needs {depth - 1} past commands and {depth} past positions")
-        commands = np.asarray(commands_mm, dtype=float)[len(commands_mm) - (depth - 1) :].reshape(depth - 1, 2)
+        commands = np.asarray(commands_mm, dtype=float)[len(commands_mm) - (depth - 1) :].reshape(
+            depth - 1, 2
+        )
         self._line.seed(commands[None], np.asarray(positions_mm, dtype=float)[-depth:][None], [0])
 
     def step(self, command_mm: np.ndarray) -> np.ndarray:
@@ -352,7 +358,9 @@ class BatchNarxSimulator:
         self.n = n
         self._line = _DelayLine(model, n)
 
-    def reset(self, commands_mm: np.ndarray, positions_mm: np.ndarray, index: np.ndarray | slice = slice(None)) -> None:
+    def reset(
+        self, commands_mm: np.ndarray, positions_mm: np.ndarray, index: np.ndarray | slice = slice(None)
+    ) -> None:
         """Seed environments ``index``: (..., max_delay - 1, 2) commands, (..., max_delay, 3) positions."""
         self._line.seed(commands_mm, positions_mm, index)
 
