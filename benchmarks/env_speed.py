@@ -10,19 +10,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from conftest import linear_narx  # noqa: E402
-
-from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv  # noqa: E402
-from tdcr.plant import MujocoTwin  # noqa: E402
-from tdcr.sysid.narx import NarxModel, NarxStructure  # noqa: E402
+from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
+from tdcr.plant import MujocoTwin
+from tdcr.sysid.narx import NarxModel, NarxStructure
+from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, 0.0, -185.0])
 
@@ -47,7 +43,9 @@ def rate(env: gym.Env, steps: int) -> float:
 
 
 def vector_rate(n_envs: int, steps: int, model: NarxModel) -> float:
-    envs = gym.vector.SyncVectorEnv([lambda: ReachEnv(NarxBackend(model), LocalTask(GOAL)) for _ in range(n_envs)])
+    envs = gym.vector.SyncVectorEnv(
+        [lambda: ReachEnv(NarxBackend(model), LocalTask(GOAL)) for _ in range(n_envs)]
+    )
     envs.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, n_envs, 2))
     started = time.perf_counter()
@@ -65,7 +63,9 @@ def main() -> None:
     results = {
         "model_single_steps_per_s": rate(ReachEnv(NarxBackend(model), LocalTask(GOAL)), args.steps),
         "model_vector16_env_steps_per_s": vector_rate(16, args.steps // 16, model),
-        "plant_twin_steps_per_s": rate(ReachEnv(PlantBackend(MujocoTwin()), LocalTask(GOAL)), args.steps // 4),
+        "plant_twin_steps_per_s": rate(
+            ReachEnv(PlantBackend(MujocoTwin()), LocalTask(GOAL)), args.steps // 4
+        ),
     }
     if args.json:
         print(json.dumps(results))

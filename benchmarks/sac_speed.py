@@ -11,26 +11,24 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3.common.monitor import Monitor
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from conftest import linear_narx  # noqa: E402  (the small exact model the tests use)
-
-from tdcr.agents.config import SacConfig  # noqa: E402
-from tdcr.agents.sac import TdcrSAC  # noqa: E402
-from tdcr.envs import ENV_ID, LocalTask, NarxBackend  # noqa: E402
+from tdcr.agents.config import SacConfig
+from tdcr.agents.sac import TdcrSAC
+from tdcr.envs import ENV_ID, LocalTask, NarxBackend
+from tdcr.sysid.synthetic import linear_narx
 
 
 def ms_per_step(utd: int, steps: int, threads: int) -> float:
     torch.set_num_threads(threads)
-    env = Monitor(gym.make(ENV_ID, backend=NarxBackend(linear_narx()), task=LocalTask(np.array([35.0, 0, -180]))))
+    env = Monitor(
+        gym.make(ENV_ID, backend=NarxBackend(linear_narx()), task=LocalTask(np.array([35.0, 0, -180])))
+    )
     model = TdcrSAC("MlpPolicy", env, **SacConfig(gradient_steps=utd, learning_starts=100).sb3_kwargs())
     model.learn(200)  # past learning_starts: every step now updates
     started = time.perf_counter()

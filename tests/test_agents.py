@@ -13,7 +13,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import linear_narx
 from stable_baselines3.common.monitor import Monitor
 
 from tdcr.agents.config import SacConfig
@@ -21,6 +20,7 @@ from tdcr.agents.policy_file import PolicyFile, PolicyFileError, save_actor_of, 
 from tdcr.agents.sac import TdcrSAC, evaluation_schedule, train_sac
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend, ReachEnv
 from tdcr.envs.evaluation import goal_evaluator
+from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, -17.5, -180.0])
 

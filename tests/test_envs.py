@@ -7,12 +7,13 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ScriptedPlant, linear_narx
+from conftest import ScriptedPlant
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from tdcr.envs import ENV_ID, GlobalTask, LocalTask, NarxBackend, PlantBackend, ReachEnv, TrackerLostError
 from tdcr.plant import MujocoTwin
+from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, -17.5, -185.0])
 

@@ -7,9 +7,9 @@
 from gymnasium.envs.registration import register, registry
 
 from tdcr.envs.backends import Backend, BackendStep, NarxBackend, PlantBackend, TrackerLostError
-from tdcr.envs.coordinates import Workspace
 from tdcr.envs.reach import ReachEnv
 from tdcr.envs.tasks import GlobalTask, LocalTask, Task, TrackTask
+from tdcr.plant.coordinates import Workspace
 
 ENV_ID = "tdcr/Reach-v0"
 if ENV_ID not in registry:

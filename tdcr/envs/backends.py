@@ -16,9 +16,9 @@ from typing import Literal
 
 import numpy as np
 
-from tdcr.envs.coordinates import Workspace
 from tdcr.plant import Plant, PlantError
-from tdcr.sysid.narx import NarxModel, NarxSimulator
+from tdcr.plant.coordinates import Workspace
+from tdcr.sysid.narx import NarxModel, NarxSimulator, model_workspace, settled_history
 from tdcr.sysid.repair import OnlineExtrapolator
 
 InvalidMode = Literal["extrapolate", "valid_only"]
@@ -92,31 +92,15 @@ class NarxBackend(Backend):
         self.tendon_limit_mm = float(
             np.max(np.abs(np.column_stack([model.normaliser.u_min, model.normaliser.u_max])))
         )
-        workspace_mm = model.metadata.get("workspace_mm")
-        self.workspace = workspace or (
-            Workspace.from_dict(workspace_mm)
-            if workspace_mm
-            else Workspace(model.normaliser.y_min, model.normaliser.y_max)
-        )
+        self.workspace = workspace or model_workspace(model)
         self.settle_steps = round(settle_s * self.rate_hz)
         self._settled: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
-        rest = model.metadata.get("rest_position_mm")
-        self.rest_mm = (
-            np.asarray(rest, dtype=float)
-            if rest is not None
-            else (model.normaliser.y_min + model.normaliser.y_max) / 2
-        )
 
     def settled_state(self, command_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Delay-line contents after holding ``command_mm`` from rest (cached per command)."""
         key = (float(command_mm[0]), float(command_mm[1]))
         if key not in self._settled:
-            depth = self.model.structure.max_delay
-            self.simulator.reset(np.zeros((depth - 1, 2)), np.tile(self.rest_mm, (depth, 1)))
-            positions = [self.rest_mm] * depth
-            for _ in range(self.settle_steps):
-                positions.append(self.simulator.step(np.array(key)))
-            self._settled[key] = (np.tile(key, (depth - 1, 1)), np.array(positions[-depth:]))
+            self._settled[key] = settled_history(self.model, np.array(key), self.settle_steps)
         return self._settled[key]
 
     def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:

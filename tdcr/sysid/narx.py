@@ -24,6 +24,7 @@ import numpy as np
 
 from tdcr import __version__
 from tdcr.io import write_bytes_atomic
+from tdcr.plant.coordinates import Workspace
 
 MODEL_FORMAT = "tdcr-narx"
 MODEL_FORMAT_VERSION = 1
@@ -367,3 +368,36 @@ class BatchNarxSimulator:
     def step(self, commands_mm: np.ndarray) -> np.ndarray:
         """Commands (n, 2) mm → next positions (n, 3) mm."""
         return self._line.advance(np.asarray(commands_mm, dtype=float))
+
+
+def rest_position_mm(model: NarxModel) -> np.ndarray:
+    """The rest position the model was identified from (first sample of its run)."""
+    rest = model.metadata.get("rest_position_mm")
+    if rest is None:
+        return (model.normaliser.y_min + model.normaliser.y_max) / 2
+    return np.asarray(rest, dtype=float)
+
+
+def settled_history(
+    model: NarxModel, command_mm: np.ndarray, settle_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Commands (D-1, 2) and positions (D, 3) after holding ``command_mm`` for ``settle_steps``
+    from the rest position: the seed of a simulator started "settled at" that command."""
+    depth = model.structure.max_delay
+    command = np.asarray(command_mm, dtype=float)
+    rest = rest_position_mm(model)
+    simulator = NarxSimulator(model)
+    simulator.reset(np.zeros((depth - 1, 2)), np.tile(rest, (depth, 1)))
+    positions = [rest] * depth
+    for _ in range(settle_steps):
+        positions.append(simulator.step(command))
+    return np.tile(command, (depth - 1, 1)), np.array(positions[-depth:])
+
+
+def model_workspace(model: NarxModel) -> Workspace:
+    """Normalised coordinates for a model: the plant's workspace recorded with its training
+    run, or (older models) the extrema of the training run."""
+    workspace_mm = model.metadata.get("workspace_mm")
+    if workspace_mm:
+        return Workspace.from_dict(workspace_mm)
+    return Workspace(model.normaliser.y_min, model.normaliser.y_max)

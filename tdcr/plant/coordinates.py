@@ -1,4 +1,7 @@
-"""Normalised coordinates (thesis §3.2.2): 0..1 per axis between the extrema reached at ±8 mm."""
+"""Normalised coordinates (thesis §3.2.2): 0..1 per axis between the extrema reached at ±8 mm.
+
+Results are reported in these coordinates; the environment observes and rewards in them.
+"""
 
 from __future__ import annotations
 
