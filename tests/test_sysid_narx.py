@@ -208,6 +208,18 @@ def test_simulators_agree_with_the_free_run():
         )
 
 
+@pytest.mark.parametrize("structure", [SMALL, NarxStructure((1, 3), (1, 2, 4), 6)])
+def test_simulator_matches_the_regressor_free_run_used_in_training(structure):
+    model = _random_model(structure)
+    rng = np.random.default_rng(8)
+    commands = rng.uniform(-8, 8, (50, 2))
+    positions = model.normaliser.y_mm(rng.uniform(0.4, 0.6, (50, 3)))
+    depth = structure.max_delay
+    expected = free_run(model.weights, structure, model.normaliser.u(commands), model.normaliser.y(positions))
+    simulated = model.free_run_mm(commands, positions[:depth])[depth:]
+    np.testing.assert_allclose(simulated, model.normaliser.y_mm(expected), atol=1e-9)
+
+
 def test_model_file_round_trips(tmp_path):
     model = _random_model()
     path = tmp_path / "model.npz"

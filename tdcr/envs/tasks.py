@@ -38,18 +38,20 @@ def _weights(values) -> np.ndarray:
 
 @dataclass
 class LocalTask(Task):
-    """From the neutral pose to one fixed goal (thesis: local policy)."""
+    """From the neutral pose (or a given start command) to one fixed goal (thesis: local policy)."""
 
     goal: np.ndarray
     reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
     episode_steps: int = 200
+    start_command: np.ndarray | None = None
+    """Tendon command to start from (``None``: neutral), e.g. to replay a demonstration."""
 
     def __post_init__(self) -> None:
         self.goal = np.asarray(self.goal, dtype=float)
         self.reward_weights = _weights(self.reward_weights)
 
     def reset(self, rng: np.random.Generator) -> np.ndarray | None:
-        return None
+        return None if self.start_command is None else np.asarray(self.start_command, dtype=float)
 
     def goal_mm(self, step: int) -> np.ndarray:
         return self.goal

@@ -276,7 +276,7 @@ def full_layout_weights(model: NarxModel) -> np.ndarray:
     return full
 
 
-class _DelayLine:
+class DelayLine:
     """Shared state of the simulators: the full-layout delay line, one column per environment.
 
     Stored as (5·D, n) so that shifting the line is a move of contiguous rows.
@@ -303,8 +303,9 @@ class _DelayLine:
         commands = norm.u(np.asarray(commands_mm, dtype=float))[..., ::-1, :]
         positions = norm.y(np.asarray(positions_mm, dtype=float))[..., ::-1, :]
         column = np.zeros((*commands.shape[:-2], self.line.shape[0]))
-        # Slot 0 is filled by the next step's command; older commands follow.
-        column[..., N_INPUTS : self.n_u] = commands.reshape(*commands.shape[:-2], -1)
+        # Commands newest first in slots 0..D-2; advance() shifts them back one slot and
+        # writes the new command into slot 0.
+        column[..., : self.n_u - N_INPUTS] = commands.reshape(*commands.shape[:-2], -1)
         column[..., self.n_u :] = positions.reshape(*positions.shape[:-2], -1)
         self.line[:, index] = column.T
 
@@ -334,7 +335,7 @@ class NarxSimulator:
 
     def __init__(self, model: NarxModel) -> None:
         self.model = model
-        self._line = _DelayLine(model, 1)
+        self._line = DelayLine(model, 1)
 
     def reset(self, commands_mm: np.ndarray, positions_mm: np.ndarray) -> None:
         """Seed with ``max_delay - 1`` past commands and ``max_delay`` past positions (oldest first)."""
@@ -357,7 +358,7 @@ class BatchNarxSimulator:
     def __init__(self, model: NarxModel, n: int) -> None:
         self.model = model
         self.n = n
-        self._line = _DelayLine(model, n)
+        self._line = DelayLine(model, n)
 
     def reset(
         self, commands_mm: np.ndarray, positions_mm: np.ndarray, index: np.ndarray | slice = slice(None)

@@ -1,0 +1,232 @@
+"""Demonstrations and behaviour cloning (thesis §3.4.2, eq. 2.33).
+
+Each expert input sequence is replayed in the model environment, so the observations are
+exactly the ones the environment defines. The demonstrations are stored as a Parquet
+offline-RL dataset, one row per transition:
+
+=================  ========================  ==============================================
+column             type                      meaning
+=================  ========================  ==============================================
+episode            int32                     index of the expert trajectory
+step               int32                     step within the episode (0 = first action)
+observation        list<float32>[90]         observation before the action (env layout)
+action             list<float32>[2]          expert action in [-1, 1] (× 8 mm)
+reward             float32                   reward received after the action
+next_observation   list<float32>[90]         observation after the action
+terminated         bool                      always False (the task never terminates)
+truncated          bool                      True on the last step of each trajectory
+=================  ========================  ==============================================
+
+Metadata (schema key ``tdcr``): env id, observation layout, the model file, the experts'
+config. The student is the SAC actor of the agent it will warm-start (same layers, same
+tanh squashing), trained by supervised learning on its mean action (MSE to the expert's
+action), with trajectories held out for validation and early stopping; it is saved as a
+policy file that ``tdcr train --init`` accepts.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from tdcr.agents.config import SacConfig
+from tdcr.agents.policy_file import save_actor_of
+from tdcr.agents.sac import TdcrSAC
+from tdcr.envs import ENV_ID, LocalTask, NarxBackend, ReachEnv
+from tdcr.experts.trajectories import ExpertSet
+from tdcr.io import atomic_path
+from tdcr.sysid.narx import NarxModel
+
+
+@dataclass
+class Demonstrations:
+    """Transitions of all replayed expert trajectories (arrays of equal length)."""
+
+    episode: np.ndarray
+    step: np.ndarray
+    observation: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_observation: np.ndarray
+    truncated: np.ndarray
+    positions_mm: np.ndarray
+    """Tip positions the env produced (for checking against the optimiser's prediction)."""
+
+    def to_parquet(self, path: Path, metadata: dict) -> None:
+        size, actions = self.observation.shape[1], self.action.shape[1]
+        table = pa.table(
+            {
+                "episode": pa.array(self.episode, pa.int32()),
+                "step": pa.array(self.step, pa.int32()),
+                "observation": pa.FixedSizeListArray.from_arrays(
+                    pa.array(self.observation.ravel(), pa.float32()), size
+                ),
+                "action": pa.FixedSizeListArray.from_arrays(
+                    pa.array(self.action.ravel(), pa.float32()), actions
+                ),
+                "reward": pa.array(self.reward, pa.float32()),
+                "next_observation": pa.FixedSizeListArray.from_arrays(
+                    pa.array(self.next_observation.ravel(), pa.float32()), size
+                ),
+                "terminated": pa.array(np.zeros(len(self.step), dtype=bool)),
+                "truncated": pa.array(self.truncated),
+            }
+        ).replace_schema_metadata({"tdcr": json.dumps({"format": "tdcr-demonstrations", **metadata})})
+        with atomic_path(Path(path)) as temporary:
+            pq.write_table(table, temporary)
+
+    @classmethod
+    def from_parquet(cls, path: Path) -> Demonstrations:
+        table = pq.read_table(path)
+
+        def matrix(name: str) -> np.ndarray:
+            column = table.column(name).combine_chunks()
+            return column.values.to_numpy().reshape(len(column), -1)
+
+        return cls(
+            table.column("episode").to_numpy(),
+            table.column("step").to_numpy(),
+            matrix("observation"),
+            matrix("action"),
+            table.column("reward").to_numpy(),
+            matrix("next_observation"),
+            table.column("truncated").to_numpy(),
+            np.zeros((len(table), 3)),
+        )
+
+
+def replay_experts(model: NarxModel, experts: ExpertSet) -> Demonstrations:
+    """Run every expert input sequence in the model env from its start point."""
+    settle_s = experts.metadata.get("settle_steps", 120) / 40.0
+    backend = NarxBackend(model, settle_s=settle_s)
+    columns: dict[str, list] = {
+        k: []
+        for k in (
+            "episode",
+            "step",
+            "observation",
+            "action",
+            "reward",
+            "next_observation",
+            "truncated",
+            "positions_mm",
+        )
+    }
+    for index in range(len(experts)):
+        start = experts.points_commands_mm[experts.start[index]]
+        goal = experts.points_mm[experts.goal[index]]
+        env = ReachEnv(backend, LocalTask(goal, start_command=start))
+        observation, _ = env.reset(seed=index)
+        inputs = experts.inputs_mm[index]
+        for step, command in enumerate(inputs):
+            action = command / backend.tendon_limit_mm
+            next_observation, reward, _, _, info = env.step(action)
+            for key, value in (
+                ("episode", index),
+                ("step", step),
+                ("observation", observation),
+                ("action", action),
+                ("reward", reward),
+                ("next_observation", next_observation),
+                ("truncated", step == len(inputs) - 1),
+                ("positions_mm", info["position_mm"]),
+            ):
+                columns[key].append(value)
+            observation = next_observation
+    return Demonstrations(**{k: np.array(v) for k, v in columns.items()})
+
+
+@dataclass(frozen=True)
+class CloneConfig:
+    """Supervised training of the student (the SAC actor) on the demonstrations."""
+
+    validation_fraction: float = 0.15
+    """Share of trajectories held out (whole trajectories, chosen at random)."""
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    max_epochs: int = 300
+    patience: int = 20
+    """Epochs without validation improvement before stopping (best weights kept)."""
+    seed: int = 0
+
+
+@dataclass
+class CloneResult:
+    model: TdcrSAC
+    train_mse: list[float]
+    validation_mse: list[float]
+    best_epoch: int
+
+    def summary(self) -> dict:
+        return {
+            "epochs": len(self.train_mse),
+            "best_epoch": self.best_epoch,
+            "train_mse": self.train_mse[self.best_epoch],
+            "validation_mse": self.validation_mse[self.best_epoch],
+        }
+
+
+def clone(demos: Demonstrations, env, sac_config: SacConfig, config: CloneConfig) -> CloneResult:
+    """Fit a fresh SAC actor's mean action to the expert actions (MSE, early stopping)."""
+    torch.manual_seed(config.seed)
+    model = TdcrSAC("MlpPolicy", env, **sac_config.sb3_kwargs())
+    actor = model.actor
+    rng = np.random.default_rng(config.seed)
+    episodes = np.unique(demos.episode)
+    held_out = rng.choice(
+        episodes, size=max(1, round(config.validation_fraction * len(episodes))), replace=False
+    )
+    is_val = np.isin(demos.episode, held_out)
+    tensors = {
+        name: torch.as_tensor(getattr(demos, name), dtype=torch.float32) for name in ("observation", "action")
+    }
+    train_idx, val_idx = np.nonzero(~is_val)[0], np.nonzero(is_val)[0]
+    optimiser = torch.optim.Adam(
+        list(actor.latent_pi.parameters()) + list(actor.mu.parameters()), lr=config.learning_rate
+    )
+
+    def mean_action(observations: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(
+            actor.mu(actor.latent_pi(actor.extract_features(observations, actor.features_extractor)))
+        )
+
+    def mse(indices: np.ndarray) -> float:
+        with torch.no_grad():
+            predicted = mean_action(tensors["observation"][indices])
+            return float(((predicted - tensors["action"][indices]) ** 2).mean())
+
+    train_curve, val_curve, best, best_state, since = [], [], float("inf"), None, 0
+    for _epoch in range(config.max_epochs):
+        for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // config.batch_size)):
+            loss = ((mean_action(tensors["observation"][batch]) - tensors["action"][batch]) ** 2).mean()
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        train_curve.append(mse(train_idx))
+        val_curve.append(mse(val_idx))
+        if val_curve[-1] < best:
+            best, since = val_curve[-1], 0
+            best_state = {k: v.clone() for k, v in actor.state_dict().items()}
+        else:
+            since += 1
+            if since >= config.patience:
+                break
+    actor.load_state_dict(best_state)
+    return CloneResult(model, train_curve, val_curve, int(np.argmin(val_curve)))
+
+
+def save_student(result: CloneResult, path: Path, metadata: dict) -> Path:
+    return save_actor_of(result.model, path, {"made_by": "behaviour cloning", **result.summary(), **metadata})
+
+
+def clone_config_dict(config: CloneConfig) -> dict:
+    return asdict(config)
+
+
+__all__ = ["ENV_ID", "CloneConfig", "Demonstrations", "clone", "replay_experts", "save_student"]

@@ -1,0 +1,1 @@
+"""Stage 2, experts: target points on the model and trajectory-optimised expert demonstrations."""

@@ -1,0 +1,278 @@
+"""Expert trajectories by optimisation through the NARX model (thesis §3.4.1, SPEC §3).
+
+Target points are the model's steady states for a grid of constant commands. For every
+ordered pair of points (start → goal, start = goal included) ``per_pair`` trajectories of
+``horizon`` steps are found by minimising, in normalised coordinates,
+
+    L(τ_i) = Σ_t ‖x_t − x_d‖ − min(e_τ1, …, e_τ(i−1), α),   e_τj = Σ_t ‖x_t − x_j,t‖,
+
+where the τ_j are the pair's earlier trajectories (the second term pushes each new one away
+from them, up to α). The inputs are bounded to ±limit. Gradients come from PyTorch autodiff
+through the free-running NARX; SciPy's L-BFGS-B handles the bounds. All pairs are solved
+together as one batch (their costs are independent, so the batch optimum is each pair's
+optimum), one round per trajectory index. ``max_iterations`` caps the optimiser on purpose:
+the thesis found that more iterations let it exploit ill-defined regions of the model.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.optimize import minimize
+
+from tdcr.io import write_bytes_atomic
+from tdcr.sysid.narx import (
+    N_INPUTS,
+    N_OUTPUTS,
+    DelayLine,
+    NarxModel,
+    full_layout_weights,
+    model_workspace,
+    settled_history,
+)
+
+EXPERTS_FORMAT = "tdcr-experts"
+SMOOTHING = 1e-6
+"""‖v‖ is taken as sqrt(‖v‖² + ε²) − ε: differentiable at 0 (identical trajectories)."""
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Knobs of expert generation (defaults: the thesis's)."""
+
+    grid: int = 3
+    """Points per axis of the command grid (3 × 3 = 9 points)."""
+    extent: float = 0.5
+    """Fraction of the tendon limit the grid spans (the thesis kept away from the edge)."""
+    horizon: int = 40
+    """Steps per trajectory (40 = 1 s)."""
+    per_pair: int = 3
+    """Trajectories per ordered pair of points."""
+    alpha: float = 1.0
+    """Cap of the diversity bonus, normalised units (0 removes it)."""
+    max_iterations: int = 60
+    """L-BFGS-B iteration cap per round (deliberately small)."""
+    settle_s: float = 3.0
+    """Time the model holds a point's command before a trajectory starts from it."""
+    seed: int = 0
+    """Seed of the initial guesses of later rounds."""
+
+    def __post_init__(self) -> None:
+        if self.grid < 1 or self.horizon < 1 or self.per_pair < 1 or self.max_iterations < 1:
+            raise ValueError("grid, horizon, per_pair and max_iterations must be >= 1")
+        if not 0 < self.extent <= 1 or self.alpha < 0:
+            raise ValueError("extent must lie in (0, 1] and alpha be >= 0")
+
+
+def grid_commands(config: ExpertConfig, limit_mm: float) -> np.ndarray:
+    """The grid of constant commands (row-major, A slow, B fast)."""
+    levels = (
+        np.linspace(-config.extent, config.extent, config.grid) * limit_mm if config.grid > 1 else np.zeros(1)
+    )
+    return np.array([(a, b) for a in levels for b in levels])
+
+
+def steady_points(model: NarxModel, commands_mm: np.ndarray, settle_steps: int) -> np.ndarray:
+    """The model's settled tip position for each command (mm)."""
+    return np.array([settled_history(model, command, settle_steps)[1][-1] for command in commands_mm])
+
+
+class TorchNarx:
+    """The NARX free run in PyTorch (float64), batched, differentiable in the inputs."""
+
+    def __init__(self, model: NarxModel) -> None:
+        self.model = model
+        self.depth = model.structure.max_delay
+        self.n_u = N_INPUTS * self.depth
+        as_tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float64)  # noqa: E731
+        self.w1 = as_tensor(full_layout_weights(model))
+        self.b1, self.w2, self.b2 = (
+            as_tensor(model.weights.b1),
+            as_tensor(model.weights.w2),
+            as_tensor(model.weights.b2),
+        )
+        norm = model.normaliser
+        self.u_min, self.u_span = as_tensor(norm.u_min), as_tensor(norm.u_max - norm.u_min)
+        self.y_min, self.y_span = as_tensor(norm.y_min), as_tensor(norm.y_max - norm.y_min)
+
+    def initial_lines(self, histories: list[tuple[np.ndarray, np.ndarray]]) -> torch.Tensor:
+        """Delay lines (B, 5·D) for settled histories, the same layout the NumPy simulators use."""
+        line = DelayLine(self.model, len(histories))
+        line.seed(np.array([h[0] for h in histories]), np.array([h[1] for h in histories]), slice(None))
+        return torch.as_tensor(line.line.T.copy())
+
+    def run(self, lines: torch.Tensor, inputs_mm: torch.Tensor) -> torch.Tensor:
+        """Positions (B, H, 3) mm for inputs (B, H, 2) mm from delay lines (B, 5·D)."""
+        n_u, positions = self.n_u, []
+        u_line, y_line = lines[:, :n_u], lines[:, n_u:]
+        for t in range(inputs_mm.shape[1]):
+            u = (inputs_mm[:, t] - self.u_min) / self.u_span
+            u_line = torch.cat([u, u_line[:, : n_u - N_INPUTS]], dim=1)
+            hidden = torch.relu(torch.cat([u_line, y_line], dim=1) @ self.w1.T + self.b1)
+            y = hidden @ self.w2.T + self.b2
+            y_line = torch.cat([y, y_line[:, :-N_OUTPUTS]], dim=1)
+            positions.append(self.y_min + y * self.y_span)
+        return torch.stack(positions, dim=1)
+
+
+def smooth_norm(v: torch.Tensor) -> torch.Tensor:
+    return torch.sqrt((v**2).sum(-1) + SMOOTHING**2) - SMOOTHING
+
+
+@dataclass
+class ExpertSet:
+    """All expert trajectories and where they come from."""
+
+    points_commands_mm: np.ndarray
+    points_mm: np.ndarray
+    start: np.ndarray
+    goal: np.ndarray
+    round: np.ndarray
+    inputs_mm: np.ndarray
+    positions_mm: np.ndarray
+    tracking_cost: np.ndarray
+    diversity: np.ndarray
+    config: ExpertConfig
+    metadata: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.start)
+
+    def save(self, path: Path) -> None:
+        """NumPy ``.npz`` (no pickle) with a JSON string of config and metadata."""
+        buffer = io.BytesIO()
+        arrays = {
+            name: getattr(self, name)
+            for name in (
+                "points_commands_mm",
+                "points_mm",
+                "start",
+                "goal",
+                "round",
+                "inputs_mm",
+                "positions_mm",
+                "tracking_cost",
+                "diversity",
+            )
+        }
+        meta = {"format": EXPERTS_FORMAT, "config": asdict(self.config), "metadata": self.metadata}
+        np.savez(buffer, **arrays, meta=np.array(json.dumps(meta)))
+        write_bytes_atomic(Path(path), buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: Path) -> ExpertSet:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
+        meta = json.loads(str(arrays.pop("meta")))
+        if meta.get("format") != EXPERTS_FORMAT:
+            raise ValueError(f"{path}: not a {EXPERTS_FORMAT} file (run `tdcr experts`)")
+        return cls(**arrays, config=ExpertConfig(**meta["config"]), metadata=meta["metadata"])
+
+
+def optimise_round(
+    narx: TorchNarx,
+    lines: torch.Tensor,
+    goals: torch.Tensor,
+    earlier: torch.Tensor | None,
+    initial_mm: np.ndarray,
+    limit_mm: float,
+    workspace,
+    alpha: float,
+    max_iterations: int,
+):
+    """One batch of trajectories: minimise the summed pair costs with L-BFGS-B."""
+    batch, horizon = initial_mm.shape[:2]
+    low = torch.as_tensor(workspace.low_mm)
+    span = torch.as_tensor(workspace.span_mm)
+    goals_n = (goals - low) / span
+
+    def costs(inputs: torch.Tensor):
+        positions = narx.run(lines, inputs)
+        normalised = (positions - low) / span
+        tracking = smooth_norm(normalised - goals_n[:, None, :]).sum(dim=1)
+        if earlier is None or alpha == 0:
+            diversity = torch.zeros(batch, dtype=torch.float64)
+        else:
+            distances = smooth_norm(normalised[:, None] - (earlier - low) / span).sum(dim=2)  # (B, k)
+            diversity = torch.clamp(distances.min(dim=1).values, max=alpha)
+        return positions, tracking, diversity
+
+    def objective(flat: np.ndarray):
+        inputs = torch.tensor(flat.reshape(batch, horizon, N_INPUTS), requires_grad=True)
+        _, tracking, diversity = costs(inputs)
+        total = (tracking - diversity).sum()
+        total.backward()
+        return float(total.detach()), inputs.grad.numpy().ravel().astype(float)
+
+    result = minimize(
+        objective,
+        initial_mm.ravel(),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(-limit_mm, limit_mm)] * initial_mm.size,
+        options={"maxiter": max_iterations},
+    )
+    best = np.clip(result.x.reshape(batch, horizon, N_INPUTS), -limit_mm, limit_mm)
+    with torch.no_grad():
+        positions, tracking, diversity = costs(torch.as_tensor(best))
+    return best, positions.numpy(), tracking.numpy(), diversity.numpy(), int(result.nit)
+
+
+def generate_experts(
+    model: NarxModel, config: ExpertConfig, pairs: list[tuple[int, int]] | None = None
+) -> ExpertSet:
+    """Target points and ``per_pair`` trajectories for every (or the given) ordered pair."""
+    limit = float(np.max(np.abs(np.concatenate([model.normaliser.u_min, model.normaliser.u_max]))))
+    settle_steps = round(config.settle_s * 40.0)
+    commands = grid_commands(config, limit)
+    points = steady_points(model, commands, settle_steps)
+    n = len(commands)
+    pairs = pairs if pairs is not None else [(a, b) for a in range(n) for b in range(n)]
+    narx = TorchNarx(model)
+    histories = [settled_history(model, commands[a], settle_steps) for a, _ in pairs]
+    lines = narx.initial_lines(histories)
+    goals = torch.as_tensor(points[[b for _, b in pairs]])
+    workspace = model_workspace(model)
+    rng = np.random.default_rng(config.seed)
+    goal_commands = commands[[b for _, b in pairs]]
+    rounds, iterations = [], []
+    started = time.perf_counter()
+    earlier = None
+    for index in range(config.per_pair):
+        initial = np.repeat(goal_commands[:, None, :], config.horizon, axis=1)
+        if index > 0:  # later rounds start from a perturbed guess
+            initial = initial + rng.uniform(-0.5, 0.5, initial.shape) * limit
+        initial = np.clip(initial, -limit, limit)
+        result = optimise_round(
+            narx, lines, goals, earlier, initial, limit, workspace, config.alpha, config.max_iterations
+        )
+        rounds.append(result)
+        iterations.append(result[4])
+        new = torch.as_tensor(result[1])[:, None]
+        earlier = new if earlier is None else torch.cat([earlier, new], dim=1)
+    seconds = time.perf_counter() - started
+    k = len(pairs)
+    return ExpertSet(
+        points_commands_mm=commands,
+        points_mm=points,
+        start=np.tile([a for a, _ in pairs], config.per_pair),
+        goal=np.tile([b for _, b in pairs], config.per_pair),
+        round=np.repeat(np.arange(config.per_pair), k),
+        inputs_mm=np.concatenate([r[0] for r in rounds]),
+        positions_mm=np.concatenate([r[1] for r in rounds]),
+        tracking_cost=np.concatenate([r[2] for r in rounds]),
+        diversity=np.concatenate([r[3] for r in rounds]),
+        config=config,
+        metadata={
+            "seconds": seconds,
+            "iterations_per_round": iterations,
+            "settle_steps": settle_steps,
+            "limit_mm": limit,
+        },
+    )
