@@ -12,7 +12,8 @@ import sys
 import click
 
 from tdcr import __version__
-from tdcr.agents.cli import evaluate, train
+from tdcr.agents.cli import clone_command, evaluate, robustness, train
+from tdcr.experts.cli import experts
 from tdcr.plant import ConfigError, InvalidCommandError, PlantError
 from tdcr.plant.cli import plant
 from tdcr.sysid.cli import sysid
@@ -43,8 +44,11 @@ def cli(context: click.Context, debug: bool) -> None:
 
 cli.add_command(plant)
 cli.add_command(sysid)
+cli.add_command(experts)
+cli.add_command(clone_command)
 cli.add_command(train)
 cli.add_command(evaluate)
+cli.add_command(robustness)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,87 @@
+"""Open-loop robustness of model-based trajectories on the plant (thesis figs. 4.6, 4.7).
+
+A trajectory's inputs are replayed open loop (no feedback) several times on the plant,
+each time from a tension reset followed by settling at the start point; the spread of
+the final positions shows how repeatable the plant is under those inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tdcr.agents.policy_file import PolicyFile
+from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.plant import Plant
+from tdcr.plotting import new_figure, save_figure
+
+
+@dataclass
+class OpenLoopRuns:
+    """Tip paths (repeats, T, 3) of the replays."""
+
+    paths_mm: np.ndarray
+
+    def figures(self) -> dict:
+        final = self.paths_mm[:, -1]
+        centre = final.mean(axis=0)
+        return {
+            "final_mean_mm": centre.tolist(),
+            "final_spread_mm": float(np.linalg.norm(final - centre, axis=1).max()),
+            "final_std_mm": final.std(axis=0).tolist(),
+        }
+
+
+def open_loop_spread(
+    plant: Plant, inputs_mm: np.ndarray, start_command_mm: np.ndarray, repeats: int, settle_s: float = 2.0
+) -> OpenLoopRuns:
+    """Replay ``inputs_mm`` open loop ``repeats`` times; tracked positions (invalid: last valid)."""
+    paths = []
+    for _ in range(repeats):
+        plant.reset()
+        reading = plant.hold(start_command_mm, settle_s)
+        last = reading.position_mm
+        path = []
+        for command in inputs_mm:
+            reading = plant.step(command)
+            last = reading.position_mm if reading.valid else last
+            path.append(last)
+        paths.append(path)
+    return OpenLoopRuns(np.array(paths, dtype=float))
+
+
+def sim_expert_inputs(
+    policy_path: Path, model, experts, start: int, goal: int, steps: int = 40
+) -> np.ndarray:
+    """The commands (mm) the sim expert gives on the model going from point ``start`` to ``goal``."""
+    policy = PolicyFile(policy_path)
+    backend = NarxBackend(model)
+    env = ReachEnv(
+        backend, LocalTask(experts.points_mm[goal], start_command=experts.points_commands_mm[start])
+    )
+    observation, _ = env.reset(seed=0)
+    commands = []
+    for _ in range(steps):
+        action = policy(observation)
+        commands.append(action * backend.tendon_limit_mm)
+        observation, *_ = env.step(action)
+    return np.array(commands)
+
+
+def plot_open_loop(result: OpenLoopRuns, goal_mm: np.ndarray, path: Path, title: str) -> Path:
+    figure, ax = new_figure()
+    for k, run in enumerate(result.paths_mm):
+        ax.plot(run[:, 0], run[:, 2], lw=0.9, label=f"replay {k + 1}")
+        ax.scatter(run[-1, 0], run[-1, 2], s=12)
+    ax.scatter(goal_mm[0], goal_mm[2], marker="x", color="k", s=60, label="goal (model)")
+    spread = result.figures()["final_spread_mm"]
+    ax.set(
+        xlabel="tip x (mm)",
+        ylabel="tip z (mm)",
+        title=f"{title}: open loop on the plant, spread {spread:.1f} mm",
+    )
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return save_figure(figure, path)
