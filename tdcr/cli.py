@@ -13,6 +13,7 @@ import click
 
 from tdcr import __version__
 from tdcr.agents.cli import clone_command, evaluate, robustness, train
+from tdcr.experiments.cli import pipeline, study
 from tdcr.experts.cli import experts
 from tdcr.plant import ConfigError, InvalidCommandError, PlantError
 from tdcr.plant.cli import plant
@@ -49,6 +50,8 @@ cli.add_command(clone_command)
 cli.add_command(train)
 cli.add_command(evaluate)
 cli.add_command(robustness)
+cli.add_command(study)
+cli.add_command(pipeline)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,116 @@
+"""``tdcr pipeline`` and ``tdcr study``: the main job and the experiments."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from tdcr.clitools import config_option, emit, json_option, load_config, seed_option
+
+executor_option = click.option(
+    "--executor",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="Trials in a local process pool, or on Ray.",
+)
+workers_option = click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Parallel trials (default: the cores there are).",
+)
+
+
+@click.command("pipeline")
+@click.option("--profile", type=click.Choice(["quick", "thesis"]), default="quick", show_default=True)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs/pipeline"),
+    show_default=True,
+)
+@config_option
+@seed_option
+@executor_option
+@workers_option
+@json_option
+def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> None:
+    """collect → repair → analyze → identify → validate → experts → clone → sim expert → study → report."""
+    from tdcr.experiments.pipeline import PROFILES, run_pipeline
+
+    twin = load_config(config_path, seed)
+    log = (lambda line: click.echo(line, err=True)) if as_json else click.echo
+    result = run_pipeline(
+        out, PROFILES[profile], twin, seed=twin.seed, executor=executor, workers=workers, log=log
+    )
+    emit(
+        {
+            "report": str(out / "report.html"),
+            "summary": str(out / "summary.json"),
+            "seconds": result["seconds"],
+            "stages_run": [name for name in result["stages"]],
+        },
+        as_json,
+    )
+
+
+@click.command("study")
+@click.argument("name", type=click.Choice(["sample-complexity", "local", "global", "hysteresis"]))
+@click.option(
+    "--init",
+    "inits",
+    multiple=True,
+    metavar="ARM=FILE[,FILE...]",
+    help="A warm-start arm: a policy file for every seed, or one for all (sample-complexity).",
+)
+@click.option("--seeds", type=click.IntRange(min=1), default=5, show_default=True)
+@click.option(
+    "--episodes", type=click.IntRange(min=1), default=None, help="Default: 300 (500 for local/global)."
+)
+@click.option("--evaluations", type=click.IntRange(min=2), default=None, help="Default: 13 (20 for global).")
+@click.option("--eval-early", type=click.FloatRange(min=1.0), default=2.0, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None)
+@config_option
+@executor_option
+@workers_option
+@json_option
+def study(
+    name, inits, seeds, episodes, evaluations, eval_early, out, config_path, executor, workers, as_json
+) -> None:
+    """Experiments on the plant: the sample-complexity study (fig. 4.13), local, global, hysteresis."""
+    from dataclasses import replace
+
+    from tdcr.agents.setup import RunSpec
+    from tdcr.experiments.study import StudyConfig, run_study
+
+    twin = load_config(config_path, None)
+    out = out or Path("runs/study") / name
+    if name == "hysteresis":
+        from tdcr.plant.characterise import creep_experiment
+        from tdcr.plant.figures import plot_creep
+
+        result = creep_experiment(twin)
+        out.mkdir(parents=True, exist_ok=True)
+        emit({**result.figures(), "plot": str(plot_creep(result, out / "hysteresis.png"))}, as_json)
+        return
+    arms: dict = {"random": None}
+    for item in inits:
+        arm, _, files = item.partition("=")
+        paths = files.split(",")
+        arms[arm] = paths * seeds if len(paths) == 1 else paths
+    spec = RunSpec(backend="plant", task="local", twin_config=twin.to_dict())
+    if name == "global":
+        spec = replace(spec, task="global", reward_axes="xz")
+    default_episodes = 300 if name == "sample-complexity" else 500
+    default_evaluations = 20 if name == "global" else 13
+    config = StudyConfig(
+        arms=arms,
+        seeds=seeds if name == "sample-complexity" else 1,
+        episodes=episodes or default_episodes,
+        evaluations=evaluations or default_evaluations,
+        eval_early=eval_early,
+        spec=spec,
+    )
+    emit(run_study(config, out, executor, workers), as_json)

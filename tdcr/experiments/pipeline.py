@@ -1,0 +1,409 @@
+"""The main job: every stage from an empty folder to the report, each skipped when done.
+
+A stage's outputs live in its own sub-folder of ``DIR``; ``DIR/pipeline.json`` records a
+fingerprint (hash of the profile values the stage reads and of its upstream fingerprints)
+per finished stage. A stage reruns when its fingerprint changes or an output is missing,
+so a killed pipeline resumes where it stopped and an unchanged one does nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tdcr.io import write_json_atomic
+from tdcr.plant import TwinConfig
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Budgets of one pipeline run."""
+
+    name: str
+    identification_samples: int
+    validation_samples: int
+    br_epochs: int
+    lm_epochs: int
+    expert_iterations: int
+    clone_epochs: int
+    sim_expert_steps: int
+    sim_expert_evaluations: int
+    seeds: int
+    study_episodes: int
+    study_evaluations: int
+    local_episodes: int
+    global_episodes: int
+    global_evaluations: int
+
+
+PROFILES = {
+    "quick": Profile("quick", 6_000, 1_200, 15, 5, 30, 60, 6_000, 6, 2, 15, 5, 20, 20, 4),
+    "thesis": Profile("thesis", 36_000, 4_800, 60, 40, 60, 300, 100_000, 100, 5, 300, 13, 500, 500, 20),
+}
+"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers."""
+
+
+@dataclass
+class Stage:
+    name: str
+    reads: tuple[str, ...]
+    """Profile fields the stage depends on."""
+    upstream: tuple[str, ...]
+    outputs: tuple[str, ...]
+    """Files (relative to DIR) that must exist for the stage to count as done."""
+    run: Callable[[Context], dict]
+
+
+@dataclass
+class Context:
+    folder: Path
+    profile: Profile
+    twin: TwinConfig
+    seed: int
+    executor: str = "local"
+    workers: int | None = None
+
+    def path(self, relative: str) -> Path:
+        return self.folder / relative
+
+
+def _collect(ctx: Context) -> dict:
+    from tdcr.sysid.cli import run_collect
+
+    p = ctx.profile
+    return run_collect(
+        ctx.twin,
+        ctx.path("sysid"),
+        p.identification_samples,
+        p.validation_samples,
+        200,
+        "square",
+        ctx.seed,
+        force=True,
+    )
+
+
+def _repair(ctx: Context) -> dict:
+    from tdcr.sysid.cli import run_repair
+
+    return {
+        kind: run_repair(
+            ctx.path(f"sysid/{kind}.parquet"), ctx.path(f"sysid/{kind}.repaired.parquet"), 0.5, force=True
+        )
+        for kind in ("identification", "validation", "step")
+    }
+
+
+def _analyze(ctx: Context) -> dict:
+    from tdcr.sysid.cli import run_analyze
+
+    return run_analyze(ctx.path("sysid/identification.repaired.parquet"), ctx.path("sysid"), 40)
+
+
+def _identify(ctx: Context) -> dict:
+    from tdcr.sysid.cli import run_identify
+    from tdcr.sysid.train import TrainConfig
+
+    config = TrainConfig(seed=ctx.seed, br_epochs=ctx.profile.br_epochs, lm_epochs=ctx.profile.lm_epochs)
+    return run_identify(
+        ctx.path("sysid/identification.repaired.parquet"), ctx.path("sysid/model.npz"), config
+    )
+
+
+def _validate(ctx: Context) -> dict:
+    from tdcr.sysid.cli import run_validate
+
+    return run_validate(
+        ctx.path("sysid/model.npz"),
+        ctx.path("sysid/validation.repaired.parquet"),
+        ctx.path("sysid/step.repaired.parquet"),
+        ctx.path("sysid"),
+    )
+
+
+def _plant(ctx: Context) -> dict:
+    from tdcr.plant.cli import plant_info_payload, run_characterise, run_sweep
+
+    folder = ctx.path("plant")
+    folder.mkdir(parents=True, exist_ok=True)
+    return {
+        "info": plant_info_payload(ctx.twin),
+        "sweep": run_sweep(ctx.twin, folder, 5, 1.0),
+        "characterisation": run_characterise(ctx.twin, folder),
+    }
+
+
+def _experts(ctx: Context) -> dict:
+    from tdcr.experts.cli import run_experts
+    from tdcr.experts.trajectories import ExpertConfig
+
+    folder = ctx.path("experts")
+    folder.mkdir(parents=True, exist_ok=True)
+    config = ExpertConfig(max_iterations=ctx.profile.expert_iterations, seed=ctx.seed)
+    return run_experts(ctx.path("sysid/model.npz"), folder, config, ctx.path("plant/sweep.csv"))
+
+
+def _clone(ctx: Context) -> dict:
+    from tdcr.agents.cli import plot_clone_curve, student_rollouts
+    from tdcr.agents.clone import CloneConfig, clone, replay_experts, save_student
+    from tdcr.agents.config import SacConfig
+    from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+    from tdcr.experts.trajectories import ExpertSet
+    from tdcr.sysid.narx import NarxModel
+
+    model_path, experts_path = ctx.path("sysid/model.npz"), ctx.path("experts/experts.npz")
+    model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
+    folder = ctx.path("clone")
+    folder.mkdir(parents=True, exist_ok=True)
+    demos = replay_experts(model, experts)
+    demos.to_parquet(folder / "demos.parquet", {"env_id": "tdcr/Reach-v0", "model": str(model_path)})
+    summaries = {}
+    for seed in range(ctx.profile.seeds):  # the student of seed k starts from SAC's seed-k actor
+        env = ReachEnv(NarxBackend(model), LocalTask(experts.points_mm[0]))
+        result = clone(
+            demos, env, SacConfig(seed=seed), CloneConfig(seed=seed, max_epochs=ctx.profile.clone_epochs)
+        )
+        save_student(result, folder / f"student-seed{seed}.pt", {"seed": seed})
+        summaries[seed] = result.summary()
+        if seed == 0:
+            plot_clone_curve(result, folder / "clone_curve.png")
+    evaluation = student_rollouts(folder / "student-seed0.pt", model_path, experts, folder, ctx.twin)
+    return {"transitions": len(demos.step), "students": summaries, "evaluation": evaluation}
+
+
+def _sim_expert(ctx: Context) -> dict:
+    from tdcr.agents.config import SacConfig
+    from tdcr.agents.policy_file import PolicyFile
+    from tdcr.agents.sac import evaluation_schedule, train_sac
+    from tdcr.agents.setup import RunSpec, assemble
+    from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
+
+    folder = ctx.path("sim_expert")
+    spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
+    assembled = assemble(spec)
+    steps = ctx.profile.sim_expert_steps
+    schedule = evaluation_schedule(steps, ctx.profile.sim_expert_evaluations, early=1.0)
+    result = train_sac(
+        assembled.env,
+        SacConfig(seed=ctx.seed),
+        steps,
+        folder,
+        assembled.evaluator,
+        schedule,
+        checkpoint_every=max(steps // 4, 200),
+        resume=(folder / "checkpoint" / "model.zip").exists(),
+        progress=True,
+        run_metadata={"spec": spec.to_dict(), "role": "sim expert"},
+    )
+    goals = np.array(assembled.description["evaluation_goals_mm"])
+    neutral = assembled.backend.reset(None).position_mm
+    policy = PolicyFile(folder / "policy.pt")
+    rollouts = {}
+    for name, reference in (("step", step_reference(goals)), ("skew", skew_sine_reference(goals, neutral))):
+        run = rollout(policy, assembled.backend, reference)
+        rollouts[name] = {
+            **run.metrics(),
+            "plot": str(
+                plot_rollout(run, folder / f"rollout_{name}.png", f"Sim expert on the model ({name})")
+            ),
+        }
+    _plot_training(
+        result.state.evaluations, folder / "training.png", "Sim expert: evaluation over training (fig. 4.10)"
+    )
+    return {
+        "evaluations": result.state.evaluations,
+        "rollouts": rollouts,
+        "policy": str(folder / "policy.pt"),
+    }
+
+
+def _robustness(ctx: Context) -> dict:
+    from tdcr.agents.robustness import open_loop_spread, plot_open_loop, sim_expert_inputs
+    from tdcr.experts.trajectories import ExpertSet
+    from tdcr.plant import MujocoTwin
+    from tdcr.sysid.narx import NarxModel
+
+    experts = ExpertSet.load(ctx.path("experts/experts.npz"))
+    model = NarxModel.load(ctx.path("sysid/model.npz"))
+    centre = len(experts.points_mm) // 2
+    goal = int(np.argmax(np.linalg.norm(experts.points_mm - experts.points_mm[centre], axis=1)))
+    index = int(np.nonzero((experts.start == centre) & (experts.goal == goal) & (experts.round == 0))[0][0])
+    runs = {
+        "expert": experts.inputs_mm[index],
+        "sim_expert": sim_expert_inputs(ctx.path("sim_expert/policy.pt"), model, experts, centre, goal),
+    }
+    folder = ctx.path("robustness")
+    folder.mkdir(parents=True, exist_ok=True)
+    payload = {}
+    for name, inputs in runs.items():
+        result = open_loop_spread(MujocoTwin(ctx.twin), inputs, experts.points_commands_mm[centre], 5)
+        plot_open_loop(
+            result, experts.points_mm[goal], folder / f"{name}_open_loop.png", name.replace("_", " ")
+        )
+        payload[name] = result.figures()
+    write_json_atomic(folder / "robustness.json", payload)
+    return payload
+
+
+def _plot_training(evaluations: list[dict], path: Path, title: str) -> Path:
+    from tdcr.plotting import new_figure, save_figure
+
+    figure, ax = new_figure()
+    ax.plot([e["step"] for e in evaluations], [e["score_mm"] for e in evaluations], marker="o")
+    ax.set(xlabel="steps", ylabel="evaluation error (mm)", title=title, yscale="log")
+    ax.grid(alpha=0.3, which="both")
+    return save_figure(figure, path)
+
+
+def _study_config(ctx: Context, arms: dict, episodes: int, evaluations: int, seeds: int, **spec_changes):
+    from tdcr.agents.setup import RunSpec
+    from tdcr.experiments.study import StudyConfig
+
+    spec = replace(RunSpec(backend="plant", task="local", twin_config=ctx.twin.to_dict()), **spec_changes)
+    return StudyConfig(arms=arms, seeds=seeds, episodes=episodes, evaluations=evaluations, spec=spec)
+
+
+def _study(ctx: Context) -> dict:
+    from tdcr.experiments.study import run_study
+
+    seeds = ctx.profile.seeds
+    arms = {
+        "random": None,
+        "student": [str(ctx.path(f"clone/student-seed{k}.pt")) for k in range(seeds)],
+        "sim_expert": [str(ctx.path("sim_expert/policy.pt"))] * seeds,
+    }
+    config = _study_config(ctx, arms, ctx.profile.study_episodes, ctx.profile.study_evaluations, seeds)
+    return run_study(config, ctx.path("study"), ctx.executor, ctx.workers)
+
+
+def _local(ctx: Context) -> dict:
+    from tdcr.experiments.study import run_study
+
+    config = _study_config(
+        ctx, {"random": None}, ctx.profile.local_episodes, ctx.profile.study_evaluations, 1
+    )
+    return run_study(config, ctx.path("local"), ctx.executor, ctx.workers)
+
+
+def _global(ctx: Context) -> dict:
+    from tdcr.experiments.study import run_study
+
+    config = _study_config(
+        ctx,
+        {"random": None},
+        ctx.profile.global_episodes,
+        ctx.profile.global_evaluations,
+        1,
+        task="global",
+        reward_axes="xz",
+        grid_extent=0.75,
+    )
+    return run_study(config, ctx.path("global"), ctx.executor, ctx.workers)
+
+
+def _report(ctx: Context) -> dict:
+    from tdcr.report.build import build_report
+
+    return build_report(ctx.folder)
+
+
+STAGES = [
+    Stage(
+        "collect",
+        ("identification_samples", "validation_samples"),
+        (),
+        ("sysid/identification.parquet",),
+        _collect,
+    ),
+    Stage("repair", (), ("collect",), ("sysid/identification.repaired.parquet",), _repair),
+    Stage("analyze", (), ("repair",), ("sysid/correlation.json",), _analyze),
+    Stage("identify", ("br_epochs", "lm_epochs"), ("repair",), ("sysid/model.npz",), _identify),
+    Stage("validate", (), ("identify",), ("sysid/validation.json",), _validate),
+    Stage("plant", (), (), ("plant/characterisation.json", "plant/sweep.csv"), _plant),
+    Stage("experts", ("expert_iterations",), ("identify", "plant"), ("experts/experts.npz",), _experts),
+    Stage("clone", ("clone_epochs", "seeds"), ("experts",), ("clone/student-seed0.pt",), _clone),
+    Stage(
+        "sim_expert",
+        ("sim_expert_steps", "sim_expert_evaluations"),
+        ("identify",),
+        ("sim_expert/policy.pt",),
+        _sim_expert,
+    ),
+    Stage(
+        "study",
+        ("seeds", "study_episodes", "study_evaluations"),
+        ("clone", "sim_expert"),
+        ("study/study.json",),
+        _study,
+    ),
+    Stage("robustness", (), ("experts", "sim_expert"), ("robustness/robustness.json",), _robustness),
+    Stage("local", ("local_episodes", "study_evaluations"), (), ("local/study.json",), _local),
+    Stage(
+        "global",
+        ("global_episodes", "global_evaluations"),
+        (),
+        ("global/trials/random-seed0/final_rollout.png",),
+        _global,
+    ),
+    Stage(
+        "report", (), ("validate", "study", "local", "global", "plant", "analyze"), ("report.html",), _report
+    ),
+]
+
+
+def fingerprint(stage: Stage, profile: Profile, twin: TwinConfig, seed: int, done: dict[str, Any]) -> str:
+    payload = {
+        "stage": stage.name,
+        "profile": {k: getattr(profile, k) for k in stage.reads},
+        "twin": twin.to_dict(),
+        "seed": seed,
+        "upstream": {name: done.get(name, {}).get("fingerprint") for name in stage.upstream},
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def run_pipeline(
+    folder: Path,
+    profile: Profile,
+    twin: TwinConfig,
+    seed: int = 0,
+    executor: str = "local",
+    workers: int | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Run every stage that is not already done; returns the state of all stages."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    state_path = folder / "pipeline.json"
+    done = json.loads(state_path.read_text())["stages"] if state_path.exists() else {}
+    ctx = Context(folder, profile, twin, seed, executor, workers)
+    write_json_atomic(
+        folder / "pipeline_config.json", {"profile": asdict(profile), "twin": twin.to_dict(), "seed": seed}
+    )
+    started = time.perf_counter()
+    for number, stage in enumerate(STAGES, start=1):
+        key = fingerprint(stage, profile, twin, seed, done)
+        complete = all((folder / output).exists() for output in stage.outputs)
+        if done.get(stage.name, {}).get("fingerprint") == key and complete:
+            log(f"[{number}/{len(STAGES)}] {stage.name}: up to date, skipped")
+            continue
+        elapsed = time.perf_counter() - started
+        log(f"[{number}/{len(STAGES)}] {stage.name} ... (pipeline {elapsed:.0f} s so far)")
+        stage_started = time.perf_counter()
+        stage.run(ctx)
+        done[stage.name] = {"fingerprint": key, "seconds": time.perf_counter() - stage_started}
+        write_json_atomic(state_path, {"profile": profile.name, "stages": done})
+        log(f"[{number}/{len(STAGES)}] {stage.name} done in {done[stage.name]['seconds']:.0f} s")
+    return {
+        "folder": str(folder),
+        "profile": profile.name,
+        "stages": done,
+        "seconds": time.perf_counter() - started,
+    }

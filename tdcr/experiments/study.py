@@ -1,0 +1,276 @@
+"""The sample-complexity study (thesis §3.5.3, fig. 4.13), repeated over seeds, with statistics.
+
+Arms are initialisations of SAC's actor (``random``: none; a policy file per seed for warm
+starts). Every (arm, seed) is one trial on the plant's local task; all arms of a seed share
+the SAC seed, so the random arm's initial network is the student's basis. Per arm:
+
+* learning curve: the deterministic evaluation's steady-state error (mm) against plant
+  steps, mean over seeds with a 95 % bootstrap confidence interval;
+* plant steps until the error first drops below ``threshold_mm`` (median over seeds, 95 %
+  bootstrap CI; a seed that never gets there counts as "more than the budget");
+* final error (last evaluation) and area under the curve (mean error over the run, mm).
+
+The verdict compares each warm start with ``random``: *reduced* when its CI of steps to the
+threshold lies entirely below random's, *increased* when entirely above, otherwise *no
+evidence*; a one-sided Mann–Whitney U test on the per-seed AUC backs it with a p-value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import mannwhitneyu
+
+from tdcr.agents.config import SacConfig
+from tdcr.agents.setup import RunSpec
+from tdcr.experiments.trials import run_trials
+from tdcr.io import write_json_atomic
+from tdcr.plotting import new_figure, save_figure
+
+BOOTSTRAP_SAMPLES = 4000
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """What to compare and with how much."""
+
+    arms: dict[str, list[str] | None] = field(default_factory=lambda: {"random": None})
+    """Arm name → one policy file per seed (warm start) or None (random init)."""
+    seeds: int = 5
+    episodes: int = 300
+    """Training episodes per trial (× 200 plant steps)."""
+    evaluations: int = 13
+    eval_early: float = 2.0
+    threshold_mm: float = 5.0
+    spec: RunSpec = field(default_factory=lambda: RunSpec(backend="plant", task="local"))
+    sac: SacConfig = field(default_factory=SacConfig)
+
+    @property
+    def steps(self) -> int:
+        return 200 * self.episodes
+
+    def to_dict(self) -> dict:
+        return {
+            "arms": self.arms,
+            "seeds": self.seeds,
+            "episodes": self.episodes,
+            "evaluations": self.evaluations,
+            "eval_early": self.eval_early,
+            "threshold_mm": self.threshold_mm,
+            "spec": self.spec.to_dict(),
+            "sac": self.sac.to_dict(),
+        }
+
+
+def trial_specs(config: StudyConfig, folder: Path) -> list[dict[str, Any]]:
+    """One picklable trial description per (arm, seed)."""
+    trials = []
+    for arm, policies in config.arms.items():
+        for seed in range(config.seeds):
+            if policies is not None and len(policies) <= seed:
+                raise ValueError(f"arm {arm!r} has {len(policies)} policy files for {config.seeds} seeds")
+            trials.append(
+                {
+                    "arm": arm,
+                    "seed": seed,
+                    "init": None if policies is None else str(policies[seed]),
+                    "folder": str(folder / "trials" / f"{arm}-seed{seed}"),
+                    "steps": config.steps,
+                    "evaluations": config.evaluations,
+                    "eval_early": config.eval_early,
+                    "spec": asdict(config.spec),
+                    "sac": config.sac.to_dict(),
+                    "checkpoint_every": 0,
+                }
+            )
+    return trials
+
+
+def bootstrap_ci(
+    values: np.ndarray, statistic, rng: np.random.Generator, level: float = 0.95
+) -> tuple[float, float]:
+    """Percentile bootstrap CI of ``statistic`` over the first axis."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 1:
+        point = float(statistic(values, axis=0))
+        return point, point
+    samples = rng.integers(0, len(values), size=(BOOTSTRAP_SAMPLES, len(values)))
+    stats = statistic(values[samples], axis=1)
+    tail = (1 - level) / 2 * 100
+    return float(np.percentile(stats, tail)), float(np.percentile(stats, 100 - tail))
+
+
+def steps_to_threshold(evaluations: list[dict], threshold_mm: float) -> float:
+    """First evaluated step with a score below the threshold (inf if never)."""
+    for evaluation in evaluations:
+        if evaluation["score_mm"] < threshold_mm:
+            return float(evaluation["step"])
+    return float("inf")
+
+
+def area_under_curve(evaluations: list[dict]) -> float:
+    """Mean score over the run (trapezoid over steps / span), mm."""
+    steps = np.array([e["step"] for e in evaluations], dtype=float)
+    scores = np.array([e["score_mm"] for e in evaluations])
+    return (
+        float(np.trapezoid(scores, steps) / (steps[-1] - steps[0]))
+        if steps[-1] > steps[0]
+        else float(scores[0])
+    )
+
+
+@dataclass
+class ArmSummary:
+    name: str
+    steps: np.ndarray
+    scores: np.ndarray
+    """(seeds, evaluations) steady-state errors, mm."""
+    to_threshold: np.ndarray
+    auc: np.ndarray
+    final: np.ndarray
+    compute_seconds_per_step: float
+
+    def figures(self, rng: np.random.Generator, budget: int) -> dict:
+        finite = np.where(np.isfinite(self.to_threshold), self.to_threshold, 2 * budget)
+        low, high = bootstrap_ci(finite, np.median, rng)
+        return {
+            "seeds": len(self.scores),
+            "steps_to_threshold_median": _censored(float(np.median(finite)), budget),
+            "steps_to_threshold_ci95": [_censored(low, budget), _censored(high, budget)],
+            "seeds_reaching_threshold": int(np.isfinite(self.to_threshold).sum()),
+            "final_error_mm_mean": float(self.final.mean()),
+            "final_error_mm_ci95": list(bootstrap_ci(self.final, np.mean, rng)),
+            "auc_mm_mean": float(self.auc.mean()),
+            "auc_mm_ci95": list(bootstrap_ci(self.auc, np.mean, rng)),
+            "initial_error_mm_mean": float(self.scores[:, 0].mean()),
+            "compute_ms_per_plant_step": 1000 * self.compute_seconds_per_step,
+        }
+
+
+def _censored(value: float, budget: int) -> float | str:
+    return f"> {budget}" if value > budget else value
+
+
+def summarise(results: list[dict], config: StudyConfig) -> dict[str, ArmSummary]:
+    """Group trial results by arm."""
+    arms: dict[str, ArmSummary] = {}
+    for name in config.arms:
+        trials = sorted((r for r in results if r["arm"] == name), key=lambda r: r["seed"])
+        steps = np.array([e["step"] for e in trials[0]["evaluations"]])
+        scores = np.array([[e["score_mm"] for e in r["evaluations"]] for r in trials])
+        seconds = np.mean([r["wall_seconds"] / max(r["steps"], 1) for r in trials])
+        arms[name] = ArmSummary(
+            name,
+            steps,
+            scores,
+            np.array([steps_to_threshold(r["evaluations"], config.threshold_mm) for r in trials]),
+            np.array([area_under_curve(r["evaluations"]) for r in trials]),
+            scores[:, -1],
+            seconds,
+        )
+    return arms
+
+
+def verdicts(
+    arms: dict[str, ArmSummary], figures: dict[str, dict], baseline: str = "random"
+) -> dict[str, dict]:
+    """Does each warm start reduce sample complexity against ``baseline``?"""
+    if baseline not in arms:
+        return {}
+    base_low, base_high = (_numeric(v) for v in figures[baseline]["steps_to_threshold_ci95"])
+    out = {}
+    for name, arm in arms.items():
+        if name == baseline:
+            continue
+        low, high = (_numeric(v) for v in figures[name]["steps_to_threshold_ci95"])
+        verdict = "reduced" if high < base_low else "increased" if low > base_high else "no evidence"
+        p_value = (
+            float(mannwhitneyu(arm.auc, arms[baseline].auc, alternative="less").pvalue)
+            if len(arm.auc) > 1
+            else None
+        )
+        out[name] = {
+            "sample_complexity": verdict,
+            "auc_lower_than_random_p": p_value,
+            "steps_to_threshold_ci95": figures[name]["steps_to_threshold_ci95"],
+            "random_steps_to_threshold_ci95": figures[baseline]["steps_to_threshold_ci95"],
+        }
+    return out
+
+
+def _numeric(value: float | str) -> float:
+    return float("inf") if isinstance(value, str) else float(value)
+
+
+def plot_learning_curves(arms: dict[str, ArmSummary], path: Path, threshold_mm: float, rng) -> Path:
+    """Mean ± 95 % bootstrap CI of the evaluation error per arm (fig. 4.13)."""
+    figure, ax = new_figure()
+    for k, arm in enumerate(arms.values()):
+        mean = arm.scores.mean(axis=0)
+        bands = np.array([bootstrap_ci(arm.scores[:, j], np.mean, rng) for j in range(arm.scores.shape[1])])
+        ax.plot(arm.steps, mean, marker="o", color=f"C{k}", label=f"{arm.name} ({len(arm.scores)} seeds)")
+        ax.fill_between(arm.steps, bands[:, 0], bands[:, 1], color=f"C{k}", alpha=0.2)
+    ax.axhline(threshold_mm, color="k", ls=":", lw=0.8, label=f"{threshold_mm:g} mm")
+    ax.set(
+        xlabel="plant steps",
+        ylabel="steady-state error (mm)",
+        yscale="log",
+        title="Sample complexity: evaluation error vs plant steps (fig. 4.13)",
+    )
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return save_figure(figure, path)
+
+
+def plot_last_rollouts(folder: Path, arms: dict[str, ArmSummary], path: Path) -> Path:
+    """Distance to the goal during each arm's last evaluation rollout, seed 0 (fig. 4.14)."""
+    figure, ax = new_figure()
+    for k, name in enumerate(arms):
+        rollout_file = folder / "trials" / f"{name}-seed0" / "last_rollout.npz"
+        if rollout_file.exists():
+            with np.load(rollout_file) as data:
+                error = np.linalg.norm(data["positions_mm"] - data["reference_mm"], axis=1)
+            ax.plot(np.arange(len(error)) / 40.0, error, color=f"C{k}", label=name)
+    ax.set(xlabel="time (s)", ylabel="distance to goal (mm)", yscale="log", title="Last rollouts (fig. 4.14)")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    return save_figure(figure, path)
+
+
+def run_study(
+    config: StudyConfig,
+    folder: Path,
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run (or finish) every trial, then write ``study.json`` and the plots into ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(folder / "study_config.json", config.to_dict())
+    results = run_trials(trial_specs(config, folder), executor, workers, address, progress)
+    arms = summarise(results, config)
+    rng = np.random.default_rng(0)
+    figures = {name: arm.figures(rng, config.steps) for name, arm in arms.items()}
+    payload = {
+        "threshold_mm": config.threshold_mm,
+        "budget_steps": config.steps,
+        "arms": figures,
+        "verdicts": verdicts(arms, figures),
+        "curves": {
+            name: {"steps": arm.steps.tolist(), "scores_mm": arm.scores.tolist()}
+            for name, arm in arms.items()
+        },
+        "plots": {
+            "learning_curves": str(
+                plot_learning_curves(arms, folder / "learning_curves.png", config.threshold_mm, rng)
+            ),
+            "last_rollouts": str(plot_last_rollouts(folder, arms, folder / "last_rollouts.png")),
+        },
+    }
+    write_json_atomic(folder / "study.json", payload)
+    return payload

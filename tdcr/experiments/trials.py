@@ -1,0 +1,129 @@
+"""Trials: one SAC training run keyed by (arm, seed), run in its own process.
+
+A trial is described by a plain dict (picklable, JSON-able) and writes everything into its
+own folder; a folder with ``result.json`` is finished and skipped on reruns. Executors: a
+local process pool (default) or Ray (``ray`` extra; ``address`` joins an existing cluster).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+
+def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
+    """Train one arm/seed as described by ``trial`` (see :func:`trial_spec`); returns its result."""
+    import numpy as np
+    import torch
+
+    from tdcr.agents.config import SacConfig
+    from tdcr.agents.sac import evaluation_schedule, train_sac
+    from tdcr.agents.setup import RunSpec, assemble
+    from tdcr.envs.evaluation import rollout
+
+    torch.set_num_threads(1)
+    folder = Path(trial["folder"])
+    if (folder / "result.json").exists():
+        return json.loads((folder / "result.json").read_text())
+    spec = RunSpec(**trial["spec"])
+    assembled = assemble(spec)
+    sac = SacConfig.from_dict({**trial["sac"], "seed": trial["seed"]})
+    schedule = evaluation_schedule(trial["steps"], trial["evaluations"], early=trial["eval_early"])
+    resume = (folder / "checkpoint" / "model.zip").exists()
+    result = train_sac(
+        assembled.env,
+        sac,
+        trial["steps"],
+        folder,
+        assembled.evaluator,
+        schedule,
+        init_policy=Path(trial["init"]) if trial["init"] else None,
+        checkpoint_every=trial.get("checkpoint_every", 0),
+        resume=resume,
+        run_metadata={"arm": trial["arm"], "spec": trial["spec"]},
+    )
+    policy = result.model
+    goal = assembled.description.get("goal_mm")
+    final = None
+    if goal is not None:  # the last rollout, for the thesis's fig. 4.14
+        final = rollout(
+            lambda o: policy.predict(o, deterministic=True)[0],
+            assembled.backend,
+            np.tile(goal, (200, 1)),
+            spec.reward_weights,
+        )
+        np.savez(
+            folder / "last_rollout.npz", reference_mm=final.reference_mm, positions_mm=final.positions_mm
+        )
+    payload = {
+        "arm": trial["arm"],
+        "seed": trial["seed"],
+        "evaluations": result.state.evaluations,
+        "steps": int(result.model.num_timesteps),
+        "wall_seconds": result.state.wall_seconds,
+        "description": assembled.description,
+    }
+    (folder / "result.json").write_text(json.dumps(payload))
+    return payload
+
+
+def run_trials(
+    trials: Iterable[dict[str, Any]],
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every unfinished trial; finished ones are read back. Results in input order."""
+    trials = list(trials)
+    results: dict[int, dict] = {}
+    pending = []
+    for index, trial in enumerate(trials):
+        done = Path(trial["folder"]) / "result.json"
+        if done.exists():
+            results[index] = json.loads(done.read_text())
+        else:
+            pending.append(index)
+    bar = tqdm(total=len(trials), initial=len(results), desc="trials", unit="trial", disable=not progress)
+    runner = _run_with_ray if executor == "ray" else _run_with_pool
+    for index, result in runner([trials[i] for i in pending], pending, workers, address):
+        results[index] = result
+        bar.update(1)
+    bar.close()
+    return [results[i] for i in range(len(trials))]
+
+
+def _run_with_pool(trials, indices, workers, address) -> Iterable[tuple[int, dict]]:
+    if not trials:
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_trial, trial): index for trial, index in zip(trials, indices, strict=True)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def _run_with_ray(trials, indices, workers, address) -> Iterable[tuple[int, dict]]:
+    try:
+        import ray
+    except ImportError as error:
+        raise ValueError("the Ray executor needs the 'ray' extra: pip install 'tdcr[ray]'") from error
+    if not trials:
+        return
+    started_here = not ray.is_initialized()
+    if started_here:  # a local instance binds to localhost; --address joins an existing cluster
+        ray.init(address=address, num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    remote: Callable = ray.remote(num_cpus=1)(run_trial)
+    try:
+        refs = {remote.remote(trial): index for trial, index in zip(trials, indices, strict=True)}
+        waiting = list(refs)
+        while waiting:
+            ready, waiting = ray.wait(waiting, num_returns=1)
+            yield refs[ready[0]], ray.get(ready[0])
+    finally:
+        if started_here:
+            ray.shutdown()

@@ -1,0 +1,251 @@
+"""Build ``DIR/report.html`` (images embedded) and ``DIR/summary.json`` from a pipeline folder.
+
+Every thesis figure the pipeline regenerates gets a caption that puts the thesis's claim
+and our measurement side by side; the numbers come from the stages' JSON files.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tdcr.io import write_json_atomic, write_text_atomic
+
+
+def _load(folder: Path, relative: str) -> dict:
+    path = folder / relative
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def _fmt(value: Any, digits: int = 1) -> str:
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+@dataclass
+class Figure:
+    thesis_id: str
+    file: str
+    title: str
+    thesis: str
+    ours: str
+
+
+def summarise(folder: Path) -> dict[str, Any]:
+    """The headline numbers of every stage (missing stages are left out)."""
+    characterisation = _load(folder, "plant/characterisation.json")
+    validation = _load(folder, "sysid/validation.json")
+    correlation = _load(folder, "sysid/correlation.json")
+    experts = _load(folder, "experts/experts.json")
+    study = _load(folder, "study/study.json")
+    local = _load(folder, "local/study.json")
+    global_ = _load(folder, "global/study.json")
+    summary: dict[str, Any] = {}
+    if characterisation:
+        summary["plant"] = {
+            "cross_correlation_peak_samples": characterisation["cross_correlation"][
+                "peak_lag_A_to_x_samples"
+            ],
+            "step_overshoot_percent": characterisation["step_response"]["overshoot_percent"],
+            "hysteresis_loop_area_mm2": characterisation["hysteresis"]["loop_area_with_friction_mm2"],
+            "creep_rest_shift_mm": characterisation["creep"]["rest_shift_creep_only_mm"],
+            "invalid_fraction": characterisation["dropouts"]["invalid_fraction"],
+        }
+    if correlation:
+        summary["analysis"] = {"peak_lag_samples": correlation["peak_lag_samples"]}
+    if validation:
+        summary["narx"] = {
+            key: validation[key]
+            for key in (
+                "free_run_rmse_mm",
+                "free_run_max_error_percent_of_range",
+                "free_run_mean_error_mm",
+                "one_step_rmse_mm",
+            )
+        }
+        if "step_response" in validation:
+            summary["narx"]["step_overshoot_percent"] = {
+                "plant": validation["step_response"]["plant"]["overshoot_percent"],
+                "model": validation["step_response"]["model"]["overshoot_percent"],
+            }
+    if experts:
+        summary["experts"] = {
+            "trajectories": experts["trajectories"],
+            "seconds": experts["seconds"],
+            "tracking_cost": experts["tracking_cost"],
+        }
+    for name, data in (("sample_complexity", study), ("local", local), ("global", global_)):
+        if data:
+            summary[name] = {"arms": data["arms"], "verdicts": data.get("verdicts", {})}
+    return summary
+
+
+def figures(folder: Path, summary: dict) -> list[Figure]:
+    """The figures with captions: thesis claim vs ours."""
+    plant = summary.get("plant", {})
+    narx = summary.get("narx", {})
+    sc = summary.get("sample_complexity", {})
+    local = summary.get("local", {}).get("arms", {}).get("random", {})
+    global_ = summary.get("global", {}).get("arms", {}).get("random", {})
+    max_pct = narx.get("free_run_max_error_percent_of_range", {})
+    overshoot = narx.get("step_overshoot_percent", {})
+    peak_lag = summary.get("analysis", {}).get("peak_lag_samples", {}).get("A_to_x", "?")
+    verdicts = "; ".join(
+        f"{arm}: {v['sample_complexity']} (AUC p = {_fmt(v['auc_lower_than_random_p'], 3)})"
+        for arm, v in sc.get("verdicts", {}).items()
+    )
+    return [
+        Figure(
+            "3.8",
+            "sysid/correlation.png",
+            "Auto- and cross-correlation",
+            "cross-correlation of tendon and tip peaks at 11 samples",
+            f"peak at {peak_lag} samples (A→x)",
+        ),
+        Figure(
+            "3.10",
+            "experts/points.png",
+            "Target points: model steady states over the plant's",
+            "9 points from a 3×3 grid of steps, away from the workspace edge",
+            f"{summary.get('experts', {}).get('trajectories', '?')} trajectories between 9 points",
+        ),
+        Figure(
+            "4.1",
+            "plant/creep.png",
+            "Hysteresis: rest positions before/after 1 h in a bent pose",
+            "the mean rest position shifts after the hold",
+            f"shift {_fmt(plant.get('creep_rest_shift_mm', float('nan')), 2)} mm (creep only)",
+        ),
+        Figure(
+            "4.2",
+            "sysid/identification.repaired_reconstruction.png",
+            "Gap repair check",
+            "reconstruction error grows with the number of missing samples",
+            "see box plot (mm per gap length)",
+        ),
+        Figure(
+            "4.3",
+            "sysid/validation.png",
+            "NARX free run on the validation run",
+            "multi-step error below 20 % of each coordinate's range, mean ≈ 0",
+            "max " + ", ".join(f"{a} {_fmt(max_pct.get(a, float('nan')))} %" for a in "xyz"),
+        ),
+        Figure(
+            "4.4",
+            "sysid/step_response.png",
+            "Step response: plant vs model",
+            "the model is more damped than the robot",
+            f"overshoot plant {_fmt(overshoot.get('plant', float('nan')))} %, model "
+            f"{_fmt(overshoot.get('model', float('nan')))} %",
+        ),
+        Figure(
+            "4.5",
+            "experts/trajectories.png",
+            "Three expert trajectories of one pair",
+            "the diversity term yields distinct trajectories",
+            "see costs in the legend",
+        ),
+        Figure(
+            "4.6",
+            "robustness/expert_open_loop.png",
+            "Expert trajectory open loop on the plant, 5×",
+            "optimiser trajectories are less robust",
+            "spread in the title",
+        ),
+        Figure(
+            "4.7",
+            "robustness/sim_expert_open_loop.png",
+            "Sim-expert trajectory open loop on the plant, 5×",
+            "RL expert trajectories are more robust",
+            "spread in the title",
+        ),
+        Figure(
+            "4.8",
+            "clone/student_plant.png",
+            "Student (behaviour cloning) on the plant",
+            "the student moves toward the goals but with offsets",
+            "metrics in the title",
+        ),
+        Figure(
+            "4.10", "sim_expert/training.png", "Sim expert: evaluation during training", "the error falls", ""
+        ),
+        Figure("4.11", "sim_expert/rollout_step.png", "Sim expert on the 12-goal reference (model)", "", ""),
+        Figure(
+            "4.12", "sim_expert/rollout_skew.png", "Sim expert on the skew-sine reference (model)", "", ""
+        ),
+        Figure(
+            "4.13",
+            "study/learning_curves.png",
+            "Sample complexity over seeds",
+            "neither warm start helped; the sim expert was worse (1 seed each)",
+            verdicts or "see study.json",
+        ),
+        Figure("4.14", "study/last_rollouts.png", "Last rollouts of each arm", "", ""),
+        Figure(
+            "4.15",
+            "local/learning_curves.png",
+            "Local policy from scratch on the plant",
+            "steady-state error < 5 mm after 500 episodes",
+            f"final {_fmt(local.get('final_error_mm_mean', float('nan')), 2)} mm",
+        ),
+        Figure("4.16", "local/last_rollouts.png", "Local policy: last rollout", "", ""),
+        Figure(
+            "4.17",
+            "global/trials/random-seed0/final_rollout.png",
+            "Global policy on the plant, skew-sine reference",
+            "follows the reference but oscillates heavily",
+            f"final RMS {_fmt(global_.get('final_error_mm_mean', float('nan')))} mm",
+        ),
+        Figure("B.1", "sysid/validation_errors.png", "Free-run errors through the validation run", "", ""),
+        Figure(
+            "twin",
+            "plant/hysteresis_loop.png",
+            "Twin fidelity: stiction loop",
+            "stiction in the spacer holes",
+            f"loop area {_fmt(plant.get('hysteresis_loop_area_mm2', float('nan')), 0)} mm²",
+        ),
+        Figure(
+            "twin",
+            "plant/dropouts.png",
+            "Twin fidelity: tracker dropouts",
+            "invalid readings at high acceleration",
+            f"{_fmt(100 * plant.get('invalid_fraction', float('nan')))} % invalid",
+        ),
+    ]
+
+
+def _embed(path: Path) -> str:
+    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
+
+
+def build_report(folder: Path) -> dict:
+    """Write report.html and summary.json into ``folder``; returns the summary."""
+    folder = Path(folder)
+    summary = summarise(folder)
+    parts = [
+        "<!doctype html><meta charset='utf-8'><title>tdcr report</title>",
+        "<style>body{font-family:sans-serif;max-width:1000px;margin:auto}figure{margin:2em 0}"
+        "img{max-width:100%}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px}</style>",
+        f"<h1>tdcr pipeline report</h1><p>Folder: {html.escape(str(folder))}</p>",
+    ]
+    missing = []
+    for figure in figures(folder, summary):
+        path = folder / figure.file
+        if not path.exists():
+            missing.append(figure.file)
+            continue
+        parts.append(
+            f"<figure><img src='{_embed(path)}' alt='{html.escape(figure.title)}'><figcaption><b>Fig. "
+            f"{figure.thesis_id}: {html.escape(figure.title)}.</b> "
+            f"Thesis: {html.escape(figure.thesis or '—')}. "
+            f"Ours: {html.escape(figure.ours or '—')}.</figcaption></figure>"
+        )
+    parts.append("<h2>Summary</h2><pre>" + html.escape(json.dumps(summary, indent=2)) + "</pre>")
+    write_text_atomic(folder / "report.html", "\n".join(parts))
+    write_json_atomic(folder / "summary.json", {**summary, "missing_figures": missing})
+    return {**summary, "missing_figures": missing}
