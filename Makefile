@@ -21,7 +21,7 @@ $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/tdcr plant demo --out $(DEMO_OUT)
+	$(BIN)/tdcr pipeline --profile quick --out $(DEMO_OUT)
 
 lint: $(STAMP)
 	$(BIN)/ruff check tdcr tests benchmarks

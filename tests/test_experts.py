@@ -39,15 +39,19 @@ def test_diversity_term_spreads_a_pairs_trajectories_and_alpha_0_removes_it():
         config = ExpertConfig(horizon=20, per_pair=3, alpha=alpha, max_iterations=80, settle_s=2.0)
         experts = generate_experts(model, config, pairs=[(0, 8)])
         paths = experts.positions_mm
-        return float(np.mean([np.linalg.norm(paths[i] - paths[j], axis=1).sum() for i in range(3) for j in range(i)]))
+        return float(
+            np.mean([np.linalg.norm(paths[i] - paths[j], axis=1).sum() for i in range(3) for j in range(i)])
+        )
 
     assert spread(1.0) > 5 * spread(0.0) + 1.0
 
 
 @pytest.fixture(scope="module")
 def small_experts():
-    return generate_experts(linear_narx(), ExpertConfig(grid=2, extent=0.5, horizon=20, per_pair=2,
-                                                         max_iterations=40, settle_s=2.0))
+    return generate_experts(
+        linear_narx(),
+        ExpertConfig(grid=2, extent=0.5, horizon=20, per_pair=2, max_iterations=40, settle_s=2.0),
+    )
 
 
 def test_all_ordered_pairs_are_solved_in_one_batch(small_experts):
@@ -68,7 +72,9 @@ def test_demos_replayed_in_the_env_reproduce_the_optimisers_positions(small_expe
     demos = replay_experts(linear_narx(), small_experts)
     horizon = small_experts.config.horizon
     assert len(demos.step) == len(small_experts) * horizon
-    np.testing.assert_allclose(demos.positions_mm.reshape(-1, horizon, 3), small_experts.positions_mm, atol=1e-9)
+    np.testing.assert_allclose(
+        demos.positions_mm.reshape(-1, horizon, 3), small_experts.positions_mm, atol=1e-9
+    )
     assert demos.truncated.sum() == len(small_experts)
     demos.to_parquet(tmp_path / "demos.parquet", {"env_id": "tdcr/Reach-v0"})
     loaded = Demonstrations.from_parquet(tmp_path / "demos.parquet")
@@ -78,8 +84,9 @@ def test_demos_replayed_in_the_env_reproduce_the_optimisers_positions(small_expe
 
 def test_cloned_student_fits_held_out_demos_and_beats_a_random_policy():
     model = linear_narx()
-    experts = generate_experts(model, ExpertConfig(grid=3, extent=0.5, horizon=40, per_pair=1, max_iterations=40,
-                                                   settle_s=2.0))
+    experts = generate_experts(
+        model, ExpertConfig(grid=3, extent=0.5, horizon=40, per_pair=1, max_iterations=40, settle_s=2.0)
+    )
     demos = replay_experts(model, experts)
     env = ReachEnv(NarxBackend(model), LocalTask(experts.points_mm[0]))
     result = clone(demos, env, SacConfig(seed=0), CloneConfig(max_epochs=150, patience=15))

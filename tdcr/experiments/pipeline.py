@@ -353,7 +353,11 @@ STAGES = [
         _global,
     ),
     Stage(
-        "report", (), ("validate", "study", "local", "global", "plant", "analyze"), ("report.html",), _report
+        "report",
+        (),
+        ("validate", "study", "local", "global", "plant", "analyze", "clone", "sim_expert", "robustness"),
+        ("report.html",),
+        _report,
     ),
 ]
 
@@ -364,7 +368,10 @@ def fingerprint(stage: Stage, profile: Profile, twin: TwinConfig, seed: int, don
         "profile": {k: getattr(profile, k) for k in stage.reads},
         "twin": twin.to_dict(),
         "seed": seed,
-        "upstream": {name: done.get(name, {}).get("fingerprint") for name in stage.upstream},
+        "upstream": {
+            name: [done.get(name, {}).get("fingerprint"), done.get(name, {}).get("finished")]
+            for name in stage.upstream
+        },
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -398,7 +405,11 @@ def run_pipeline(
         log(f"[{number}/{len(STAGES)}] {stage.name} ... (pipeline {elapsed:.0f} s so far)")
         stage_started = time.perf_counter()
         stage.run(ctx)
-        done[stage.name] = {"fingerprint": key, "seconds": time.perf_counter() - stage_started}
+        done[stage.name] = {
+            "fingerprint": key,
+            "seconds": time.perf_counter() - stage_started,
+            "finished": time.time(),
+        }
         write_json_atomic(state_path, {"profile": profile.name, "stages": done})
         log(f"[{number}/{len(STAGES)}] {stage.name} done in {done[stage.name]['seconds']:.0f} s")
     return {

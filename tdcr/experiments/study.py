@@ -6,7 +6,7 @@ the SAC seed, so the random arm's initial network is the student's basis. Per ar
 
 * learning curve: the deterministic evaluation's steady-state error (mm) against plant
   steps, mean over seeds with a 95 % bootstrap confidence interval;
-* plant steps until the error first drops below ``threshold_mm`` (median over seeds, 95 %
+* plant steps from which the error stays below ``threshold_mm`` (median over seeds, 95 %
   bootstrap CI; a seed that never gets there counts as "more than the budget");
 * final error (last evaluation) and area under the curve (mean error over the run, mm).
 
@@ -104,11 +104,17 @@ def bootstrap_ci(
 
 
 def steps_to_threshold(evaluations: list[dict], threshold_mm: float) -> float:
-    """First evaluated step with a score below the threshold (inf if never)."""
-    for evaluation in evaluations:
-        if evaluation["score_mm"] < threshold_mm:
-            return float(evaluation["step"])
-    return float("inf")
+    """First evaluated step from which the score stays below the threshold (inf if never).
+
+    "Stays": a warm start that begins below the threshold and is then washed out by the
+    first updates has not reached it.
+    """
+    reached = float("inf")
+    for evaluation in reversed(evaluations):
+        if evaluation["score_mm"] >= threshold_mm:
+            break
+        reached = float(evaluation["step"])
+    return reached
 
 
 def area_under_curve(evaluations: list[dict]) -> float:

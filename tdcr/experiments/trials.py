@@ -24,7 +24,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     from tdcr.agents.config import SacConfig
     from tdcr.agents.sac import evaluation_schedule, train_sac
     from tdcr.agents.setup import RunSpec, assemble
-    from tdcr.envs.evaluation import rollout
+    from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference
 
     torch.set_num_threads(1)
     folder = Path(trial["folder"])
@@ -49,17 +49,16 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     )
     policy = result.model
     goal = assembled.description.get("goal_mm")
-    final = None
     if goal is not None:  # the last rollout, for the thesis's fig. 4.14
-        final = rollout(
-            lambda o: policy.predict(o, deterministic=True)[0],
-            assembled.backend,
-            np.tile(goal, (200, 1)),
-            spec.reward_weights,
-        )
-        np.savez(
-            folder / "last_rollout.npz", reference_mm=final.reference_mm, positions_mm=final.positions_mm
-        )
+        reference = np.tile(goal, (200, 1))
+    else:  # a global policy follows the skew-sine reference (fig. 4.17)
+        goals = np.array(assembled.description["evaluation_goals_mm"])
+        reference = skew_sine_reference(goals, assembled.backend.reset(None).position_mm)
+    final = rollout(
+        lambda o: policy.predict(o, deterministic=True)[0], assembled.backend, reference, spec.reward_weights
+    )
+    np.savez(folder / "last_rollout.npz", reference_mm=final.reference_mm, positions_mm=final.positions_mm)
+    plot_rollout(final, folder / "final_rollout.png", f"{trial['arm']} (seed {trial['seed']}), last rollout")
     payload = {
         "arm": trial["arm"],
         "seed": trial["seed"],

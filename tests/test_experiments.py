@@ -1,0 +1,153 @@
+"""Study statistics, trials (local pool and Ray), and the pipeline end to end on a tiny profile."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tdcr.agents.setup import RunSpec
+from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
+from tdcr.experiments.study import (
+    ArmSummary,
+    StudyConfig,
+    area_under_curve,
+    bootstrap_ci,
+    run_study,
+    steps_to_threshold,
+    verdicts,
+)
+from tdcr.experiments.trials import run_trials
+from tdcr.plant import TwinConfig
+from tdcr.sysid.synthetic import linear_narx
+
+
+def evaluations(scores, steps=(0, 200, 400, 600)):
+    return [{"step": s, "score_mm": v} for s, v in zip(steps, scores, strict=True)]
+
+
+def test_steps_to_threshold_and_area_under_the_curve():
+    run = evaluations([20.0, 8.0, 4.0, 2.0])
+    assert steps_to_threshold(run, 5.0) == 400
+    assert steps_to_threshold(run, 1.0) == float("inf")
+    washed_out = evaluations([3.0, 40.0, 4.0, 2.0])  # a warm start lost, then relearned
+    assert steps_to_threshold(washed_out, 5.0) == 400
+    # Trapezoids: (20+8)/2 + (8+4)/2 + (4+2)/2 = 23 per 200 steps, over 600 steps → 23/3.
+    assert area_under_curve(run) == pytest.approx(23 / 3)
+
+
+def test_bootstrap_ci_brackets_the_statistic_and_collapses_for_constants():
+    rng = np.random.default_rng(0)
+    assert bootstrap_ci(np.full(5, 3.0), np.mean, rng) == (3.0, 3.0)
+    values = rng.normal(10, 1, 50)
+    low, high = bootstrap_ci(values, np.mean, rng)
+    assert low < values.mean() < high
+    assert high - low == pytest.approx(2 * 1.96 / np.sqrt(50), rel=0.3)
+
+
+def arm(name, to_threshold, auc):
+    n = len(to_threshold)
+    return ArmSummary(
+        name,
+        np.array([0, 600]),
+        np.ones((n, 2)),
+        np.array(to_threshold, dtype=float),
+        np.array(auc, dtype=float),
+        np.ones(n),
+        0.005,
+    )
+
+
+def test_verdicts_need_non_overlapping_intervals():
+    rng = np.random.default_rng(0)
+    arms = {
+        "random": arm("random", [4000, 5000, 4600, 5200, 4400], [9, 10, 11, 10, 9]),
+        "fast": arm("fast", [400, 600, 200, 400, 600], [2, 3, 2, 3, 2]),
+        "same": arm("same", [4200, 5400, 4000, 5000, 4800], [10, 9, 11, 10, 10]),
+    }
+    figures = {name: a.figures(rng, 6000) for name, a in arms.items()}
+    result = verdicts(arms, figures)
+    assert result["fast"]["sample_complexity"] == "reduced"
+    assert result["fast"]["auc_lower_than_random_p"] < 0.01
+    assert result["same"]["sample_complexity"] == "no evidence"
+
+
+def test_never_reaching_the_threshold_is_reported_as_beyond_the_budget():
+    figures = arm("slow", [float("inf")] * 3, [9, 9, 9]).figures(np.random.default_rng(0), 6000)
+    assert figures["steps_to_threshold_median"] == "> 6000"
+    assert figures["seeds_reaching_threshold"] == 0
+
+
+@pytest.fixture
+def tiny_study(tmp_path):
+    model = tmp_path / "linear.npz"
+    linear_narx().save(model)
+    spec = RunSpec(backend="model", model_path=str(model), task="local", goal_mm=(35.0, -17.5, -180.0))
+    return StudyConfig(arms={"random": None}, seeds=2, episodes=2, evaluations=2, spec=spec)
+
+
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_study_runs_trials_and_a_rerun_skips_them(tmp_path, tiny_study, executor):
+    folder = tmp_path / executor
+    first = run_study(tiny_study, folder, executor=executor, workers=2, progress=False)
+    assert first["arms"]["random"]["seeds"] == 2
+    for seed in (0, 1):
+        assert (folder / "trials" / f"random-seed{seed}" / "result.json").exists()
+    stamp = (folder / "trials" / "random-seed0" / "result.json").stat().st_mtime
+    second = run_study(tiny_study, folder, executor=executor, workers=2, progress=False)
+    assert (folder / "trials" / "random-seed0" / "result.json").stat().st_mtime == stamp
+    assert second["arms"] == first["arms"]
+
+
+def test_finished_trials_are_read_back_not_rerun(tmp_path):
+    folder = tmp_path / "done"
+    folder.mkdir()
+    (folder / "result.json").write_text(json.dumps({"arm": "x", "seed": 0, "marker": 42}))
+    assert run_trials([{"folder": str(folder)}], progress=False) == [{"arm": "x", "seed": 0, "marker": 42}]
+
+
+def test_fingerprints_follow_the_inputs_a_stage_reads():
+    twin = TwinConfig()
+    identify = next(s for s in STAGES if s.name == "identify")
+    quick = PROFILES["quick"]
+    base = fingerprint(identify, quick, twin, 0, {})
+    assert (
+        fingerprint(identify, replace(quick, study_episodes=99), twin, 0, {}) == base
+    )  # not read by identify
+    assert fingerprint(identify, replace(quick, br_epochs=99), twin, 0, {}) != base
+    assert fingerprint(identify, quick, twin, 0, {"repair": {"fingerprint": "changed"}}) != base
+    assert fingerprint(identify, quick, replace(twin, tendon_friction_n=0.1), 0, {}) != base
+
+
+@pytest.mark.slow
+def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
+    tiny = replace(
+        PROFILES["quick"],
+        name="tiny",
+        identification_samples=1500,
+        validation_samples=400,
+        br_epochs=3,
+        lm_epochs=1,
+        expert_iterations=3,
+        clone_epochs=3,
+        sim_expert_steps=400,
+        sim_expert_evaluations=2,
+        seeds=2,
+        study_episodes=2,
+        study_evaluations=2,
+        local_episodes=2,
+        global_episodes=2,
+        global_evaluations=2,
+    )
+    lines: list[str] = []
+    first = run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
+    assert set(first["stages"]) == {stage.name for stage in STAGES}
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["missing_figures"] == []
+    assert set(summary["sample_complexity"]["arms"]) == {"random", "student", "sim_expert"}
+    assert (tmp_path / "report.html").stat().st_size > 100_000  # images are embedded
+    lines.clear()
+    run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
+    assert all("up to date, skipped" in line for line in lines)
