@@ -122,14 +122,19 @@ def cross_correlation(
     for k, command in enumerate(commands):
         twin.step(command)
         positions[k] = twin.tip_position_mm()
+    return correlations(commands, positions, max_lag)
+
+
+def correlations(commands_mm: np.ndarray, positions_mm: np.ndarray, max_lag: int) -> CrossCorrelation:
+    """Cross-correlations of commands A, B with each axis and autocorrelations of each axis."""
     correlation = np.array(
         [
-            [normalised_correlation(commands[:, i], positions[:, j], max_lag) for j in range(3)]
+            [normalised_correlation(commands_mm[:, i], positions_mm[:, j], max_lag) for j in range(3)]
             for i in range(2)
         ]
     )
     autocorrelation = np.array(
-        [normalised_correlation(positions[:, j], positions[:, j], max_lag) for j in range(3)]
+        [normalised_correlation(positions_mm[:, j], positions_mm[:, j], max_lag) for j in range(3)]
     )
     return CrossCorrelation(np.arange(max_lag + 1), correlation, autocorrelation)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tdcr.plant.characterise import CrossCorrelation, normalised_correlation
+from tdcr.plant.characterise import CrossCorrelation, correlations
 from tdcr.sysid.recording import Recording
 
 
@@ -20,14 +20,4 @@ def correlation_analysis(recording: Recording, max_lag: int = 40) -> CrossCorrel
         raise ValueError(
             f"the recording has {len(recording)} samples; need more than {2 * max_lag} for lag {max_lag}"
         )
-    commands = recording.commands_mm
-    correlation = np.array(
-        [
-            [normalised_correlation(commands[:, i], positions[:, j], max_lag) for j in range(3)]
-            for i in range(2)
-        ]
-    )
-    autocorrelation = np.array(
-        [normalised_correlation(positions[:, j], positions[:, j], max_lag) for j in range(3)]
-    )
-    return CrossCorrelation(np.arange(max_lag + 1), correlation, autocorrelation)
+    return correlations(recording.commands_mm, positions, max_lag)

@@ -241,6 +241,29 @@ class StageResult:
         }
 
 
+def lm_step(
+    theta: np.ndarray,
+    curvature: np.ndarray,
+    descent: np.ndarray,
+    objective: float,
+    objective_at,
+    mu: float,
+    config: TrainConfig,
+) -> tuple[np.ndarray | None, float]:
+    """One Levenberg–Marquardt step: solve (curvature + μI)δ = descent, accept if the objective
+    falls (then μ ×= decrease), else μ ×= increase and retry. Returns (new θ or None, μ);
+    None when μ exceeded ``mu_max``."""
+    identity = np.eye(len(theta))
+    while True:
+        trial = theta + _solve(curvature + mu * identity, descent)
+        value = objective_at(trial)
+        if np.isfinite(value) and value < objective:
+            return trial, mu * config.mu_decrease
+        mu *= config.mu_increase
+        if mu > config.mu_max:
+            return None, mu
+
+
 def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     try:
         return np.linalg.solve(matrix, rhs)
@@ -273,21 +296,20 @@ def train_bayesian_lm(
         if np.linalg.norm(gradient) < config.min_gradient:
             stop = "minimum gradient"
             break
-        while True:
-            step = _solve(beta * jtj + (mu + alpha) * identity, -gradient)
-            trial = theta + step
-            trial_errors = NarxWeights.from_flat(trial, structure).forward(z) - target
-            trial_e_d, trial_e_w = float(np.sum(trial_errors**2)), float(trial @ trial)
-            if np.isfinite(trial_e_d) and beta * trial_e_d + alpha * trial_e_w < objective:
-                theta, e_d, e_w = trial, trial_e_d, trial_e_w
-                mu *= config.mu_decrease
-                break
-            mu *= config.mu_increase
-            if mu > config.mu_max:
-                break
-        if mu > config.mu_max:
+
+        def objective_at(trial: np.ndarray, beta: float = beta, alpha: float = alpha) -> float:
+            errors = NarxWeights.from_flat(trial, structure).forward(z) - target
+            return beta * float(np.sum(errors**2)) + alpha * float(trial @ trial)
+
+        accepted, mu = lm_step(
+            theta, beta * jtj + alpha * identity, -gradient, objective, objective_at, mu, config
+        )
+        if accepted is None:
             stop = "maximum mu"
             break
+        theta = accepted
+        e_d = float(np.sum((NarxWeights.from_flat(theta, structure).forward(z) - target) ** 2))
+        e_w = float(theta @ theta)
         # Evidence framework: effective number of parameters, then new α and β.
         gamma = (
             p - alpha * float(np.trace(np.linalg.inv(beta * jtj + alpha * identity)))
@@ -321,7 +343,6 @@ def train_closed_loop_lm(
     u_train, y_train = blocks["train"]
     u_val, y_val = blocks["validation"]
     mu = config.lm_mu
-    identity = np.eye(structure.n_parameters)
     best_theta = theta.copy()
     best_val = free_run_sse(weights, structure, u_val, y_val)
     history: list[EpochRecord] = []
@@ -337,19 +358,20 @@ def train_closed_loop_lm(
         if np.linalg.norm(jte) < config.min_gradient:
             stop = "minimum gradient"
             break
-        while True:
-            trial = theta + _solve(jtj + mu * identity, -jte)
-            trial_sse = free_run_sse(NarxWeights.from_flat(trial, structure), structure, u_train, y_train)
-            if trial_sse < sse:
-                theta, sse = trial, trial_sse
-                mu *= config.mu_decrease
-                break
-            mu *= config.mu_increase
-            if mu > config.mu_max:
-                break
-        if mu > config.mu_max:
+        accepted, mu = lm_step(
+            theta,
+            jtj,
+            -jte,
+            sse,
+            lambda trial: free_run_sse(NarxWeights.from_flat(trial, structure), structure, u_train, y_train),
+            mu,
+            config,
+        )
+        if accepted is None:
             stop = "maximum mu"
             break
+        theta = accepted
+        sse = free_run_sse(NarxWeights.from_flat(theta, structure), structure, u_train, y_train)
         val = free_run_sse(NarxWeights.from_flat(theta, structure), structure, u_val, y_val)
         history.append(EpochRecord(epoch, mu, sse, validation=val, seconds=time.perf_counter() - started))
         if val < best_val:
