@@ -183,7 +183,9 @@ def _sim_expert(ctx: Context) -> dict:
     from tdcr.agents.policy_file import PolicyFile
     from tdcr.agents.sac import evaluation_schedule, train_sac
     from tdcr.agents.setup import RunSpec, assemble
+    from tdcr.envs import PlantBackend
     from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
+    from tdcr.plant import MujocoTwin
 
     folder = ctx.path("sim_expert")
     spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
@@ -214,6 +216,11 @@ def _sim_expert(ctx: Context) -> dict:
                 plot_rollout(run, folder / f"rollout_{name}.png", f"Sim expert on the model ({name})")
             ),
         }
+    on_plant = rollout(policy, PlantBackend(MujocoTwin(ctx.twin)), step_reference(goals))  # fig. 4.9
+    rollouts["plant"] = {
+        **on_plant.metrics(),
+        "plot": str(plot_rollout(on_plant, folder / "rollout_plant.png", "Sim expert on the plant (step)")),
+    }
     _plot_training(
         result.state.evaluations, folder / "training.png", "Sim expert: evaluation over training (fig. 4.10)"
     )
@@ -333,7 +340,7 @@ STAGES = [
         "sim_expert",
         ("sim_expert_steps", "sim_expert_evaluations"),
         ("identify",),
-        ("sim_expert/policy.pt",),
+        ("sim_expert/policy.pt", "sim_expert/rollout_plant.png"),
         _sim_expert,
     ),
     Stage(

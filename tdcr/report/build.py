@@ -172,6 +172,13 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
             "metrics in the title",
         ),
         Figure(
+            "4.9",
+            "sim_expert/rollout_plant.png",
+            "Sim expert (global, trained on the model) on the plant",
+            "the simulated expert oscillates on the setup (the model is too damped)",
+            "metrics in the title",
+        ),
+        Figure(
             "4.10", "sim_expert/training.png", "Sim expert: evaluation during training", "the error falls", ""
         ),
         Figure("4.11", "sim_expert/rollout_step.png", "Sim expert on the 12-goal reference (model)", "", ""),
