@@ -266,13 +266,14 @@ def student_rollouts(student_path: Path, model_path: Path, experts_set, folder: 
     from tdcr.envs import NarxBackend, PlantBackend
     from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
     from tdcr.plant import MujocoTwin
+    from tdcr.plant.safety import SafePlant
     from tdcr.sysid.narx import NarxModel
 
     policy = PolicyFile(student_path)
     reference = step_reference(evaluation_goals(experts_set.points_mm))
     backends = {"model": NarxBackend(NarxModel.load(model_path))}
     if plant_config is not None:
-        backends["plant"] = PlantBackend(MujocoTwin(plant_config))
+        backends["plant"] = PlantBackend(SafePlant(MujocoTwin(plant_config)))
     results = {}
     for name, backend in backends.items():
         result = rollout(policy, backend, reference)

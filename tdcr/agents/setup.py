@@ -19,6 +19,7 @@ from tdcr.envs.evaluation import (
     step_reference,
 )
 from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant.safety import SafePlant, SafetyConfig
 from tdcr.sysid.narx import NarxModel
 
 DEFAULT_LOCAL_COMMAND_MM = (4.0, 4.0)
@@ -48,6 +49,10 @@ class RunSpec:
     """None: 1 on the plant (the thesis's synchronisation), 0 on the model."""
     motion_penalty: float = 0.0
     action_penalty: float = 0.0
+    safety_max_step_mm: float = 16.0
+    """Plant: the safety layer's rate limit per tracker period (16 mm: full range, no limit);
+    the layer always holds non-finite commands, clips to ±8 mm and stops safely on excess
+    tension or a lost tracker."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -70,7 +75,8 @@ def make_backend(spec: RunSpec, plant=None) -> Backend:
     if spec.backend == "plant":
         plant = plant or MujocoTwin(TwinConfig.from_dict(spec.twin_config, source="twin config"))
         delay = 1 if spec.action_delay_steps is None else spec.action_delay_steps
-        return PlantBackend(plant, invalid_mode=spec.invalid_mode, action_delay_steps=delay)
+        safe = SafePlant(plant, SafetyConfig(max_step_mm=spec.safety_max_step_mm))
+        return PlantBackend(safe, invalid_mode=spec.invalid_mode, action_delay_steps=delay)
     raise ValueError(f"backend must be 'model' or 'plant'. Got {spec.backend!r}")
 
 

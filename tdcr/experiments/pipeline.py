@@ -186,6 +186,7 @@ def _sim_expert(ctx: Context) -> dict:
     from tdcr.envs import PlantBackend
     from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
     from tdcr.plant import MujocoTwin
+    from tdcr.plant.safety import SafePlant
 
     folder = ctx.path("sim_expert")
     spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
@@ -216,7 +217,9 @@ def _sim_expert(ctx: Context) -> dict:
                 plot_rollout(run, folder / f"rollout_{name}.png", f"Sim expert on the model ({name})")
             ),
         }
-    on_plant = rollout(policy, PlantBackend(MujocoTwin(ctx.twin)), step_reference(goals))  # fig. 4.9
+    on_plant = rollout(
+        policy, PlantBackend(SafePlant(MujocoTwin(ctx.twin))), step_reference(goals)
+    )  # fig. 4.9
     rollouts["plant"] = {
         **on_plant.metrics(),
         "plot": str(plot_rollout(on_plant, folder / "rollout_plant.png", "Sim expert on the plant (step)")),

@@ -1,0 +1,98 @@
+"""The safety layer: no limit is ever exceeded, whatever is asked of it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import ScriptedPlant
+
+from tdcr.plant import MujocoTwin, Reading
+from tdcr.plant.safety import SafePlant, SafetyConfig
+
+
+class TensionPlant(ScriptedPlant):
+    """Tension grows with the command: 0.15 N + 0.2 N per mm of |command|."""
+
+    def _reading(self, command: np.ndarray, valid: bool) -> Reading:
+        reading = super()._reading(command, valid)
+        tension = np.full(4, 0.15 + 0.2 * float(np.abs(command).max()))
+        return Reading(
+            reading.time_s, reading.position_mm, reading.tendon_displacement_mm, tension, command.copy()
+        )
+
+
+def adversarial_commands(rng: np.random.Generator, n: int) -> list:
+    kinds = rng.integers(0, 6, n)
+    extremes = np.array([1e9, -1e9, 8.0, -8.0, 0.0])
+    commands: list = []
+    for k, kind in enumerate(kinds):
+        if kind == 0:
+            commands.append(rng.normal(0, 20, 2))
+        elif kind == 1:
+            commands.append(rng.choice(extremes, 2))
+        elif kind == 2:
+            commands.append(np.array([np.nan, 1.0]) if k % 2 else np.array([np.inf, -np.inf]))
+        elif kind == 3:
+            commands.append(np.full(2, 8.0 if k % 2 else -8.0))  # bang-bang
+        elif kind == 4:
+            commands.append("not a command")
+        else:
+            commands.append(rng.uniform(-8, 8, 2))
+    return commands
+
+
+@pytest.mark.slow
+def test_a_million_adversarial_actions_never_exceed_a_limit():
+    plant = TensionPlant(invalid_steps=set(range(5000, 5030)))
+    safe = SafePlant(plant, SafetyConfig(max_step_mm=2.0, tension_limit_n=1.5, watchdog_steps=20))
+    safe.reset()
+    rng = np.random.default_rng(0)
+    previous = np.zeros(2)
+    resets_before = plant.resets
+    for _chunk in range(10):
+        for command in adversarial_commands(rng, 100_000):
+            resets = plant.resets
+            safe.step(command)
+            sent = plant.sent[-1]
+            assert np.all(np.isfinite(sent))
+            assert np.all(np.abs(sent) <= 8.0)
+            assert np.all(np.abs(sent - previous) <= 2.0 + 1e-12)
+            previous = np.zeros(2) if plant.resets > resets else sent
+        plant.sent.clear()
+    counts = safe.interventions
+    assert plant.steps == 1_000_000
+    assert counts["non_finite_held"] > 0 and counts["clipped"] > 0 and counts["rate_limited"] > 0
+    # 0.15 + 0.2·|u| > 1.5 N for |u| > 6.75 mm: every such reading was followed by a safe stop.
+    assert counts["tension_stop"] > 0
+    assert counts["watchdog_stop"] == 1
+    assert plant.resets - resets_before == counts["tension_stop"] + counts["watchdog_stop"]
+
+
+def test_tension_above_the_limit_stops_safely_with_a_reset():
+    plant = TensionPlant()
+    safe = SafePlant(plant, SafetyConfig(max_step_mm=8.0, tension_limit_n=1.0))
+    safe.reset()
+    safe.step((2.0, 0.0))  # 0.55 N: fine
+    assert safe.last_interventions == []
+    safe.step((5.0, 0.0))  # 1.15 N: stop
+    assert safe.last_interventions == ["tension_stop"]
+    assert plant.resets == 2
+    safe.step((8.0, 0.0))  # after the stop the rate limit starts again from 0
+    assert plant.sent[-1][0] == 8.0
+
+
+def test_watchdog_stops_when_the_tracker_is_lost():
+    plant = ScriptedPlant(invalid_steps=set(range(1, 100)))
+    safe = SafePlant(plant, SafetyConfig(watchdog_steps=5))
+    safe.reset()
+    stops = [safe.step((0.0, 0.0)) for _ in range(5)]
+    assert safe.interventions["watchdog_stop"] == 1
+    assert stops[-1].valid  # the reset's reading
+
+
+def test_rate_limit_ramps_a_step_command_on_the_twin():
+    safe = SafePlant(MujocoTwin(), SafetyConfig(max_step_mm=1.0))
+    safe.reset()
+    sent = [safe.step((8.0, -8.0)).command_mm for _ in range(10)]
+    np.testing.assert_allclose([s[0] for s in sent], [1, 2, 3, 4, 5, 6, 7, 8, 8, 8])
+    np.testing.assert_allclose([s[1] for s in sent], [-1, -2, -3, -4, -5, -6, -7, -8, -8, -8])
