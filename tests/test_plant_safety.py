@@ -90,6 +90,19 @@ def test_watchdog_stops_when_the_tracker_is_lost():
     assert stops[-1].valid  # the reset's reading
 
 
+def test_interventions_reach_the_env_info():
+    from tdcr.envs import LocalTask, PlantBackend, ReachEnv
+
+    env = ReachEnv(
+        PlantBackend(SafePlant(ScriptedPlant(), SafetyConfig(max_step_mm=1.0)), action_delay_steps=0),
+        LocalTask(np.array([10.0, 0.0, -195.0])),
+    )
+    env.reset(seed=0)
+    info = env.step(np.array([1.0, 0.0]))[4]
+    assert info["safety_interventions"] == ["rate_limited"]
+    assert info["position_mm"][0] == pytest.approx(5.0)  # 1 mm sent, not 8
+
+
 def test_rate_limit_ramps_a_step_command_on_the_twin():
     safe = SafePlant(MujocoTwin(), SafetyConfig(max_step_mm=1.0))
     safe.reset()

@@ -40,6 +40,8 @@ class BackendStep:
     """Invalid readings waited through (valid-only mode)."""
     deadline_missed: bool = False
     """Real-time mode: this step started after its 25 ms slot."""
+    interventions: tuple[str, ...] = ()
+    """What the plant's safety layer did this step (clipped, rate_limited, tension_stop, ...)."""
 
 
 class Backend(abc.ABC):
@@ -178,6 +180,10 @@ class PlantBackend(Backend):
             raise TrackerLostError(f"no valid tracker reading for {self.max_invalid_run} samples")
         return run + 1
 
+    def _interventions(self) -> tuple[str, ...]:
+        """The safety layer's interventions of the last step, if the plant has one."""
+        return tuple(getattr(self.plant, "last_interventions", ()))
+
     def _pace(self) -> bool:
         """Wait for this step's slot in real-time mode; True if the slot was already past."""
         if not self.realtime:
@@ -206,7 +212,11 @@ class PlantBackend(Backend):
                 skipped = self._count_invalid(skipped)
                 reading = self.plant.step(sent)
             self.extrapolator.update(reading.position_mm)
-            return BackendStep(reading.position_mm.copy(), True, reading.clipped, skipped, missed)
+            return BackendStep(
+                reading.position_mm.copy(), True, reading.clipped, skipped, missed, self._interventions()
+            )
         position, extrapolated = self.extrapolator.update(reading.position_mm)
         self._invalid_run = self._count_invalid(self._invalid_run) if extrapolated else 0
-        return BackendStep(position.copy(), not extrapolated, reading.clipped, 0, missed)
+        return BackendStep(
+            position.copy(), not extrapolated, reading.clipped, 0, missed, self._interventions()
+        )

@@ -132,6 +132,7 @@ class ReachEnv(gym.Env):
             "clipped": result.clipped,
             "skipped_readings": result.skipped_readings,
             "deadline_missed": result.deadline_missed,
+            "safety_interventions": list(result.interventions),
         }
 
     # --- gymnasium API ------------------------------------------------------------------------

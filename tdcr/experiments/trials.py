@@ -115,7 +115,10 @@ def _run_with_ray(trials, indices, workers, address) -> Iterable[tuple[int, dict
         return
     started_here = not ray.is_initialized()
     if started_here:  # a local instance binds to localhost; --address joins an existing cluster
-        ray.init(address=address, num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        local = (
+            {} if address else {"_node_ip_address": "127.0.0.1"}
+        )  # a local instance listens on localhost only
+        ray.init(address=address, num_cpus=workers, include_dashboard=False, log_to_driver=False, **local)
     remote: Callable = ray.remote(num_cpus=1)(run_trial)
     try:
         refs = {remote.remote(trial): index for trial, index in zip(trials, indices, strict=True)}
