@@ -159,3 +159,16 @@ def test_killed_training_resumes_from_its_checkpoint(tmp_path):
     assert steps == sorted(set(steps)) and steps[0] == 0 and steps[-1] == 2000
     before_kill = [e["step"] for e in saved["evaluations"]]
     assert steps[: len(before_kill)] == before_kill
+
+
+def test_rng_states_round_trip_through_a_weights_only_file(tmp_path):
+    from tdcr.agents.sac import restore_rng_states, rng_states
+
+    np.random.seed(3)
+    np.random.normal()  # leaves a cached Gaussian in NumPy's state
+    torch.save(rng_states(), tmp_path / "rng.pt")
+    expected = np.random.rand(3), np.random.normal(), torch.rand(2)
+    restore_rng_states(torch.load(tmp_path / "rng.pt", weights_only=True))
+    assert np.array_equal(expected[0], np.random.rand(3))
+    assert expected[1] == np.random.normal()
+    assert torch.equal(expected[2], torch.rand(2))

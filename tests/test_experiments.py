@@ -104,7 +104,7 @@ def test_study_runs_trials_and_a_rerun_skips_them(tmp_path, tiny_study, executor
 def test_finished_trials_are_read_back_not_rerun(tmp_path):
     folder = tmp_path / "done"
     folder.mkdir()
-    (folder / "result.json").write_text(json.dumps({"arm": "x", "seed": 0, "marker": 42}))
+    (folder / "trial.json").write_text(json.dumps({"arm": "x", "seed": 0, "marker": 42}))
     assert run_trials([{"folder": str(folder)}], progress=False) == [{"arm": "x", "seed": 0, "marker": 42}]
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import io
 import json
 import time
 from collections.abc import Callable
@@ -109,6 +108,28 @@ class EvaluationCallback(BaseCallback):
         return True
 
 
+def rng_states() -> dict[str, Any]:
+    """PyTorch's and NumPy's global generators (SB3 samples its replay batches with NumPy's),
+    as plain tensors and numbers so that ``torch.load(weights_only=True)`` reads them."""
+    _, keys, position, has_gauss, gauss = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy_keys": torch.from_numpy(keys.astype(np.int64)),
+        "numpy_position": int(position),
+        "numpy_has_gauss": int(has_gauss),
+        "numpy_gauss": float(gauss),
+    }
+
+
+def restore_rng_states(states: dict[str, Any]) -> None:
+    """Undo :func:`rng_states`."""
+    torch.set_rng_state(states["torch"])
+    keys = states["numpy_keys"].numpy().astype(np.uint32)
+    np.random.set_state(
+        ("MT19937", keys, states["numpy_position"], states["numpy_has_gauss"], states["numpy_gauss"])
+    )
+
+
 class CheckpointCallback(BaseCallback):
     """Every ``every`` steps: model (+ optimisers, entropy coefficient, counters), replay
     buffer, RNG states and the run state, each written atomically into ``folder``."""
@@ -123,12 +144,8 @@ class CheckpointCallback(BaseCallback):
             self.model.save(temporary)
         with atomic_path(self.folder / "replay_buffer.pkl") as temporary:
             self.model.save_replay_buffer(temporary)
-        buffer = io.BytesIO()
-        torch.save(
-            {"torch": torch.get_rng_state(), "numpy": json.dumps(np.random.get_state()[1].tolist())}, buffer
-        )
         with atomic_path(self.folder / "rng.pt") as temporary:
-            temporary.write_bytes(buffer.getvalue())
+            torch.save(rng_states(), temporary)
         write_json_atomic(
             self.folder / "state.json",
             {"num_timesteps": int(self.model.num_timesteps), "evaluations": self.state.evaluations},
@@ -204,8 +221,7 @@ def train_sac(
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         saved = json.loads((checkpoint / "state.json").read_text())
         state.evaluations = saved["evaluations"]
-        rng = torch.load(checkpoint / "rng.pt", weights_only=True)
-        torch.set_rng_state(rng["torch"])
+        restore_rng_states(torch.load(checkpoint / "rng.pt", weights_only=True))
     elif resume:
         raise FileNotFoundError(f"{checkpoint / 'model.zip'}: no checkpoint to resume from")
     else:

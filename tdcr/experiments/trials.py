@@ -1,7 +1,8 @@
 """Trials: one SAC training run keyed by (arm, seed), run in its own process.
 
 A trial is described by a plain dict (picklable, JSON-able) and writes everything into its
-own folder; a folder with ``result.json`` is finished and skipped on reruns. Executors: a
+own folder; a folder with ``trial.json`` (written last, atomically) is finished and skipped
+on reruns. Executors: a
 local process pool (default) or Ray (``ray`` extra; ``address`` joins an existing cluster).
 """
 
@@ -14,6 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
+
+from tdcr.io import write_json_atomic
+
+TRIAL_RESULT = "trial.json"
+"""Written last: its presence means the trial, final rollout included, is done. (Not
+``result.json``, which training writes before the final rollout.)"""
 
 
 def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
@@ -28,8 +35,8 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     folder = Path(trial["folder"])
-    if (folder / "result.json").exists():
-        return json.loads((folder / "result.json").read_text())
+    if (folder / TRIAL_RESULT).exists():
+        return json.loads((folder / TRIAL_RESULT).read_text())
     spec = RunSpec(**trial["spec"])
     assembled = assemble(spec)
     sac = SacConfig.from_dict({**trial["sac"], "seed": trial["seed"]})
@@ -67,7 +74,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
         "wall_seconds": result.state.wall_seconds,
         "description": assembled.description,
     }
-    (folder / "result.json").write_text(json.dumps(payload))
+    write_json_atomic(folder / TRIAL_RESULT, payload)
     return payload
 
 
@@ -83,7 +90,7 @@ def run_trials(
     results: dict[int, dict] = {}
     pending = []
     for index, trial in enumerate(trials):
-        done = Path(trial["folder"]) / "result.json"
+        done = Path(trial["folder"]) / TRIAL_RESULT
         if done.exists():
             results[index] = json.loads(done.read_text())
         else:

@@ -249,19 +249,19 @@ def lm_step(
     objective_at,
     mu: float,
     config: TrainConfig,
-) -> tuple[np.ndarray | None, float]:
+) -> tuple[np.ndarray | None, float, float]:
     """One Levenberg–Marquardt step: solve (curvature + μI)δ = descent, accept if the objective
-    falls (then μ ×= decrease), else μ ×= increase and retry. Returns (new θ or None, μ);
-    None when μ exceeded ``mu_max``."""
+    falls (then μ ×= decrease), else μ ×= increase and retry. Returns (new θ or None, μ, the
+    objective at the new θ); None when μ exceeded ``mu_max``."""
     identity = np.eye(len(theta))
     while True:
         trial = theta + _solve(curvature + mu * identity, descent)
         value = objective_at(trial)
         if np.isfinite(value) and value < objective:
-            return trial, mu * config.mu_decrease
+            return trial, mu * config.mu_decrease, value
         mu *= config.mu_increase
         if mu > config.mu_max:
-            return None, mu
+            return None, mu, objective
 
 
 def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -301,7 +301,7 @@ def train_bayesian_lm(
             errors = NarxWeights.from_flat(trial, structure).forward(z) - target
             return beta * float(np.sum(errors**2)) + alpha * float(trial @ trial)
 
-        accepted, mu = lm_step(
+        accepted, mu, _ = lm_step(
             theta, beta * jtj + alpha * identity, -gradient, objective, objective_at, mu, config
         )
         if accepted is None:
@@ -358,7 +358,7 @@ def train_closed_loop_lm(
         if np.linalg.norm(jte) < config.min_gradient:
             stop = "minimum gradient"
             break
-        accepted, mu = lm_step(
+        accepted, mu, trial_sse = lm_step(
             theta,
             jtj,
             -jte,
@@ -370,8 +370,7 @@ def train_closed_loop_lm(
         if accepted is None:
             stop = "maximum mu"
             break
-        theta = accepted
-        sse = free_run_sse(NarxWeights.from_flat(theta, structure), structure, u_train, y_train)
+        theta, sse = accepted, trial_sse
         val = free_run_sse(NarxWeights.from_flat(theta, structure), structure, u_val, y_val)
         history.append(EpochRecord(epoch, mu, sse, validation=val, seconds=time.perf_counter() - started))
         if val < best_val:
