@@ -59,6 +59,17 @@ def prepare_output(folder: Path, force: bool, marker: str) -> Path:
     return folder
 
 
+EXISTING_FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
+"""A file argument/option that must exist."""
+OUT_DIR = click.Path(file_okay=False, path_type=Path)
+"""An output folder (created when needed)."""
+
+
+def out_option(default: str, help: str | None = None):
+    """``--out DIR`` with a default under ``runs/``."""
+    return click.option("--out", type=OUT_DIR, default=Path(default), show_default=True, help=help)
+
+
 config_option = click.option(
     "--config",
     "config_path",

@@ -9,7 +9,7 @@ from typing import Any
 import click
 import numpy as np
 
-from tdcr.clitools import emit, json_option, load_config
+from tdcr.clitools import EXISTING_FILE, emit, json_option, load_config, out_option
 from tdcr.io import write_json_atomic
 
 backend_option = click.option(
@@ -29,7 +29,7 @@ model_option = click.option(
 twin_option = click.option(
     "--config",
     "config_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=EXISTING_FILE,
     help="Twin config (plant backend).",
 )
 task_option = click.option(
@@ -122,13 +122,11 @@ def make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid
 )
 @click.option(
     "--sac-config",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=EXISTING_FILE,
     default=None,
     help="JSON of SacConfig fields overriding the SB2 defaults.",
 )
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/train"), show_default=True
-)
+@out_option("runs/train")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @json_option
 def train(
@@ -191,7 +189,7 @@ def train(
 
 
 @click.command("evaluate")
-@click.argument("policy", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("policy", type=EXISTING_FILE)
 @backend_option
 @model_option
 @twin_option
@@ -206,18 +204,12 @@ def train(
     show_default=True,
     help="Global/track: the 12-goal step reference or its skew-sine version.",
 )
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs/evaluate"),
-    show_default=True,
-)
+@out_option("runs/evaluate")
 @json_option
 def evaluate(
     policy, backend, model_path, config_path, task, goal, reward_axes, invalid_mode, reference, out, as_json
 ) -> None:
     """Run a policy file deterministically: metrics (mm) and a plot like thesis figs. 4.11/4.12."""
-    import numpy as np
 
     from tdcr.agents.policy_file import PolicyFile
     from tdcr.agents.setup import assemble
@@ -247,55 +239,16 @@ def evaluate(
     emit(payload, as_json)
 
 
-def plot_clone_curve(result, path: Path) -> Path:
-    from tdcr.plotting import new_figure, save_figure
-
-    figure, ax = new_figure()
-    ax.semilogy(result.train_mse, label="train")
-    ax.semilogy(result.validation_mse, label="held-out trajectories")
-    ax.axvline(result.best_epoch, color="k", ls=":", lw=0.8, label=f"kept: epoch {result.best_epoch}")
-    ax.set(xlabel="epoch", ylabel="MSE of the mean action", title="Behaviour cloning (eq. 2.33)")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    return save_figure(figure, path)
-
-
-def student_rollouts(student_path: Path, model_path: Path, experts_set, folder: Path, plant_config) -> dict:
-    """The student closed loop on the 12-goal step reference, on the model and on the plant (fig. 4.8)."""
-    from tdcr.agents.policy_file import PolicyFile
-    from tdcr.envs import NarxBackend, PlantBackend
-    from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
-    from tdcr.plant import MujocoTwin
-    from tdcr.plant.safety import SafePlant
-    from tdcr.sysid.narx import NarxModel
-
-    policy = PolicyFile(student_path)
-    reference = step_reference(evaluation_goals(experts_set.points_mm))
-    backends = {"model": NarxBackend(NarxModel.load(model_path))}
-    if plant_config is not None:
-        backends["plant"] = PlantBackend(SafePlant(MujocoTwin(plant_config)))
-    results = {}
-    for name, backend in backends.items():
-        result = rollout(policy, backend, reference)
-        plot = plot_rollout(result, folder / f"student_{name}.png", f"Student on the {name}")
-        results[name] = {**result.metrics(), "plot": str(plot)}
-    return results
-
-
 @click.command("clone")
-@click.option(
-    "--model", "model_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True
-)
+@click.option("--model", "model_path", type=EXISTING_FILE, required=True)
 @click.option(
     "--experts",
     "experts_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=EXISTING_FILE,
     required=True,
     help="experts.npz from `tdcr experts`.",
 )
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/clone"), show_default=True
-)
+@out_option("runs/clone")
 @click.option(
     "--plant/--no-plant",
     "on_plant",
@@ -309,97 +262,47 @@ def student_rollouts(student_path: Path, model_path: Path, experts_set, folder: 
 @json_option
 def clone_command(model_path, experts_path, out, on_plant, config_path, seed, max_epochs, as_json) -> None:
     """Replay the experts in the model env (demos.parquet) and clone them into a SAC actor (student.pt)."""
-    from tdcr.agents.clone import CloneConfig, clone, replay_experts, save_student
-    from tdcr.agents.config import SacConfig
-    from tdcr.envs import LocalTask, NarxBackend, ReachEnv
-    from tdcr.experts.trajectories import ExpertSet
-    from tdcr.sysid.narx import NarxModel
+    from tdcr.agents.clone import clone_students
 
-    model = NarxModel.load(model_path)
-    experts_set = ExpertSet.load(experts_path)
-    out.mkdir(parents=True, exist_ok=True)
-    demos = replay_experts(model, experts_set)
-    demos.to_parquet(
-        out / "demos.parquet",
-        {
-            "env_id": "tdcr/Reach-v0",
-            "model": str(model_path),
-            "experts": str(experts_path),
-            "observation": "ReachEnv: 10 frames x 9",
-        },
-    )
-    env = ReachEnv(NarxBackend(model), LocalTask(experts_set.points_mm[0]))
-    config = CloneConfig(seed=seed, max_epochs=max_epochs)
-    result = clone(demos, env, SacConfig(seed=seed), config)
-    student = save_student(
-        result, out / "student.pt", {"experts": str(experts_path), "model": str(model_path)}
-    )
     plant_config = load_config(config_path, None) if on_plant else None
+    run = clone_students(
+        model_path, experts_path, out, [seed], max_epochs, plant_config, pattern="student.pt"
+    )
     payload = {
-        "demos": str(out / "demos.parquet"),
-        "transitions": len(demos.step),
-        "student": str(student),
-        **result.summary(),
-        "curve": str(plot_clone_curve(result, out / "clone_curve.png")),
-        "evaluation": student_rollouts(student, model_path, experts_set, out, plant_config),
+        "demos": str(run.demos_path),
+        "transitions": run.transitions,
+        "student": str(run.students[seed]),
+        **run.summaries[seed],
+        "curve": str(run.curve),
+        "evaluation": run.evaluation,
     }
     write_json_atomic(out / "clone.json", payload)
     emit(payload, as_json)
 
 
 @click.command("robustness")
-@click.option(
-    "--model", "model_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True
-)
-@click.option(
-    "--experts", "experts_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True
-)
+@click.option("--model", "model_path", type=EXISTING_FILE, required=True)
+@click.option("--experts", "experts_path", type=EXISTING_FILE, required=True)
 @click.option(
     "--policy",
     "policy_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=EXISTING_FILE,
     required=True,
     help="The sim expert's policy file.",
 )
 @twin_option
 @click.option("--repeats", type=click.IntRange(min=1), default=5, show_default=True)
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs/robustness"),
-    show_default=True,
-)
+@out_option("runs/robustness")
 @json_option
 def robustness(model_path, experts_path, policy_path, config_path, repeats, out, as_json) -> None:
     """Open-loop replay on the plant of an expert and a sim-expert trajectory, N× each (figs. 4.6, 4.7)."""
-    from tdcr.agents.robustness import open_loop_spread, plot_open_loop, sim_expert_inputs
+    from tdcr.agents.robustness import robustness_study
     from tdcr.experts.trajectories import ExpertSet
     from tdcr.plant import MujocoTwin
     from tdcr.sysid.narx import NarxModel
 
-    experts_set = ExpertSet.load(experts_path)
-    model = NarxModel.load(model_path)
-    start, goal = 4, int(np.argmax(np.linalg.norm(experts_set.points_mm - experts_set.points_mm[4], axis=1)))
-    index = int(
-        np.nonzero((experts_set.start == start) & (experts_set.goal == goal) & (experts_set.round == 0))[0][0]
-    )
     plant = MujocoTwin(load_config(config_path, None))
-    out.mkdir(parents=True, exist_ok=True)
-    runs = {
-        "expert": experts_set.inputs_mm[index],
-        "sim_expert": sim_expert_inputs(policy_path, model, experts_set, start, goal),
-    }
-    payload = {}
-    for name, inputs in runs.items():
-        result = open_loop_spread(plant, inputs, experts_set.points_commands_mm[start], repeats)
-        payload[name] = {
-            **result.figures(),
-            "goal_mm": experts_set.points_mm[goal].tolist(),
-            "plot": str(
-                plot_open_loop(
-                    result, experts_set.points_mm[goal], out / f"{name}_open_loop.png", name.replace("_", " ")
-                )
-            ),
-        }
-    write_json_atomic(out / "robustness.json", payload)
+    payload = robustness_study(
+        NarxModel.load(model_path), ExpertSet.load(experts_path), policy_path, plant, out, repeats
+    )
     emit(payload, as_json)

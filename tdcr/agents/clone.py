@@ -27,7 +27,7 @@ policy file that ``tdcr train --init`` accepts.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,11 +36,15 @@ import pyarrow.parquet as pq
 import torch
 
 from tdcr.agents.config import SacConfig
-from tdcr.agents.policy_file import save_actor_of
+from tdcr.agents.policy_file import PolicyFile, save_actor_of
 from tdcr.agents.sac import TdcrSAC
-from tdcr.envs import ENV_ID, LocalTask, NarxBackend, ReachEnv
+from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
+from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
 from tdcr.experts.trajectories import ExpertSet
 from tdcr.io import atomic_path
+from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant.safety import SafePlant
+from tdcr.plotting import new_figure, save_figure
 from tdcr.sysid.narx import NarxModel
 
 
@@ -225,8 +229,83 @@ def save_student(result: CloneResult, path: Path, metadata: dict) -> Path:
     return save_actor_of(result.model, path, {"made_by": "behaviour cloning", **result.summary(), **metadata})
 
 
-def clone_config_dict(config: CloneConfig) -> dict:
-    return asdict(config)
+def plot_clone_curve(result: CloneResult, path: Path) -> Path:
+    """Train and held-out MSE per epoch, with the kept epoch."""
+    figure, ax = new_figure()
+    ax.semilogy(result.train_mse, label="train")
+    ax.semilogy(result.validation_mse, label="held-out trajectories")
+    ax.axvline(result.best_epoch, color="k", ls=":", lw=0.8, label=f"kept: epoch {result.best_epoch}")
+    ax.set(xlabel="epoch", ylabel="MSE of the mean action", title="Behaviour cloning (eq. 2.33)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return save_figure(figure, path)
 
 
-__all__ = ["ENV_ID", "CloneConfig", "Demonstrations", "clone", "replay_experts", "save_student"]
+def student_rollouts(student_path: Path, model_path: Path, experts_set, folder: Path, plant_config) -> dict:
+    """The student closed loop on the 12-goal step reference, on the model and on the plant (fig. 4.8)."""
+    policy = PolicyFile(student_path)
+    reference = step_reference(evaluation_goals(experts_set.points_mm))
+    backends = {"model": NarxBackend(NarxModel.load(model_path))}
+    if plant_config is not None:
+        backends["plant"] = PlantBackend(SafePlant(MujocoTwin(plant_config)))
+    results = {}
+    for name, backend in backends.items():
+        result = rollout(policy, backend, reference)
+        plot = plot_rollout(result, folder / f"student_{name}.png", f"Student on the {name}")
+        results[name] = {**result.metrics(), "plot": str(plot)}
+    return results
+
+
+@dataclass
+class CloneRun:
+    """What :func:`clone_students` produced."""
+
+    demos_path: Path
+    transitions: int
+    students: dict[int, Path]
+    summaries: dict[int, dict]
+    curve: Path
+    """Learning curve of the first seed's student."""
+    evaluation: dict
+    """The first seed's student closed loop on the model (and the plant)."""
+
+
+def clone_students(
+    model_path: Path,
+    experts_path: Path,
+    folder: Path,
+    seeds: list[int],
+    max_epochs: int,
+    plant_config: TwinConfig | None,
+    pattern: str = "student-seed{seed}.pt",
+) -> CloneRun:
+    """Replay the experts into ``demos.parquet`` once, clone one student per seed (the student
+    of seed k starts from SAC's seed-k actor), plot and evaluate the first one."""
+    model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    demos = replay_experts(model, experts)
+    demos_path = folder / "demos.parquet"
+    demos.to_parquet(
+        demos_path,
+        {
+            "env_id": "tdcr/Reach-v0",
+            "model": str(model_path),
+            "experts": str(experts_path),
+            "observation": "ReachEnv: 10 frames x 9",
+        },
+    )
+    students, summaries, curve = {}, {}, folder / "clone_curve.png"
+    for seed in seeds:
+        env = ReachEnv(NarxBackend(model), LocalTask(experts.points_mm[0]))
+        result = clone(demos, env, SacConfig(seed=seed), CloneConfig(seed=seed, max_epochs=max_epochs))
+        students[seed] = save_student(
+            result,
+            folder / pattern.format(seed=seed),
+            {"seed": seed, "experts": str(experts_path), "model": str(model_path)},
+        )
+        summaries[seed] = result.summary()
+        if seed == seeds[0]:
+            plot_clone_curve(result, curve)
+    evaluation = student_rollouts(students[seeds[0]], model_path, experts, folder, plant_config)
+    return CloneRun(demos_path, len(demos.step), students, summaries, curve, evaluation)

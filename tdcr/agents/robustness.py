@@ -14,6 +14,7 @@ import numpy as np
 
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.io import write_json_atomic
 from tdcr.plant import Plant
 from tdcr.plotting import new_figure, save_figure
 
@@ -85,3 +86,27 @@ def plot_open_loop(result: OpenLoopRuns, goal_mm: np.ndarray, path: Path, title:
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     return save_figure(figure, path)
+
+
+def robustness_study(model, experts, policy_path: Path, plant: Plant, folder: Path, repeats: int = 5) -> dict:
+    """Figs. 4.6 and 4.7: from the centre point to the farthest one, the first expert
+    trajectory and the sim expert's own commands on the model, each replayed ``repeats``×
+    open loop on ``plant``; plots and ``robustness.json`` in ``folder``."""
+    centre = len(experts.points_mm) // 2
+    goal = int(np.argmax(np.linalg.norm(experts.points_mm - experts.points_mm[centre], axis=1)))
+    index = int(np.nonzero((experts.start == centre) & (experts.goal == goal) & (experts.round == 0))[0][0])
+    runs = {
+        "expert": experts.inputs_mm[index],
+        "sim_expert": sim_expert_inputs(policy_path, model, experts, centre, goal),
+    }
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    payload = {}
+    for name, inputs in runs.items():
+        result = open_loop_spread(plant, inputs, experts.points_commands_mm[centre], repeats)
+        plot = plot_open_loop(
+            result, experts.points_mm[goal], folder / f"{name}_open_loop.png", name.replace("_", " ")
+        )
+        payload[name] = {**result.figures(), "goal_mm": experts.points_mm[goal].tolist(), "plot": str(plot)}
+    write_json_atomic(folder / "robustness.json", payload)
+    return payload

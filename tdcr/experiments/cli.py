@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from tdcr.clitools import config_option, emit, json_option, load_config, seed_option
+from tdcr.clitools import OUT_DIR, config_option, emit, json_option, load_config, out_option, seed_option
 
 executor_option = click.option(
     "--executor",
@@ -25,12 +25,7 @@ workers_option = click.option(
 
 @click.command("pipeline")
 @click.option("--profile", type=click.Choice(["quick", "thesis"]), default="quick", show_default=True)
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs/pipeline"),
-    show_default=True,
-)
+@out_option("runs/pipeline")
 @config_option
 @seed_option
 @executor_option
@@ -71,7 +66,7 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
 )
 @click.option("--evaluations", type=click.IntRange(min=2), default=None, help="Default: 13 (20 for global).")
 @click.option("--eval-early", type=click.FloatRange(min=1.0), default=2.0, show_default=True)
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None)
+@click.option("--out", type=OUT_DIR, default=None)
 @config_option
 @executor_option
 @workers_option

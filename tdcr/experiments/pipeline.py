@@ -151,31 +151,17 @@ def _experts(ctx: Context) -> dict:
 
 
 def _clone(ctx: Context) -> dict:
-    from tdcr.agents.cli import plot_clone_curve, student_rollouts
-    from tdcr.agents.clone import CloneConfig, clone, replay_experts, save_student
-    from tdcr.agents.config import SacConfig
-    from tdcr.envs import LocalTask, NarxBackend, ReachEnv
-    from tdcr.experts.trajectories import ExpertSet
-    from tdcr.sysid.narx import NarxModel
+    from tdcr.agents.clone import clone_students
 
-    model_path, experts_path = ctx.path("sysid/model.npz"), ctx.path("experts/experts.npz")
-    model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
-    folder = ctx.path("clone")
-    folder.mkdir(parents=True, exist_ok=True)
-    demos = replay_experts(model, experts)
-    demos.to_parquet(folder / "demos.parquet", {"env_id": "tdcr/Reach-v0", "model": str(model_path)})
-    summaries = {}
-    for seed in range(ctx.profile.seeds):  # the student of seed k starts from SAC's seed-k actor
-        env = ReachEnv(NarxBackend(model), LocalTask(experts.points_mm[0]))
-        result = clone(
-            demos, env, SacConfig(seed=seed), CloneConfig(seed=seed, max_epochs=ctx.profile.clone_epochs)
-        )
-        save_student(result, folder / f"student-seed{seed}.pt", {"seed": seed})
-        summaries[seed] = result.summary()
-        if seed == 0:
-            plot_clone_curve(result, folder / "clone_curve.png")
-    evaluation = student_rollouts(folder / "student-seed0.pt", model_path, experts, folder, ctx.twin)
-    return {"transitions": len(demos.step), "students": summaries, "evaluation": evaluation}
+    run = clone_students(
+        ctx.path("sysid/model.npz"),
+        ctx.path("experts/experts.npz"),
+        ctx.path("clone"),
+        list(range(ctx.profile.seeds)),
+        ctx.profile.clone_epochs,
+        ctx.twin,
+    )
+    return {"transitions": run.transitions, "students": run.summaries, "evaluation": run.evaluation}
 
 
 def _sim_expert(ctx: Context) -> dict:
@@ -235,31 +221,21 @@ def _sim_expert(ctx: Context) -> dict:
 
 
 def _robustness(ctx: Context) -> dict:
-    from tdcr.agents.robustness import open_loop_spread, plot_open_loop, sim_expert_inputs
+    from tdcr.agents.robustness import robustness_study
     from tdcr.experts.trajectories import ExpertSet
     from tdcr.plant import MujocoTwin
     from tdcr.sysid.narx import NarxModel
 
     experts = ExpertSet.load(ctx.path("experts/experts.npz"))
     model = NarxModel.load(ctx.path("sysid/model.npz"))
-    centre = len(experts.points_mm) // 2
-    goal = int(np.argmax(np.linalg.norm(experts.points_mm - experts.points_mm[centre], axis=1)))
-    index = int(np.nonzero((experts.start == centre) & (experts.goal == goal) & (experts.round == 0))[0][0])
-    runs = {
-        "expert": experts.inputs_mm[index],
-        "sim_expert": sim_expert_inputs(ctx.path("sim_expert/policy.pt"), model, experts, centre, goal),
-    }
-    folder = ctx.path("robustness")
-    folder.mkdir(parents=True, exist_ok=True)
-    payload = {}
-    for name, inputs in runs.items():
-        result = open_loop_spread(MujocoTwin(ctx.twin), inputs, experts.points_commands_mm[centre], 5)
-        plot_open_loop(
-            result, experts.points_mm[goal], folder / f"{name}_open_loop.png", name.replace("_", " ")
-        )
-        payload[name] = result.figures()
-    write_json_atomic(folder / "robustness.json", payload)
-    return payload
+    return robustness_study(
+        model,
+        experts,
+        ctx.path("sim_expert/policy.pt"),
+        MujocoTwin(ctx.twin),
+        ctx.path("robustness"),
+        repeats=5,
+    )
 
 
 def _plot_training(evaluations: list[dict], path: Path, title: str) -> Path:

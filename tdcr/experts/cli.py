@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from tdcr.clitools import emit, force_option, json_option, prepare_output
+from tdcr.clitools import EXISTING_FILE, emit, force_option, json_option, out_option, prepare_output
 from tdcr.io import write_json_atomic
 
 
@@ -54,12 +54,8 @@ def run_experts(model_path: Path, folder: Path, config, sweep: Path | None) -> d
 
 
 @click.command("experts")
-@click.option(
-    "--model", "model_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True
-)
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/experts"), show_default=True
-)
+@click.option("--model", "model_path", type=EXISTING_FILE, required=True)
+@out_option("runs/experts")
 @click.option("--grid", type=click.IntRange(min=1), default=3, show_default=True, help="Points per axis.")
 @click.option(
     "--extent",
@@ -82,7 +78,7 @@ def run_experts(model_path: Path, folder: Path, config, sweep: Path | None) -> d
 )
 @click.option(
     "--sweep",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=EXISTING_FILE,
     default=None,
     help="A `tdcr plant sweep` CSV to draw the plant's steady states under the points.",
 )

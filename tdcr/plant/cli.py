@@ -14,6 +14,7 @@ from tdcr.clitools import (
     force_option,
     json_option,
     load_config,
+    out_option,
     prepare_output,
     seed_option,
 )
@@ -106,9 +107,7 @@ def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dic
     show_default=True,
     help="Fraction of the tendon limit the grid spans.",
 )
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/sweep"), show_default=True
-)
+@out_option("runs/sweep")
 @force_option
 @json_option
 def plant_sweep(config_path, seed, grid, extent, out, force, as_json) -> None:
@@ -137,12 +136,7 @@ def run_characterise(config: TwinConfig, folder: Path) -> dict[str, Any]:
 @plant.command("characterise")
 @config_option
 @seed_option
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs/characterise"),
-    show_default=True,
-)
+@out_option("runs/characterise")
 @force_option
 @json_option
 def plant_characterise(config_path, seed, out, force, as_json) -> None:
@@ -154,9 +148,7 @@ def plant_characterise(config_path, seed, out, force, as_json) -> None:
 @plant.command("demo")
 @config_option
 @seed_option
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/demo"), show_default=True
-)
+@out_option("runs/demo")
 @json_option
 def plant_demo(config_path, seed, out, as_json) -> None:
     """Info, a 5×5 sweep and the fidelity report into --out (what `make demo` runs)."""

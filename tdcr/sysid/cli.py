@@ -9,18 +9,18 @@ import click
 import numpy as np
 
 from tdcr.clitools import (
+    EXISTING_FILE,
     config_option,
     emit,
     force_option,
     json_option,
     load_config,
+    out_option,
     prepare_output,
     seed_option,
 )
 from tdcr.io import write_json_atomic
 from tdcr.plant import MujocoTwin
-
-existing_file = click.Path(exists=True, dir_okay=False, path_type=Path)
 
 
 @click.group()
@@ -65,9 +65,7 @@ def run_collect(
 @sysid.command("collect")
 @config_option
 @seed_option
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/sysid"), show_default=True
-)
+@out_option("runs/sysid")
 @click.option(
     "--samples",
     type=click.IntRange(min=1),
@@ -128,7 +126,7 @@ def run_repair(source: Path, target: Path, max_invalid: float, force: bool) -> d
 
 
 @sysid.command("repair")
-@click.argument("source", type=existing_file)
+@click.argument("source", type=EXISTING_FILE)
 @click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -181,10 +179,8 @@ def _first_crossing(values: np.ndarray) -> int | None:
 
 
 @sysid.command("analyze")
-@click.argument("source", type=existing_file)
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/sysid"), show_default=True
-)
+@click.argument("source", type=EXISTING_FILE)
+@out_option("runs/sysid")
 @click.option("--max-lag", type=click.IntRange(min=1), default=40, show_default=True)
 @json_option
 def analyze(source, out, max_lag, as_json) -> None:
@@ -215,7 +211,7 @@ def run_identify(source: Path, target: Path, train_config) -> dict[str, Any]:
 
 
 @sysid.command("identify")
-@click.argument("source", type=existing_file)
+@click.argument("source", type=EXISTING_FILE)
 @click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -263,11 +259,10 @@ def run_validate(model_path: Path, run: Path, step: Path | None, folder: Path) -
     from tdcr.sysid.figures import plot_step_comparison, plot_validation, plot_validation_errors
     from tdcr.sysid.narx import NarxModel
     from tdcr.sysid.recording import read_recording
-    from tdcr.sysid.repair import repair_recording
     from tdcr.sysid.validate import step_comparison, validate
 
     model = NarxModel.load(model_path)
-    validation = validate(model, _repaired(read_recording(run), repair_recording))
+    validation = validate(model, _repaired(read_recording(run)))
     payload: dict[str, Any] = {
         "model": str(model_path),
         "run": str(run),
@@ -278,7 +273,7 @@ def run_validate(model_path: Path, run: Path, step: Path | None, folder: Path) -
         },
     }
     if step is not None:
-        comparison = step_comparison(model, _repaired(read_recording(step), repair_recording))
+        comparison = step_comparison(model, _repaired(read_recording(step)))
         payload["step_response"] = comparison.figures()
         payload["plots"]["step_response"] = str(
             plot_step_comparison(comparison, folder / "step_response.png")
@@ -287,20 +282,20 @@ def run_validate(model_path: Path, run: Path, step: Path | None, folder: Path) -
     return payload
 
 
-def _repaired(recording, repair_recording):
+def _repaired(recording):
     """Repair a run that still has invalid samples (validation runs are used as recorded)."""
+    from tdcr.sysid.repair import repair_recording
+
     return recording if np.all(np.isfinite(recording.positions_mm)) else repair_recording(recording)
 
 
 @sysid.command("validate")
-@click.argument("model", type=existing_file)
-@click.argument("run", type=existing_file)
+@click.argument("model", type=EXISTING_FILE)
+@click.argument("run", type=EXISTING_FILE)
 @click.option(
-    "--step", type=existing_file, default=None, help="A step run to compare model and plant (fig. 4.4)."
+    "--step", type=EXISTING_FILE, default=None, help="A step run to compare model and plant (fig. 4.4)."
 )
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/sysid"), show_default=True
-)
+@out_option("runs/sysid")
 @json_option
 def validate_command(model, run, step, out, as_json) -> None:
     """Free-run the model over a separate run: RMSE, max error as % of range, bias; plots."""
