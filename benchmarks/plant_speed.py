@@ -4,7 +4,8 @@ Each variant is driven by the same random square wave (the thesis's excitation) 
 compared with the default 20-segment twin, measured in the same run:
   * speed: control steps per second (best of --repeats), real-time factor (× 40 Hz), ratio;
   * static accuracy: max distance (mm) between settled tip positions on a 3×3 grid of commands;
-  * dynamic accuracy: RMS and max distance (mm) between the tip trajectories.
+  * dynamic accuracy: RMS and max distance (mm) between the tip trajectories;
+and the wall time of a one-hour ``hold`` on the default twin (creep advanced analytically).
 
     python benchmarks/plant_speed.py [--json] [--steps 2000] [--repeats 3]
 """
@@ -80,11 +81,16 @@ def main() -> None:
             "dynamic_rms_diff_mm": float(np.sqrt(np.mean(distance**2))),
             "dynamic_max_diff_mm": float(distance.max()),
         }
+    twin = MujocoTwin(base)
+    twin.reset()
+    started = time.perf_counter()
+    twin.hold((8.0, 0.0), 3600.0)
+    hold_seconds = time.perf_counter() - started
     default_speed = next(iter(results.values()))["steps_per_s"]
     for entry in results.values():
         entry["speed_ratio_vs_default"] = entry["steps_per_s"] / default_speed
     if args.json:
-        print(json.dumps(results))
+        print(json.dumps({"variants": results, "hold_1h_wall_s": hold_seconds}))
         return
     header = [("steps/s", 9), ("RTF", 7), ("ratio", 7)]
     header += [("static mm", 11), ("dyn RMS mm", 12), ("dyn max mm", 12)]
@@ -95,6 +101,8 @@ def main() -> None:
             f"{entry['speed_ratio_vs_default']:>7.2f}{entry['static_max_diff_mm']:>11.2f}"
             f"{entry['dynamic_rms_diff_mm']:>12.2f}{entry['dynamic_max_diff_mm']:>12.2f}"
         )
+
+    print(f"one-hour hold on the default twin: {hold_seconds:.2f} s of wall time")
 
 
 if __name__ == "__main__":
