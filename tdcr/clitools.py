@@ -50,6 +50,17 @@ def load_config(path: Path | None, seed: int | None) -> TwinConfig:
     return config
 
 
+def load_json_object(path: Path) -> dict[str, Any]:
+    """A JSON object from ``path``; a file that is not one is refused with its name."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: not valid JSON ({error})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
 def prepare_output(folder: Path, force: bool, marker: str) -> Path:
     """Create ``folder``; refuse to overwrite a previous result (``marker``) without --force."""
     folder = Path(folder)

@@ -172,3 +172,14 @@ def test_rng_states_round_trip_through_a_weights_only_file(tmp_path):
     assert np.array_equal(expected[0], np.random.rand(3))
     assert expected[1] == np.random.normal()
     assert torch.equal(expected[2], torch.rand(2))
+
+
+def test_a_finished_run_is_not_overwritten(tmp_path):
+    evaluator = goal_evaluator(NarxBackend(linear_narx()), GOAL)
+    train_sac(local_env(), SacConfig(seed=0), 120, tmp_path / "run", evaluator, [0, 120], checkpoint_every=0)
+    stamp = (tmp_path / "run" / "model.zip").stat().st_mtime
+    with pytest.raises(FileExistsError, match="--resume"):
+        train_sac(
+            local_env(), SacConfig(seed=0), 120, tmp_path / "run", evaluator, [0, 120], checkpoint_every=0
+        )
+    assert (tmp_path / "run" / "model.zip").stat().st_mtime == stamp

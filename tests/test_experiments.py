@@ -57,6 +57,7 @@ def arm(name, to_threshold, auc):
         np.array(auc, dtype=float),
         np.ones(n),
         0.005,
+        [],
     )
 
 
@@ -140,6 +141,7 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
         local_episodes=2,
         global_episodes=2,
         global_evaluations=2,
+        beyond_episodes=1,
     )
     lines: list[str] = []
     first = run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
@@ -147,6 +149,15 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["missing_figures"] == []
     assert set(summary["sample_complexity"]["arms"]) == {"random", "student", "sim_expert"}
+    assert {"rlpd", "residual", "jump_start", "crossq", "robust_sim_expert"} <= set(summary["beyond"]["arms"])
+    assert set(summary["global"]["arms"]) == {
+        "random",
+        "shaped",
+        "student_residual",
+        "student_regularised_strong",
+    }
+    for expert in ("sim_expert", "robust_sim_expert"):
+        assert summary["sim_experts_zero_shot_on_plant"][expert]["rms_error_mm"] > 0
     assert (tmp_path / "report.html").stat().st_size > 100_000  # images are embedded
     lines.clear()
     run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)

@@ -1,7 +1,8 @@
-"""Recordings: round trip, crash safety (kill -9), refusal to overwrite, clear errors on bad files."""
+"""Recordings: round trip, crash safety (kill -9), resume, no overwriting, clear errors on bad files."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -13,16 +14,19 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from tdcr.cli import main
 from tdcr.plant import MujocoTwin
 from tdcr.sysid.collect import collect_run
-from tdcr.sysid.excitation import ExcitationConfig
+from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
 from tdcr.sysid.recording import (
+    Recording,
     RecordingError,
     RecordingWriter,
     base_metadata,
     journal_path,
     read_recording,
     recover,
+    unfinished,
 )
 
 
@@ -135,3 +139,76 @@ def test_other_format_version_is_refused(tmp_path, small_run):
 def test_missing_recording_says_what_to_do(tmp_path):
     with pytest.raises(FileNotFoundError, match="tdcr sysid collect"):
         read_recording(tmp_path / "nothing.parquet")
+
+
+KILL_COLLECT_AT_ROW_130 = """
+import os, signal, sys
+from tdcr.cli import main
+from tdcr.sysid.recording import RecordingWriter
+
+append = RecordingWriter.append
+
+def append_then_die(self, *args):
+    append(self, *args)
+    if self.metadata["kind"] == "identification" and self.count == 130:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+RecordingWriter.append = append_then_die
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_collect_resume_after_kill_9_continues_the_excitation_and_marks_the_seam(tmp_path, capsys):
+    out = tmp_path / "sysid"
+    options = ["sysid", "collect", "--validation-samples", "100", "--step-samples", "80", "--out", str(out)]
+    killed = subprocess.run(
+        [sys.executable, "-c", KILL_COLLECT_AT_ROW_130, *options, "--samples", "300"], capture_output=True
+    )
+    assert killed.returncode == -9
+    path = out / "identification.parquet"
+    before = read_recording(path)
+    assert len(before) == 120 and not before.complete  # three flushes of 40 rows survived
+
+    assert main([*options, "--samples", "500", "--resume"]) == 2
+    assert "identification.parquet: cannot resume" in capsys.readouterr().err
+    assert len(read_recording(path)) == 120  # the refused resume left the journal alone
+
+    assert main([*options, "--samples", "300", "--resume", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["identification"]["resumed_at"] == [120]
+    assert payload["validation"]["resumed_at"] == [] and payload["validation"]["samples"] == 100
+    after = read_recording(path)
+    assert len(after) == 300 and after.complete and after.metadata["resumed_at"] == [120]
+    assert not journal_path(path).exists()
+    # The first 120 rows are the survivors, bit for bit; every row has its excitation sample.
+    np.testing.assert_array_equal(after.positions_mm[:120], before.positions_mm)
+    np.testing.assert_array_equal(after.tension_n[:120], before.tension_n)
+    np.testing.assert_array_equal(after.commands_mm, excitation_commands(ExcitationConfig(seed=0), 300))
+    # The resumed part starts from a tension reset of a fresh twin: row 120 is the reading
+    # row 0 was (same reset, same seed), and the plant clock starts again at the seam.
+    np.testing.assert_array_equal(after.positions_mm[120], after.positions_mm[0])
+    assert after.time_s[120] == after.time_s[0]
+    steps = np.diff(after.time_s)
+    assert np.delete(steps, 119) == pytest.approx(0.025)
+
+    assert main([*options, "--samples", "300", "--resume", "--json"]) == 0  # nothing left to do
+    assert json.loads(capsys.readouterr().out)["identification"]["samples"] == 300
+    assert read_recording(path).metadata == after.metadata
+
+
+def test_resume_continues_an_incomplete_parquet_recording(tmp_path):
+    path = tmp_path / "run.parquet"
+    excitation = ExcitationConfig(seed=5)
+    collect_run(MujocoTwin(), excitation, 100, path)
+    full = read_recording(path)
+    columns = [f.name for f in dataclasses.fields(Recording) if f.name != "metadata"]
+    arrays = {name: getattr(full, name)[:60] for name in columns}
+    head = Recording(**arrays, metadata={**full.metadata, "complete": False})
+    head.write(path, force=True)  # as a run stopped by an exception leaves it
+    assert unfinished(path) is not None
+    collect_run(MujocoTwin(), excitation, 100, path, resume=True)
+    resumed = read_recording(path)
+    assert len(resumed) == 100 and resumed.complete and resumed.metadata["resumed_at"] == [60]
+    np.testing.assert_array_equal(resumed.commands_mm, full.commands_mm)
+    np.testing.assert_array_equal(resumed.positions_mm[:60], full.positions_mm[:60])
+    assert unfinished(path) is None

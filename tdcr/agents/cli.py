@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import click
 import numpy as np
 
-from tdcr.clitools import EXISTING_FILE, emit, json_option, load_config, out_option
+from tdcr.clitools import EXISTING_FILE, emit, json_option, load_config, load_json_object, out_option
 from tdcr.io import write_json_atomic
 
 backend_option = click.option(
@@ -126,6 +125,19 @@ def make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid
     default=None,
     help="JSON of SacConfig fields overriding the SB2 defaults.",
 )
+@click.option(
+    "--warm-start",
+    "warm_start_path",
+    type=EXISTING_FILE,
+    default=None,
+    help="JSON of WarmStartConfig fields: prior data, critic pretraining, prior regularisation, guide.",
+)
+@click.option(
+    "--guide",
+    type=EXISTING_FILE,
+    default=None,
+    help="Policy file of the residual base or jump-start guide (warm-start 'guide' mode).",
+)
 @out_option("runs/train")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @json_option
@@ -145,6 +157,8 @@ def train(
     checkpoint_every,
     utd,
     sac_config,
+    warm_start_path,
+    guide,
     out,
     resume,
     as_json,
@@ -152,13 +166,16 @@ def train(
     """Train SAC (Stable-Baselines3) on the model or the plant; writes policy.pt, model.zip, logs."""
     from dataclasses import replace
 
-    from tdcr.agents.config import SacConfig
+    from tdcr.agents.config import SacConfig, WarmStartConfig
     from tdcr.agents.sac import evaluation_schedule, train_sac
     from tdcr.agents.setup import assemble
 
     spec = make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode)
-    config = SacConfig.from_dict(json.loads(sac_config.read_text())) if sac_config else SacConfig()
+    config = SacConfig.from_dict(load_json_object(sac_config)) if sac_config else SacConfig()
     config = replace(config, seed=seed, gradient_steps=utd)
+    warm = (
+        WarmStartConfig.from_dict(load_json_object(warm_start_path)) if warm_start_path else WarmStartConfig()
+    )
     assembled = assemble(spec)
     schedule = evaluation_schedule(steps, evaluations, early=eval_early)
     result = train_sac(
@@ -173,6 +190,8 @@ def train(
         resume=resume,
         progress=True,
         run_metadata={"spec": spec.to_dict(), "task_description": assembled.description},
+        warm=warm,
+        guide_policy=guide,
     )
     evaluations_done = result.state.evaluations
     emit(

@@ -105,23 +105,44 @@ class Demonstrations:
         )
 
 
+class TransitionRecorder:
+    """Collects transitions row by row and hands them over as :class:`Demonstrations`."""
+
+    def __init__(self) -> None:
+        self.columns: dict[str, list] = {name: [] for name in Demonstrations.__dataclass_fields__}
+
+    def add(
+        self,
+        episode: int,
+        step: int,
+        observation,
+        action,
+        reward: float,
+        next_observation,
+        info: dict,
+        truncated: bool,
+    ) -> None:
+        for name, value in (
+            ("episode", episode),
+            ("step", step),
+            ("observation", observation),
+            ("action", action),
+            ("reward", reward),
+            ("next_observation", next_observation),
+            ("truncated", truncated),
+            ("positions_mm", info["position_mm"]),
+        ):
+            self.columns[name].append(value)
+
+    def demonstrations(self) -> Demonstrations:
+        return Demonstrations(**{name: np.array(values) for name, values in self.columns.items()})
+
+
 def replay_experts(model: NarxModel, experts: ExpertSet) -> Demonstrations:
     """Run every expert input sequence in the model env from its start point."""
     settle_s = experts.metadata.get("settle_steps", 120) / 40.0
     backend = NarxBackend(model, settle_s=settle_s)
-    columns: dict[str, list] = {
-        k: []
-        for k in (
-            "episode",
-            "step",
-            "observation",
-            "action",
-            "reward",
-            "next_observation",
-            "truncated",
-            "positions_mm",
-        )
-    }
+    recorder = TransitionRecorder()
     for index in range(len(experts)):
         start = experts.points_commands_mm[experts.start[index]]
         goal = experts.points_mm[experts.goal[index]]
@@ -131,19 +152,11 @@ def replay_experts(model: NarxModel, experts: ExpertSet) -> Demonstrations:
         for step, command in enumerate(inputs):
             action = command / backend.tendon_limit_mm
             next_observation, reward, _, _, info = env.step(action)
-            for key, value in (
-                ("episode", index),
-                ("step", step),
-                ("observation", observation),
-                ("action", action),
-                ("reward", reward),
-                ("next_observation", next_observation),
-                ("truncated", step == len(inputs) - 1),
-                ("positions_mm", info["position_mm"]),
-            ):
-                columns[key].append(value)
+            recorder.add(
+                index, step, observation, action, reward, next_observation, info, step == len(inputs) - 1
+            )
             observation = next_observation
-    return Demonstrations(**{k: np.array(v) for k, v in columns.items()})
+    return recorder.demonstrations()
 
 
 @dataclass(frozen=True)

@@ -11,13 +11,44 @@ are [256, 256], a 1e6 buffer and batch 256, which we do not use.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
+from typing import ClassVar, Literal
+
+
+class JsonConfig:
+    """``to_dict``/``from_dict`` of a frozen config dataclass whose one tuple field travels as a
+    JSON list; unknown keys are refused with the known ones listed."""
+
+    TUPLE_FIELD: ClassVar[str]
+    WHAT: ClassVar[str]
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data[self.TUPLE_FIELD] = list(data[self.TUPLE_FIELD])
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict):
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown {cls.WHAT} key(s) {unknown}; known: {sorted(known)}")
+        values = dict(data)
+        if cls.TUPLE_FIELD in values:
+            values[cls.TUPLE_FIELD] = tuple(values[cls.TUPLE_FIELD])
+        return cls(**values)
 
 
 @dataclass(frozen=True)
-class SacConfig:
+class SacConfig(JsonConfig):
     """Hyperparameters of Stable-Baselines3 SAC."""
 
+    TUPLE_FIELD: ClassVar[str] = "net_arch"
+    WHAT: ClassVar[str] = "SAC config"
+
+    algorithm: Literal["sac", "crossq"] = "sac"
+    """``sac``: SB3's SAC; ``crossq``: sb3-contrib's CrossQ (batch-renormalised critics without
+    target networks, Bhatt et al. 2024; ``tau`` and ``policy_warmup`` do not apply)."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layers of the actor and of each critic."""
     learning_rate: float = 3e-4
@@ -60,10 +91,12 @@ class SacConfig:
             raise ValueError("gamma and tau must lie in (0, 1]")
         if self.gradient_steps < 1 or self.train_freq < 1 or self.learning_starts < 0:
             raise ValueError("gradient_steps and train_freq must be >= 1, learning_starts >= 0")
+        if self.algorithm not in ("sac", "crossq"):
+            raise ValueError(f"algorithm must be 'sac' or 'crossq'. Got {self.algorithm!r}")
 
     def sb3_kwargs(self) -> dict:
-        """Keyword arguments for ``stable_baselines3.SAC``."""
-        return {
+        """Keyword arguments for ``stable_baselines3.SAC`` (or ``sb3_contrib.CrossQ``)."""
+        kwargs = {
             "learning_rate": self.learning_rate,
             "buffer_size": self.buffer_size,
             "batch_size": self.batch_size,
@@ -83,19 +116,80 @@ class SacConfig:
             "device": "cpu",
             **self.extra,
         }
+        if self.algorithm == "crossq":
+            del kwargs["tau"], kwargs["policy_warmup"]
+        return kwargs
 
-    def to_dict(self) -> dict:
-        data = asdict(self)
-        data["net_arch"] = list(self.net_arch)
-        return data
 
-    @classmethod
-    def from_dict(cls, data: dict) -> SacConfig:
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown SAC config key(s) {unknown}; known: {sorted(known)}")
-        values = dict(data)
-        if "net_arch" in values:
-            values["net_arch"] = tuple(values["net_arch"])
-        return cls(**values)
+@dataclass(frozen=True)
+class WarmStartConfig(JsonConfig):
+    """How prior knowledge from the model enters a SAC run on the plant, beyond the thesis's
+    actor-only warm start. Every field's default leaves SAC as it is (the thesis's arms).
+
+    The ideas: RLPD (Ball et al. 2023: prior data sampled alongside online data, LayerNorm
+    critics, UTD > 1), WSRL/Cal-QL (a critic that knows the prior before the actor is
+    trained), jump-start RL (Uchendu et al. 2023: a guide acts first) and residual RL
+    (Johannink et al. 2019: learn a correction on top of a base policy).
+    """
+
+    TUPLE_FIELD: ClassVar[str] = "prior_data"
+    WHAT: ClassVar[str] = "warm-start config"
+
+    initial_action_std: float | None = None
+    """Exploration std of the warm-started actor (Gaussian before tanh; actions in [-1, 1]).
+    Cloning trains only the mean: the untouched std head gives σ ≈ 1, which explores over the
+    whole range and buries a precise prior. None: keep the actor's std."""
+    prior_data: tuple[str, ...] = ()
+    """Parquet transition files (the demonstrations schema of :mod:`tdcr.agents.clone`) kept
+    in a second buffer and sampled with the online data."""
+    prior_fraction: float = 0.5
+    """Share of every batch drawn from the prior data (RLPD: 0.5)."""
+    critic_layer_norm: bool = False
+    """LayerNorm after each hidden layer of the critics (RLPD, DroQ)."""
+    critic_dropout: float = 0.0
+    """Dropout probability in the critics' hidden layers (DroQ: 0.01)."""
+    critic_pretrain_steps: int = 0
+    """Critic-only TD steps on the prior data under the initial actor, before the first plant
+    step (the critic learns the value of the prior policy)."""
+    critic_only_steps: int = 0
+    """Plant steps from the start during which updates train the critics only; the actor
+    keeps acting as the prior meanwhile (WSRL's warm-up)."""
+    prior_regularisation: float = 0.0
+    """Weight β of ‖μ(s) − μ₀(s)‖², the squared distance of the actor's mean action from the
+    initial (warm-started) actor's, minimised in one extra actor step after each update on
+    the same kind of batch (behaviour regularisation towards the prior, as in TD3+BC or
+    kickstarting). 0: off."""
+    guide: Literal["none", "residual", "jump_start"] = "none"
+    """Use the guide policy as a base (``residual``: executed action = guide + scale·agent,
+    the agent's mean starts at 0) or as a first actor (``jump_start``: the guide acts for the
+    first ``jump_start_steps`` of each episode, shrinking to 0)."""
+    residual_scale: float = 0.25
+    """Residual: the agent's action range as a fraction of the full range."""
+    jump_start_steps: int = 150
+    """Jump start: steps of each episode the guide acts at the start of training."""
+    jump_start_until: int = 10_000
+    """Jump start: plant steps after which the guide no longer acts (linear shrink)."""
+
+    def __post_init__(self) -> None:
+        if self.initial_action_std is not None and not self.initial_action_std > 0:
+            raise ValueError(f"initial_action_std must be > 0. Got {self.initial_action_std}")
+        if not 0 <= self.prior_fraction <= 1:
+            raise ValueError(f"prior_fraction must lie in [0, 1]. Got {self.prior_fraction}")
+        if not 0 <= self.critic_dropout < 1:
+            raise ValueError(f"critic_dropout must lie in [0, 1). Got {self.critic_dropout}")
+        if min(self.critic_pretrain_steps, self.critic_only_steps, self.jump_start_steps) < 0:
+            raise ValueError("critic_pretrain_steps, critic_only_steps and jump_start_steps must be >= 0")
+        if self.guide not in ("none", "residual", "jump_start"):
+            raise ValueError(f"guide must be 'none', 'residual' or 'jump_start'. Got {self.guide!r}")
+        if not 0 < self.residual_scale <= 1 or self.jump_start_until < 1:
+            raise ValueError("residual_scale must lie in (0, 1] and jump_start_until be >= 1")
+        if self.prior_regularisation < 0:
+            raise ValueError(f"prior_regularisation must be >= 0. Got {self.prior_regularisation}")
+        if self.guide == "residual" and self.prior_data:
+            raise ValueError("prior data holds full actions; a residual agent's actions are corrections")
+        if self.critic_pretrain_steps and not self.prior_data:
+            raise ValueError("critic_pretrain_steps needs prior_data to pretrain on")
+
+    @property
+    def regularised_critics(self) -> bool:
+        return self.critic_layer_norm or self.critic_dropout > 0

@@ -149,8 +149,11 @@ class PolicyFile:
         self.observation_size = payload["observation_size"]
         self.metadata = payload["metadata"]
 
-    def __call__(self, observation):
-        """The mean action, squashed by tanh as SAC does."""
+    def mean_actions(self, observations: torch.Tensor) -> torch.Tensor:
+        """Mean actions (tanh-squashed, as SAC does) for a batch of observations, without gradients."""
         with torch.no_grad():
-            tensor = torch.as_tensor(observation, dtype=torch.float32).reshape(-1, self.observation_size)
-            return torch.tanh(self.mu(self.latent_pi(tensor))).numpy().reshape(-1)
+            return torch.tanh(self.mu(self.latent_pi(observations.reshape(-1, self.observation_size))))
+
+    def __call__(self, observation):
+        """The mean action of one observation."""
+        return self.mean_actions(torch.as_tensor(observation, dtype=torch.float32)).numpy().reshape(-1)

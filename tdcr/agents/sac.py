@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import csv
 import json
+import pickle
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import SAC
@@ -17,26 +19,85 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import configure
 from tqdm import tqdm
 
-from tdcr.agents.config import SacConfig
-from tdcr.agents.policy_file import save_actor_of, warm_start
-from tdcr.io import atomic_path, write_json_atomic
+from tdcr.agents.config import SacConfig, WarmStartConfig
+from tdcr.agents.critics import critic_update, pretrain_critic
+from tdcr.agents.guides import JumpStart, Policy, ResidualAction, residual_policy
+from tdcr.agents.policy_file import PolicyFile, save_actor_of, warm_start
+from tdcr.io import atomic_path, write_bytes_atomic, write_json_atomic
 
-Evaluator = Callable[[Callable[[np.ndarray], np.ndarray]], dict[str, float]]
+Evaluator = Callable[[Policy], dict[str, float]]
 """Deterministic policy → metrics (must include ``score_mm``: lower is better)."""
 
 
 class TdcrSAC(SAC):
-    """SB3 SAC that can act with its (warm-started) policy before ``learning_starts``."""
+    """SB3 SAC with four additions, all off by default:
 
-    def __init__(self, *args, policy_warmup: bool = False, **kwargs) -> None:
+    * ``policy_warmup``: act with the (warm-started) policy before ``learning_starts``
+      instead of uniformly at random;
+    * ``critic_only_steps``: until that many plant steps, updates train the critics only;
+    * an ``info["guide_action"]`` (from :class:`tdcr.agents.guides.JumpStart`) replaces the
+      agent's own action in the replay buffer: the transition that really happened is stored;
+    * ``prior_regularisation`` β with ``prior_policy`` μ₀ (set after construction, not saved):
+      after each update, one actor step on β·‖μ(s) − μ₀(s)‖² over a replay batch.
+    """
+
+    def __init__(
+        self,
+        *args,
+        policy_warmup: bool = False,
+        critic_only_steps: int = 0,
+        prior_regularisation: float = 0.0,
+        **kwargs,
+    ) -> None:
         self.policy_warmup = policy_warmup
+        self.critic_only_steps = critic_only_steps
+        self.prior_regularisation = prior_regularisation
+        self.prior_policy: PolicyFile | None = None
         super().__init__(*args, **kwargs)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "prior_policy"]
 
     def _sample_action(self, learning_starts: int, action_noise=None, n_envs: int = 1):
         return super()._sample_action(0 if self.policy_warmup else learning_starts, action_noise, n_envs)
 
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
+        guided = [i for i, info in enumerate(infos) if "guide_action" in info]
+        if guided:
+            buffer_action = np.array(buffer_action, copy=True)
+            for i in guided:
+                buffer_action[i] = infos[i]["guide_action"]
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
-def deterministic(model: SAC) -> Callable[[np.ndarray], np.ndarray]:
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        if self.num_timesteps > self.critic_only_steps:
+            super().train(gradient_steps, batch_size)
+            if self.prior_regularisation and self.prior_policy is not None:
+                self._regularise_towards_prior(batch_size)
+            return
+        self.policy.set_training_mode(True)
+        losses = [
+            critic_update(self, self.replay_buffer.sample(batch_size, env=self._vec_normalize_env))
+            for _ in range(gradient_steps)
+        ]
+        self._n_updates += gradient_steps
+        self.logger.record("train/critic_loss", float(np.mean(losses)))
+
+    def _regularise_towards_prior(self, batch_size: int) -> None:
+        observations = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env).observations
+        features = self.actor.extract_features(observations, self.actor.features_extractor)
+        mean = torch.tanh(self.actor.mu(self.actor.latent_pi(features)))
+        loss = (
+            self.prior_regularisation
+            * ((mean - self.prior_policy.mean_actions(observations)) ** 2).sum(1).mean()
+        )
+        self.actor.optimizer.zero_grad()
+        loss.backward()
+        self.actor.optimizer.step()
+        self.logger.record("train/prior_regularisation_loss", float(loss.detach()))
+
+
+def deterministic(model: SAC) -> Policy:
     """The mean action of ``model``'s policy."""
     return lambda observation: model.predict(observation, deterministic=True)[0]
 
@@ -72,19 +133,20 @@ class EvaluationCallback(BaseCallback):
     def __init__(
         self,
         evaluator: Evaluator,
+        policy: Policy,
         schedule: list[int],
         state: TrainState,
         csv_path: Path,
         reset_after: bool = True,
     ) -> None:
         super().__init__()
-        self.evaluator, self.state, self.csv_path = evaluator, state, csv_path
+        self.evaluator, self.policy, self.state, self.csv_path = evaluator, policy, state, csv_path
         done = {e["step"] for e in state.evaluations}
         self.pending = [s for s in schedule if s not in done]
         self.reset_after = reset_after
 
     def evaluate_now(self) -> dict[str, Any]:
-        metrics = {"step": int(self.num_timesteps), **self.evaluator(deterministic(self.model))}
+        metrics = {"step": int(self.num_timesteps), **self.evaluator(self.policy)}
         self.state.evaluations.append(metrics)
         for key, value in metrics.items():
             if key != "step":
@@ -108,35 +170,50 @@ class EvaluationCallback(BaseCallback):
         return True
 
 
-def rng_states() -> dict[str, Any]:
-    """PyTorch's and NumPy's global generators (SB3 samples its replay batches with NumPy's),
-    as plain tensors and numbers so that ``torch.load(weights_only=True)`` reads them."""
+def rng_states(model: SAC | None = None) -> dict[str, Any]:
+    """PyTorch's and NumPy's global generators (SB3 samples its replay batches with NumPy's)
+    and, given ``model``, its action space's (random actions before ``learning_starts``), as
+    plain tensors, numbers and strings so that ``torch.load(weights_only=True)`` reads them."""
     _, keys, position, has_gauss, gauss = np.random.get_state()
-    return {
+    states = {
         "torch": torch.get_rng_state(),
         "numpy_keys": torch.from_numpy(keys.astype(np.int64)),
         "numpy_position": int(position),
         "numpy_has_gauss": int(has_gauss),
         "numpy_gauss": float(gauss),
     }
+    if model is not None:
+        states["action_space"] = json.dumps(model.action_space.np_random.bit_generator.state)
+    return states
 
 
-def restore_rng_states(states: dict[str, Any]) -> None:
-    """Undo :func:`rng_states`."""
+def restore_rng_states(states: dict[str, Any], model: SAC | None = None) -> None:
+    """Undo :func:`rng_states` (the action space's generator too, given ``model``)."""
     torch.set_rng_state(states["torch"])
     keys = states["numpy_keys"].numpy().astype(np.uint32)
     np.random.set_state(
         ("MT19937", keys, states["numpy_position"], states["numpy_has_gauss"], states["numpy_gauss"])
     )
+    if model is not None and "action_space" in states:
+        model.action_space.np_random.bit_generator.state = json.loads(states["action_space"])
 
 
 class CheckpointCallback(BaseCallback):
-    """Every ``every`` steps: model (+ optimisers, entropy coefficient, counters), replay
-    buffer, RNG states and the run state, each written atomically into ``folder``."""
+    """Every ``every`` steps, once the step's transition is stored and its gradient steps are
+    done (at the start of the next rollout), writes atomically into ``folder``: the model
+    (+ optimisers, entropy coefficient, counters, the last observation), the replay buffer,
+    the RNG states, the environment's state and the run state.
+
+    The environment (every wrapper, the task, the backend and its plant: the twin's physics,
+    creep and tracker generator included) is pickled when it can be; one that cannot (a
+    bench behind a socket) is reset on resume instead. Like ``model.zip``, ``environment.pkl``
+    is a pickle: resume only runs you made. :meth:`load` continues from a checkpoint.
+    """
 
     def __init__(self, folder: Path, every: int, state: TrainState) -> None:
         super().__init__()
         self.folder, self.every, self.state = folder, every, state
+        self._started_at = 0
 
     def save(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -145,15 +222,58 @@ class CheckpointCallback(BaseCallback):
         with atomic_path(self.folder / "replay_buffer.pkl") as temporary:
             self.model.save_replay_buffer(temporary)
         with atomic_path(self.folder / "rng.pt") as temporary:
-            torch.save(rng_states(), temporary)
+            torch.save(rng_states(self.model), temporary)
+        self._save_environment()
         write_json_atomic(
             self.folder / "state.json",
             {"num_timesteps": int(self.model.num_timesteps), "evaluations": self.state.evaluations},
         )
 
-    def _on_step(self) -> bool:
-        if self.every and self.num_timesteps % self.every == 0:
+    def _save_environment(self) -> None:
+        """Pickle the training envs, or remove a stale pickle if they do not pickle."""
+        path = self.folder / "environment.pkl"
+        try:
+            data = pickle.dumps(self.training_env.envs)
+        except (AttributeError, TypeError, pickle.PicklingError):
+            path.unlink(missing_ok=True)
+            return
+        write_bytes_atomic(path, data)
+
+    @staticmethod
+    def load(folder: Path, env: gym.Env, algorithm: type[SAC]) -> SAC:
+        """The ``algorithm`` model checkpointed in ``folder``, set to continue on ``env`` where
+        it stopped: replay buffer, RNG states and the environment's state restored (without
+        a saved environment, ``env`` is reset when training continues)."""
+        model = algorithm.load(folder / "model.zip", device="cpu")  # no env given: nothing re-seeded
+        saved = folder / "environment.pkl"
+        model.set_env(env, force_reset=not saved.exists())
+        if saved.exists():
+            for target, source in zip(model.get_env().envs, pickle.loads(saved.read_bytes()), strict=True):
+                CheckpointCallback._transplant(target, source)
+        model.load_replay_buffer(folder / "replay_buffer.pkl")
+        restore_rng_states(torch.load(folder / "rng.pt", weights_only=True), model)
+        return model
+
+    @staticmethod
+    def _transplant(target: gym.Env, source: gym.Env) -> None:
+        """Copy the state of ``source`` (unpickled) into the live ``target``, wrapper by wrapper,
+        in place: the backend, which the evaluator shares, stays the same object."""
+        while isinstance(target, gym.Wrapper):
+            vars(target).update({key: value for key, value in vars(source).items() if key != "env"})
+            target, source = target.env, source.env
+        backend = target.backend
+        vars(backend).update(vars(source.backend))
+        vars(target).update(vars(source), backend=backend)
+
+    def _on_training_start(self) -> None:
+        self._started_at = self.model.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        steps = self.model.num_timesteps
+        if self.every and steps % self.every == 0 and steps > self._started_at:
             self.save()
+
+    def _on_step(self) -> bool:
         return True
 
 
@@ -192,6 +312,108 @@ class TrainResult:
     model: SAC
     state: TrainState
     folder: Path
+    policy: Policy
+    """The deployed deterministic controller (for a residual agent: guide plus correction)."""
+
+
+def algorithm_class(config: SacConfig) -> type:
+    if config.algorithm == "crossq":
+        from sb3_contrib import CrossQ
+
+        return CrossQ
+    return TdcrSAC
+
+
+def build_model(env, config: SacConfig, warm: WarmStartConfig):
+    """A fresh agent for ``env``: SAC (with regularised critics and prior data if asked) or CrossQ."""
+    kwargs = config.sb3_kwargs()
+    if config.algorithm == "crossq":
+        if warm != WarmStartConfig():
+            raise ValueError("CrossQ runs from scratch here: its actor has batch norm, unlike policy files")
+        return algorithm_class(config)("MlpPolicy", env, **kwargs)
+    policy: str | type = "MlpPolicy"
+    if warm.regularised_critics:
+        from tdcr.agents.critics import RegularisedCriticPolicy
+
+        policy = RegularisedCriticPolicy
+        kwargs["policy_kwargs"] = {
+            **kwargs["policy_kwargs"],
+            "critic_dropout": warm.critic_dropout,
+            "critic_layer_norm": warm.critic_layer_norm,
+        }
+    if warm.prior_data:
+        from tdcr.agents.replay import MixedReplayBuffer
+
+        kwargs["replay_buffer_class"] = MixedReplayBuffer
+        kwargs["replay_buffer_kwargs"] = {
+            "prior_paths": tuple(warm.prior_data),
+            "prior_fraction": warm.prior_fraction,
+        }
+    return TdcrSAC(
+        policy,
+        env,
+        critic_only_steps=warm.critic_only_steps,
+        prior_regularisation=warm.prior_regularisation,
+        **kwargs,
+    )
+
+
+def set_action_std(actor, std: float) -> None:
+    """Make the actor's exploration std (before tanh) ``std`` everywhere."""
+    with torch.no_grad():
+        actor.log_std.weight.zero_()
+        actor.log_std.bias.fill_(float(np.log(std)))
+
+
+def zero_mean_action(actor) -> None:
+    """Make the actor's mean action 0 everywhere (a residual agent starts as its guide)."""
+    with torch.no_grad():
+        actor.mu.weight.zero_()
+        actor.mu.bias.zero_()
+
+
+def wrap_with_guide(env, warm: WarmStartConfig, guide: Policy | None):
+    """``env`` with the guide as residual base or jump-starter (unchanged without a guide)."""
+    if warm.guide == "none":
+        return env
+    if guide is None:
+        raise ValueError(f"guide mode {warm.guide!r} needs a guide policy file")
+    if warm.guide == "residual":
+        return ResidualAction(env, guide, warm.residual_scale)
+    return JumpStart(env, guide, warm.jump_start_steps, warm.jump_start_until)
+
+
+def deployed_policy(model: SAC, warm: WarmStartConfig, guide: Policy | None) -> Policy:
+    """What the trained agent would run on the plant."""
+    agent = deterministic(model)
+    if warm.guide == "residual":
+        return residual_policy(guide, warm.residual_scale, agent)
+    return agent
+
+
+def initialise(model, warm: WarmStartConfig, init_policy: Path | None) -> dict[str, Any]:
+    """Warm-start a fresh agent as ``warm`` says; returns what was done (for ``run.json``)."""
+    done: dict[str, Any] = {"init_metadata": warm_start(model, init_policy) if init_policy else None}
+    if warm.prior_regularisation:
+        if init_policy is None:
+            raise ValueError("prior_regularisation needs a warm-start policy (init) to stay close to")
+        model.prior_policy = PolicyFile(init_policy)
+    if warm.guide == "residual":
+        zero_mean_action(model.actor)
+    if warm.initial_action_std is not None:
+        set_action_std(model.actor, warm.initial_action_std)
+    if warm.critic_pretrain_steps:
+        started = time.perf_counter()
+        losses = pretrain_critic(
+            model, model.replay_buffer.prior, warm.critic_pretrain_steps, model.batch_size
+        )
+        done["critic_pretraining"] = {
+            "steps": warm.critic_pretrain_steps,
+            "first_loss": losses[0],
+            "last_loss": losses[-1],
+            "seconds": time.perf_counter() - started,
+        }
+    return done
 
 
 def train_sac(
@@ -206,45 +428,56 @@ def train_sac(
     resume: bool = False,
     progress: bool = False,
     run_metadata: dict[str, Any] | None = None,
+    warm: WarmStartConfig | None = None,
+    guide_policy: Path | None = None,
 ) -> TrainResult:
     """Train (or resume) SAC on ``env`` for ``total_steps`` environment steps.
 
+    ``warm`` (default: none) adds the warm-start techniques of :class:`WarmStartConfig`;
+    ``guide_policy`` is the policy file its residual or jump-start guide runs.
     ``folder`` receives ``run.json`` (the resolved config), ``evaluations.csv``, TensorBoard
-    and CSV logs, ``checkpoint/`` and at the end ``model.zip`` and ``policy.pt``.
+    and CSV logs, ``checkpoint/`` and at the end ``model.zip`` and ``policy.pt`` (SAC only:
+    a CrossQ actor has batch renormalisation, which policy files do not describe).
     """
     folder = Path(folder)
     checkpoint = folder / "checkpoint"
     state = TrainState()
-    kwargs = config.sb3_kwargs()
+    warm = warm or WarmStartConfig()
+    guide = PolicyFile(guide_policy) if guide_policy else None
+    env = wrap_with_guide(env, warm, guide)
     if resume and (checkpoint / "model.zip").exists():
-        model = TdcrSAC.load(checkpoint / "model.zip", env=env, device="cpu")
-        model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
-        saved = json.loads((checkpoint / "state.json").read_text())
-        state.evaluations = saved["evaluations"]
-        restore_rng_states(torch.load(checkpoint / "rng.pt", weights_only=True))
+        model = CheckpointCallback.load(checkpoint, env, algorithm_class(config))
+        state.evaluations = json.loads((checkpoint / "state.json").read_text())["evaluations"]
+        if isinstance(env, JumpStart):
+            env.total_steps = int(model.num_timesteps)
+        if warm.prior_regularisation:
+            model.prior_policy = PolicyFile(init_policy) if init_policy else None
     elif resume:
         raise FileNotFoundError(f"{checkpoint / 'model.zip'}: no checkpoint to resume from")
     else:
-        if (folder / "policy.pt").exists() or (checkpoint / "model.zip").exists():
+        if (folder / "model.zip").exists() or (checkpoint / "model.zip").exists():
             raise FileExistsError(
                 f"{folder} already holds a run; pass --resume to continue it or choose another --out"
             )
         folder.mkdir(parents=True, exist_ok=True)
-        model = TdcrSAC("MlpPolicy", env, **kwargs)
-        init_metadata = warm_start(model, init_policy) if init_policy else None
+        model = build_model(env, config, warm)
+        initialised = initialise(model, warm, init_policy)
         write_json_atomic(
             folder / "run.json",
             {
                 "sac": config.to_dict(),
+                "warm_start": warm.to_dict(),
                 "total_steps": total_steps,
                 "schedule": schedule,
                 "init": str(init_policy or "random"),
-                "init_metadata": init_metadata,
+                "guide": str(guide_policy) if guide_policy else None,
+                **initialised,
                 **(run_metadata or {}),
             },
         )
     model.set_logger(configure(str(folder / "logs"), ["csv", "tensorboard"]))
-    evaluation = EvaluationCallback(evaluator, schedule, state, folder / "evaluations.csv")
+    policy = deployed_policy(model, warm, guide)
+    evaluation = EvaluationCallback(evaluator, policy, schedule, state, folder / "evaluations.csv")
     callbacks = CallbackList(
         [
             evaluation,
@@ -262,9 +495,11 @@ def train_sac(
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False)
     state.wall_seconds = time.perf_counter() - started
     model.save(folder / "model.zip")
-    save_actor_of(
-        model, folder / "policy.pt", {"trained_steps": int(model.num_timesteps), **(run_metadata or {})}
-    )
+    metadata = {"trained_steps": int(model.num_timesteps), **(run_metadata or {})}
+    if warm.guide == "residual":
+        metadata["residual_of"] = {"guide": str(guide_policy), "scale": warm.residual_scale}
+    if config.algorithm == "sac":  # CrossQ's batch-renormalised actor lives in model.zip only
+        save_actor_of(model, folder / "policy.pt", metadata)
     write_json_atomic(
         folder / "result.json",
         {
@@ -273,4 +508,4 @@ def train_sac(
             "wall_seconds": state.wall_seconds,
         },
     )
-    return TrainResult(model, state, folder)
+    return TrainResult(model, state, folder, policy)

@@ -10,7 +10,16 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.monitor import Monitor
 
-from tdcr.envs import ENV_ID, Backend, GlobalTask, LocalTask, NarxBackend, PlantBackend, TrackTask
+from tdcr.envs import (
+    ENV_ID,
+    Backend,
+    GlobalTask,
+    LocalTask,
+    NarxBackend,
+    PlantBackend,
+    RandomisedNarxBackend,
+    TrackTask,
+)
 from tdcr.envs.evaluation import (
     evaluation_goals,
     goal_evaluator,
@@ -33,6 +42,16 @@ class RunSpec:
     backend: Literal["model", "plant"] = "model"
     model_path: str | None = None
     """NARX model file (model backend)."""
+    ensemble_paths: tuple[str, ...] = ()
+    """Model backend: further NARX model files; with them (or with ``randomise_delay_steps``
+    or ``randomise_gain``) each episode draws its model, delay and gain (domain randomisation)."""
+    randomise_delay_steps: int = 0
+    """Model backend: largest action delay (steps) drawn per episode (0..this; replaces
+    ``action_delay_steps`` when randomising)."""
+    randomise_gain: float = 0.0
+    """Model backend: tendon gain drawn per episode from [1 − g, 1 + g]."""
+    randomisation_seed: int = 0
+    """Seed of the draws of the randomised model backend."""
     twin_config: dict = field(default_factory=dict)
     """TwinConfig fields (plant backend: the built-in twin)."""
     task: Literal["local", "global", "track"] = "local"
@@ -69,8 +88,17 @@ def make_backend(spec: RunSpec, plant=None) -> Backend:
     if spec.backend == "model":
         if not spec.model_path:
             raise ValueError("the model backend needs a NARX model file (--model PATH)")
-        return NarxBackend(
-            NarxModel.load(Path(spec.model_path)), action_delay_steps=spec.action_delay_steps or 0
+        delay = spec.action_delay_steps or 0
+        if not (spec.ensemble_paths or spec.randomise_delay_steps or spec.randomise_gain):
+            return NarxBackend(NarxModel.load(Path(spec.model_path)), action_delay_steps=delay)
+        members = [
+            NarxBackend(NarxModel.load(Path(path))) for path in (spec.model_path, *spec.ensemble_paths)
+        ]
+        return RandomisedNarxBackend(
+            members,
+            spec.randomise_delay_steps,
+            spec.randomise_gain,
+            np.random.default_rng(spec.randomisation_seed),
         )
     if spec.backend == "plant":
         plant = plant or MujocoTwin(TwinConfig.from_dict(spec.twin_config, source="twin config"))

@@ -6,7 +6,14 @@
 
 from gymnasium.envs.registration import register, registry
 
-from tdcr.envs.backends import Backend, BackendStep, NarxBackend, PlantBackend, TrackerLostError
+from tdcr.envs.backends import (
+    Backend,
+    BackendStep,
+    NarxBackend,
+    PlantBackend,
+    RandomisedNarxBackend,
+    TrackerLostError,
+)
 from tdcr.envs.reach import ReachEnv
 from tdcr.envs.tasks import GlobalTask, LocalTask, Task, TrackTask
 from tdcr.plant.coordinates import Workspace
@@ -23,6 +30,7 @@ __all__ = [
     "LocalTask",
     "NarxBackend",
     "PlantBackend",
+    "RandomisedNarxBackend",
     "ReachEnv",
     "Task",
     "TrackTask",

@@ -119,6 +119,54 @@ class NarxBackend(Backend):
         return BackendStep(self.simulator.step(sent), clipped=clipped)
 
 
+class RandomisedNarxBackend(Backend):
+    """Domain randomisation over identified models: at every reset one member of an ensemble
+    of NARX models, an action delay of 0..``max_delay_steps`` steps and a tendon gain in
+    [1 − ``gain_spread``, 1 + ``gain_spread``] are drawn. A policy trained on it must cope
+    with every member's damping (e.g. the too-damped square-wave model and the livelier
+    multisine one), with latency and with gain error, which is what it meets on the plant.
+
+    Observations are normalised with the first member's workspace throughout.
+    """
+
+    def __init__(
+        self,
+        members: list[NarxBackend],
+        max_delay_steps: int,
+        gain_spread: float,
+        rng: np.random.Generator,
+    ) -> None:
+        if not members:
+            raise ValueError("a randomised backend needs at least one NARX model")
+        if max_delay_steps < 0 or not 0 <= gain_spread < 1:
+            raise ValueError(
+                "max_delay_steps must be >= 0 and gain_spread in [0, 1). "
+                f"Got {max_delay_steps}, {gain_spread}"
+            )
+        super().__init__(0)
+        self.members, self.max_delay_steps, self.gain_spread, self.rng = (
+            members,
+            max_delay_steps,
+            gain_spread,
+            rng,
+        )
+        self.workspace = members[0].workspace
+        self.tendon_limit_mm = members[0].tendon_limit_mm
+        self.member, self.gain = members[0], 1.0
+
+    def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
+        self.member = self.members[int(self.rng.integers(len(self.members)))]
+        self.member.action_delay_steps = int(self.rng.integers(self.max_delay_steps + 1))
+        self.gain = float(self.rng.uniform(1 - self.gain_spread, 1 + self.gain_spread))
+        return self.member.reset(start_command_mm)
+
+    def step(self, command_mm: np.ndarray) -> BackendStep:
+        result = self.member.step(np.asarray(command_mm, dtype=float) * self.gain)
+        return BackendStep(
+            result.position_mm, clipped=bool(np.any(np.abs(command_mm) > self.tendon_limit_mm))
+        )
+
+
 class PlantBackend(Backend):
     """Any :class:`Plant` (the twin or a bench) as the dynamics.
 

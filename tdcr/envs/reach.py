@@ -27,6 +27,9 @@ class ReachEnv(gym.Env):
     | 0     | displacement of tendon A (D = -A) | × limit mm    |
     | 1     | displacement of tendon B (C = -B) | × limit mm    |
 
+    Finite values outside [-1, 1] are clipped; anything that is not two finite numbers
+    (NaN, inf, another shape, not numeric) raises ``ValueError`` and nothing is sent.
+
     ## Observation space
 
     ``Box((90,), float32)``: the last ``history`` = 10 frames, newest first
@@ -149,9 +152,13 @@ class ReachEnv(gym.Env):
         return self._frames.ravel().copy(), self._info(result, goal)
 
     def step(self, action):
-        action = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
+        try:
+            action = np.asarray(action, dtype=float).reshape(2)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"action must be 2 numbers (A, B) in [-1, 1]. Got {action!r}") from error
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite. Got {action.tolist()}")
+        action = np.clip(action, -1.0, 1.0)
         result = self.backend.step(action * self.backend.tendon_limit_mm)
         self._step += 1
         goal = self.task.goal_mm(self._step)

@@ -6,7 +6,17 @@ from pathlib import Path
 
 import click
 
-from tdcr.clitools import OUT_DIR, config_option, emit, json_option, load_config, out_option, seed_option
+from tdcr.clitools import (
+    EXISTING_FILE,
+    OUT_DIR,
+    config_option,
+    emit,
+    json_option,
+    load_config,
+    load_json_object,
+    out_option,
+    seed_option,
+)
 
 executor_option = click.option(
     "--executor",
@@ -60,7 +70,16 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
     metavar="ARM=FILE[,FILE...]",
     help="A warm-start arm: a policy file for every seed, or one for all (sample-complexity).",
 )
-@click.option("--seeds", type=click.IntRange(min=1), default=5, show_default=True)
+@click.option(
+    "--arms",
+    "arms_path",
+    type=EXISTING_FILE,
+    default=None,
+    help="JSON object: arm name → Arm fields (init, guide, warm, sac, spec), added to random and --init.",
+)
+@click.option(
+    "--seeds", type=click.IntRange(min=1), default=None, help="Default: 5 (sample-complexity), 1 otherwise."
+)
 @click.option(
     "--episodes", type=click.IntRange(min=1), default=None, help="Default: 300 (500 for local/global)."
 )
@@ -72,7 +91,18 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
 @workers_option
 @json_option
 def study(
-    name, inits, seeds, episodes, evaluations, eval_early, out, config_path, executor, workers, as_json
+    name,
+    inits,
+    arms_path,
+    seeds,
+    episodes,
+    evaluations,
+    eval_early,
+    out,
+    config_path,
+    executor,
+    workers,
+    as_json,
 ) -> None:
     """Experiments on the plant: the sample-complexity study (fig. 4.13), local, global, hysteresis."""
     from dataclasses import replace
@@ -93,8 +123,9 @@ def study(
     arms: dict = {"random": None}
     for item in inits:
         arm, _, files = item.partition("=")
-        paths = files.split(",")
-        arms[arm] = paths * seeds if len(paths) == 1 else paths
+        arms[arm] = files.split(",")  # one file serves every seed
+    if arms_path is not None:
+        arms.update(read_arms(arms_path))
     spec = RunSpec(backend="plant", task="local", twin_config=twin.to_dict())
     if name == "global":
         spec = replace(spec, task="global", reward_axes="xz")
@@ -102,10 +133,20 @@ def study(
     default_evaluations = 20 if name == "global" else 13
     config = StudyConfig(
         arms=arms,
-        seeds=seeds if name == "sample-complexity" else 1,
+        seeds=seeds or (5 if name == "sample-complexity" else 1),
         episodes=episodes or default_episodes,
         evaluations=evaluations or default_evaluations,
         eval_early=eval_early,
         spec=spec,
     )
     emit(run_study(config, out, executor, workers), as_json)
+
+
+def read_arms(path: Path) -> dict:
+    """Arms from a JSON file (name → :class:`tdcr.experiments.study.Arm` fields); errors name the file."""
+    from tdcr.experiments.study import Arm
+
+    try:
+        return {name: Arm.from_value(value) for name, value in load_json_object(path).items()}
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: {error}") from None

@@ -16,8 +16,6 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from tdcr.io import write_json_atomic
 from tdcr.plant import TwinConfig
 
@@ -41,11 +39,13 @@ class Profile:
     local_episodes: int
     global_episodes: int
     global_evaluations: int
+    beyond_episodes: int
+    """Episodes per trial of the beyond-the-thesis arms (issue 7)."""
 
 
 PROFILES = {
-    "quick": Profile("quick", 6_000, 1_200, 15, 5, 30, 60, 6_000, 6, 2, 15, 5, 20, 20, 4),
-    "thesis": Profile("thesis", 36_000, 4_800, 60, 40, 60, 300, 100_000, 100, 5, 300, 13, 500, 500, 20),
+    "quick": Profile("quick", 6_000, 1_200, 15, 5, 30, 60, 6_000, 6, 2, 15, 5, 20, 20, 4, 5),
+    "thesis": Profile("thesis", 36_000, 4_800, 60, 40, 60, 300, 100_000, 100, 5, 300, 13, 500, 500, 20, 40),
 }
 """``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers."""
 
@@ -165,59 +165,93 @@ def _clone(ctx: Context) -> dict:
 
 
 def _sim_expert(ctx: Context) -> dict:
-    from tdcr.agents.config import SacConfig
-    from tdcr.agents.policy_file import PolicyFile
-    from tdcr.agents.sac import evaluation_schedule, train_sac
-    from tdcr.agents.setup import RunSpec, assemble
-    from tdcr.envs import PlantBackend
-    from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
-    from tdcr.plant import MujocoTwin
-    from tdcr.plant.safety import SafePlant
+    from tdcr.agents.setup import RunSpec
+    from tdcr.agents.sim_expert import train_sim_expert
 
-    folder = ctx.path("sim_expert")
     spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
-    assembled = assemble(spec)
-    steps = ctx.profile.sim_expert_steps
-    schedule = evaluation_schedule(steps, ctx.profile.sim_expert_evaluations, early=1.0)
-    result = train_sac(
-        assembled.env,
-        SacConfig(seed=ctx.seed),
-        steps,
+    return train_sim_expert(
+        spec,
+        ctx.profile.sim_expert_steps,
+        ctx.profile.sim_expert_evaluations,
+        ctx.path("sim_expert"),
+        ctx.seed,
+        ctx.twin,
+        "Sim expert",
+    )
+
+
+def _ensemble(ctx: Context) -> dict:
+    """Two more NARX models for the robust sim expert: another initialisation on the same
+    square-wave data, and one identified from a multisine run (livelier damping)."""
+    from tdcr.sysid.cli import run_collect, run_identify, run_repair
+    from tdcr.sysid.train import TrainConfig
+
+    p = ctx.profile
+    folder = ctx.path("ensemble")
+    collected = run_collect(
+        ctx.twin,
         folder,
-        assembled.evaluator,
-        schedule,
-        checkpoint_every=max(steps // 4, 200),
-        resume=(folder / "checkpoint" / "model.zip").exists(),
-        progress=True,
-        run_metadata={"spec": spec.to_dict(), "role": "sim expert"},
+        p.identification_samples,
+        p.validation_samples,
+        200,
+        "multisine",
+        ctx.seed,
+        force=True,
     )
-    goals = np.array(assembled.description["evaluation_goals_mm"])
-    neutral = assembled.backend.reset(None).position_mm
-    policy = PolicyFile(folder / "policy.pt")
-    rollouts = {}
-    for name, reference in (("step", step_reference(goals)), ("skew", skew_sine_reference(goals, neutral))):
-        run = rollout(policy, assembled.backend, reference)
-        rollouts[name] = {
-            **run.metrics(),
-            "plot": str(
-                plot_rollout(run, folder / f"rollout_{name}.png", f"Sim expert on the model ({name})")
-            ),
-        }
-    on_plant = rollout(
-        policy, PlantBackend(SafePlant(MujocoTwin(ctx.twin))), step_reference(goals)
-    )  # fig. 4.9
-    rollouts["plant"] = {
-        **on_plant.metrics(),
-        "plot": str(plot_rollout(on_plant, folder / "rollout_plant.png", "Sim expert on the plant (step)")),
-    }
-    _plot_training(
-        result.state.evaluations, folder / "training.png", "Sim expert: evaluation over training (fig. 4.10)"
+    repaired = run_repair(
+        folder / "identification.parquet", folder / "identification.repaired.parquet", 0.5, force=True
     )
-    return {
-        "evaluations": result.state.evaluations,
-        "rollouts": rollouts,
-        "policy": str(folder / "policy.pt"),
-    }
+    models = {}
+    for name, data, seed in (
+        ("model-seed1.npz", ctx.path("sysid/identification.repaired.parquet"), ctx.seed + 1),
+        ("model-multisine.npz", folder / "identification.repaired.parquet", ctx.seed),
+    ):
+        config = TrainConfig(seed=seed, br_epochs=p.br_epochs, lm_epochs=p.lm_epochs)
+        models[name] = run_identify(data, folder / name, config)
+    return {"multisine": collected["identification"], "repair": repaired, "models": models}
+
+
+def _robust_sim_expert(ctx: Context) -> dict:
+    from tdcr.agents.setup import RunSpec
+    from tdcr.agents.sim_expert import train_sim_expert
+
+    spec = RunSpec(
+        backend="model",
+        model_path=str(ctx.path("sysid/model.npz")),
+        ensemble_paths=(
+            str(ctx.path("ensemble/model-seed1.npz")),
+            str(ctx.path("ensemble/model-multisine.npz")),
+        ),
+        randomise_delay_steps=2,
+        randomise_gain=0.1,
+        randomisation_seed=ctx.seed,
+        task="global",
+    )
+    return train_sim_expert(
+        spec,
+        ctx.profile.sim_expert_steps,
+        ctx.profile.sim_expert_evaluations,
+        ctx.path("robust_sim_expert"),
+        ctx.seed,
+        ctx.twin,
+        "Robust sim expert",
+    )
+
+
+def _beyond(ctx: Context) -> dict:
+    from tdcr.experiments.beyond import beyond_arms
+    from tdcr.experiments.study import run_study
+
+    arms = beyond_arms(
+        _students(ctx),
+        _prior_data(ctx),
+        str(ctx.path("sim_expert/policy.pt")),
+        str(ctx.path("robust_sim_expert/policy.pt")),
+    )
+    config = _study_config(
+        ctx, arms, ctx.profile.beyond_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
+    )
+    return run_study(config, ctx.path("beyond"), ctx.executor, ctx.workers)
 
 
 def _robustness(ctx: Context) -> dict:
@@ -238,16 +272,6 @@ def _robustness(ctx: Context) -> dict:
     )
 
 
-def _plot_training(evaluations: list[dict], path: Path, title: str) -> Path:
-    from tdcr.plotting import new_figure, save_figure
-
-    figure, ax = new_figure()
-    ax.plot([e["step"] for e in evaluations], [e["score_mm"] for e in evaluations], marker="o")
-    ax.set(xlabel="steps", ylabel="evaluation error (mm)", title=title, yscale="log")
-    ax.grid(alpha=0.3, which="both")
-    return save_figure(figure, path)
-
-
 def _study_config(ctx: Context, arms: dict, episodes: int, evaluations: int, seeds: int, **spec_changes):
     from tdcr.agents.setup import RunSpec
     from tdcr.experiments.study import StudyConfig
@@ -259,13 +283,10 @@ def _study_config(ctx: Context, arms: dict, episodes: int, evaluations: int, see
 def _study(ctx: Context) -> dict:
     from tdcr.experiments.study import run_study
 
-    seeds = ctx.profile.seeds
-    arms = {
-        "random": None,
-        "student": [str(ctx.path(f"clone/student-seed{k}.pt")) for k in range(seeds)],
-        "sim_expert": [str(ctx.path("sim_expert/policy.pt"))] * seeds,
-    }
-    config = _study_config(ctx, arms, ctx.profile.study_episodes, ctx.profile.study_evaluations, seeds)
+    arms = {"random": None, "student": _students(ctx), "sim_expert": [str(ctx.path("sim_expert/policy.pt"))]}
+    config = _study_config(
+        ctx, arms, ctx.profile.study_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
+    )
     return run_study(config, ctx.path("study"), ctx.executor, ctx.workers)
 
 
@@ -278,12 +299,21 @@ def _local(ctx: Context) -> dict:
     return run_study(config, ctx.path("local"), ctx.executor, ctx.workers)
 
 
+def _prior_data(ctx: Context) -> list[str]:
+    return [str(ctx.path("clone/demos.parquet")), str(ctx.path("sim_expert/rollouts.parquet"))]
+
+
+def _students(ctx: Context) -> list[str]:
+    return [str(ctx.path(f"clone/student-seed{k}.pt")) for k in range(ctx.profile.seeds)]
+
+
 def _global(ctx: Context) -> dict:
+    from tdcr.experiments.beyond import global_arms
     from tdcr.experiments.study import run_study
 
     config = _study_config(
         ctx,
-        {"random": None},
+        global_arms(_students(ctx), _prior_data(ctx)),
         ctx.profile.global_episodes,
         ctx.profile.global_evaluations,
         1,
@@ -319,7 +349,7 @@ STAGES = [
         "sim_expert",
         ("sim_expert_steps", "sim_expert_evaluations"),
         ("identify",),
-        ("sim_expert/policy.pt", "sim_expert/rollout_plant.png"),
+        ("sim_expert/policy.pt", "sim_expert/sim_expert.json", "sim_expert/rollouts.parquet"),
         _sim_expert,
     ),
     Stage(
@@ -329,19 +359,52 @@ STAGES = [
         ("study/study.json",),
         _study,
     ),
+    Stage(
+        "ensemble",
+        ("identification_samples", "validation_samples", "br_epochs", "lm_epochs"),
+        ("repair",),
+        ("ensemble/model-seed1.npz", "ensemble/model-multisine.npz"),
+        _ensemble,
+    ),
+    Stage(
+        "robust_sim_expert",
+        ("sim_expert_steps", "sim_expert_evaluations"),
+        ("identify", "ensemble"),
+        ("robust_sim_expert/policy.pt", "robust_sim_expert/sim_expert.json"),
+        _robust_sim_expert,
+    ),
+    Stage(
+        "beyond",
+        ("seeds", "beyond_episodes", "study_evaluations"),
+        ("clone", "sim_expert", "robust_sim_expert"),
+        ("beyond/study.json",),
+        _beyond,
+    ),
     Stage("robustness", (), ("experts", "sim_expert"), ("robustness/robustness.json",), _robustness),
     Stage("local", ("local_episodes", "study_evaluations"), (), ("local/study.json",), _local),
     Stage(
         "global",
-        ("global_episodes", "global_evaluations"),
-        (),
+        ("global_episodes", "global_evaluations", "seeds"),
+        ("clone", "sim_expert"),
         ("global/trials/random-seed0/final_rollout.png",),
         _global,
     ),
     Stage(
         "report",
         (),
-        ("validate", "study", "local", "global", "plant", "analyze", "clone", "sim_expert", "robustness"),
+        (
+            "validate",
+            "study",
+            "local",
+            "global",
+            "plant",
+            "analyze",
+            "clone",
+            "sim_expert",
+            "robustness",
+            "robust_sim_expert",
+            "beyond",
+        ),
         ("report.html",),
         _report,
     ),

@@ -1,30 +1,36 @@
 """The sample-complexity study (thesis §3.5.3, fig. 4.13), repeated over seeds, with statistics.
 
-Arms are initialisations of SAC's actor (``random``: none; a policy file per seed for warm
-starts). Every (arm, seed) is one trial on the plant's local task; all arms of a seed share
-the SAC seed, so the random arm's initial network is the student's basis. Per arm:
+An arm is a way of starting SAC on the plant (:class:`Arm`): the thesis's arms differ only
+in the actor's initialisation (``random``: none; a policy file per seed for warm starts);
+the further arms (issue 7) add prior data, critic pretraining, a guide policy, another
+algorithm or reward shaping. Every (arm, seed) is one trial on the plant; all arms of a seed
+share the SAC seed, so the random arm's initial network is the student's basis. Per arm:
 
 * learning curve: the deterministic evaluation's steady-state error (mm) against plant
   steps, mean over seeds with a 95 % bootstrap confidence interval;
 * plant steps from which the error stays below ``threshold_mm`` (median over seeds, 95 %
   bootstrap CI; a seed that never gets there counts as "more than the budget");
-* final error (last evaluation) and area under the curve (mean error over the run, mm).
+* final error (last evaluation), area under the curve (mean error over the run, mm), the
+  last rollout's RMS error and oscillation index, compute per plant step.
 
-The verdict compares each warm start with ``random``: *reduced* when its CI of steps to the
+The verdict compares each arm with ``random``: *reduced* when its CI of steps to the
 threshold lies entirely below random's, *increased* when entirely above, otherwise *no
-evidence*; a one-sided Mann–Whitney U test on the per-seed AUC backs it with a p-value.
+evidence*; a one-sided Mann–Whitney U test on the per-seed AUC backs it with a p-value, and
+``fewer_steps_factor`` is random's median over the arm's (at least one episode, the
+evaluation resolution; "> x" when random never got there).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 from scipy.stats import mannwhitneyu
 
-from tdcr.agents.config import SacConfig
+from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.setup import RunSpec
 from tdcr.experiments.trials import run_trials
 from tdcr.io import write_json_atomic
@@ -34,11 +40,54 @@ BOOTSTRAP_SAMPLES = 4000
 
 
 @dataclass(frozen=True)
+class Arm:
+    """One way of starting SAC on the plant. The default is SAC from scratch."""
+
+    init: tuple[str, ...] | None = None
+    """Policy file per seed copied into the actor (the thesis's warm start); None: random."""
+    guide: tuple[str, ...] | None = None
+    """Policy file per seed for ``warm.guide`` (residual base or jump-start guide)."""
+    warm: WarmStartConfig = field(default_factory=WarmStartConfig)
+    sac: dict = field(default_factory=dict)
+    """SacConfig fields that differ from the study's (e.g. ``gradient_steps``, ``ent_coef``)."""
+    spec: dict = field(default_factory=dict)
+    """RunSpec fields that differ from the study's (e.g. reward shaping penalties)."""
+
+    def to_dict(self) -> dict:
+        return {
+            "init": None if self.init is None else list(self.init),
+            "guide": None if self.guide is None else list(self.guide),
+            "warm": self.warm.to_dict(),
+            "sac": self.sac,
+            "spec": self.spec,
+        }
+
+    @classmethod
+    def from_value(cls, value: Arm | dict | list | tuple | None) -> Arm:
+        """An Arm from itself, None (random), a list of policy files, or :meth:`to_dict`'s dict."""
+        if value is None or isinstance(value, Arm):
+            return value or cls()
+        if isinstance(value, list | tuple):
+            return cls(init=tuple(str(v) for v in value))
+        unknown = sorted(set(value) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"unknown arm key(s) {unknown}; known: {sorted(cls.__dataclass_fields__)}")
+        return cls(
+            init=None if value.get("init") is None else tuple(value["init"]),
+            guide=None if value.get("guide") is None else tuple(value["guide"]),
+            warm=WarmStartConfig.from_dict(value.get("warm", {})),
+            sac=dict(value.get("sac", {})),
+            spec=dict(value.get("spec", {})),
+        )
+
+
+@dataclass(frozen=True)
 class StudyConfig:
     """What to compare and with how much."""
 
-    arms: dict[str, list[str] | None] = field(default_factory=lambda: {"random": None})
-    """Arm name → one policy file per seed (warm start) or None (random init)."""
+    arms: dict[str, Any] = field(default_factory=lambda: {"random": Arm()})
+    """Arm name → :class:`Arm` (also accepted: None for random, a list of policy files per
+    seed for an actor warm start, or an Arm's dict)."""
     seeds: int = 5
     episodes: int = 300
     """Training episodes per trial (× 200 plant steps)."""
@@ -48,13 +97,16 @@ class StudyConfig:
     spec: RunSpec = field(default_factory=lambda: RunSpec(backend="plant", task="local"))
     sac: SacConfig = field(default_factory=SacConfig)
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "arms", {name: Arm.from_value(arm) for name, arm in self.arms.items()})
+
     @property
     def steps(self) -> int:
         return 200 * self.episodes
 
     def to_dict(self) -> dict:
         return {
-            "arms": self.arms,
+            "arms": {name: arm.to_dict() for name, arm in self.arms.items()},
             "seeds": self.seeds,
             "episodes": self.episodes,
             "evaluations": self.evaluations,
@@ -65,24 +117,37 @@ class StudyConfig:
         }
 
 
+def _per_seed(files: tuple[str, ...] | None, arm: str, what: str, seeds: int) -> tuple[str, ...] | None:
+    """One file per seed; a single file serves every seed."""
+    if files is not None and len(files) == 1:
+        return files * seeds
+    if files is not None and len(files) < seeds:
+        raise ValueError(f"arm {arm!r} has {len(files)} {what} files for {seeds} seeds")
+    return files
+
+
 def trial_specs(config: StudyConfig, folder: Path) -> list[dict[str, Any]]:
     """One picklable trial description per (arm, seed)."""
     trials = []
-    for arm, policies in config.arms.items():
+    for name, arm in config.arms.items():
+        init = _per_seed(arm.init, name, "policy", config.seeds)
+        guide = _per_seed(arm.guide, name, "guide", config.seeds)
+        spec = replace(config.spec, **arm.spec)
+        sac = SacConfig.from_dict({**config.sac.to_dict(), **arm.sac})
         for seed in range(config.seeds):
-            if policies is not None and len(policies) <= seed:
-                raise ValueError(f"arm {arm!r} has {len(policies)} policy files for {config.seeds} seeds")
             trials.append(
                 {
-                    "arm": arm,
+                    "arm": name,
                     "seed": seed,
-                    "init": None if policies is None else str(policies[seed]),
-                    "folder": str(folder / "trials" / f"{arm}-seed{seed}"),
+                    "init": None if init is None else str(init[seed]),
+                    "guide": None if guide is None else str(guide[seed]),
+                    "warm": arm.warm.to_dict(),
+                    "folder": str(folder / "trials" / f"{name}-seed{seed}"),
                     "steps": config.steps,
                     "evaluations": config.evaluations,
                     "eval_early": config.eval_early,
-                    "spec": asdict(config.spec),
-                    "sac": config.sac.to_dict(),
+                    "spec": asdict(spec),
+                    "sac": sac.to_dict(),
                     "checkpoint_every": 0,
                 }
             )
@@ -138,6 +203,8 @@ class ArmSummary:
     auc: np.ndarray
     final: np.ndarray
     compute_seconds_per_step: float
+    final_rollouts: list[dict]
+    """Metrics of each seed's last rollout (RMS error, oscillation index, ...)."""
 
     def figures(self, rng: np.random.Generator, budget: int) -> dict:
         finite = np.where(np.isfinite(self.to_threshold), self.to_threshold, 2 * budget)
@@ -153,6 +220,11 @@ class ArmSummary:
             "auc_mm_ci95": list(bootstrap_ci(self.auc, np.mean, rng)),
             "initial_error_mm_mean": float(self.scores[:, 0].mean()),
             "compute_ms_per_plant_step": 1000 * self.compute_seconds_per_step,
+            **{
+                f"last_rollout_{key}_mean": float(np.mean([r[key] for r in self.final_rollouts]))
+                for key in ("rms_error_mm", "oscillation_index_mm_s")
+                if self.final_rollouts and all(key in r for r in self.final_rollouts)
+            },
         }
 
 
@@ -176,6 +248,7 @@ def summarise(results: list[dict], config: StudyConfig) -> dict[str, ArmSummary]
             np.array([area_under_curve(r["evaluations"]) for r in trials]),
             scores[:, -1],
             seconds,
+            [r.get("final_rollout", {}) for r in trials],
         )
     return arms
 
@@ -200,6 +273,9 @@ def verdicts(
         )
         out[name] = {
             "sample_complexity": verdict,
+            "fewer_steps_factor": fewer_steps_factor(
+                figures[baseline]["steps_to_threshold_median"], figures[name]["steps_to_threshold_median"]
+            ),
             "auc_lower_than_random_p": p_value,
             "steps_to_threshold_ci95": figures[name]["steps_to_threshold_ci95"],
             "random_steps_to_threshold_ci95": figures[baseline]["steps_to_threshold_ci95"],
@@ -207,18 +283,50 @@ def verdicts(
     return out
 
 
+def fewer_steps_factor(baseline_median: float | str, arm_median: float | str) -> float | str | None:
+    """How many times fewer plant steps the arm needed than the baseline (medians); the arm's
+    count is taken as at least one episode (200 steps, the evaluation resolution). A censored
+    baseline gives a lower bound ("> x"); a censored arm gives None (no factor)."""
+    if isinstance(arm_median, str):
+        return None
+    arm_steps = max(float(arm_median), 200.0)
+    if isinstance(baseline_median, str):
+        return f"> {_numeric_bound(baseline_median) / arm_steps:.3g}"
+    return float(baseline_median) / arm_steps
+
+
+def _numeric_bound(censored: str) -> float:
+    return float(censored.removeprefix("> "))
+
+
 def _numeric(value: float | str) -> float:
     return float("inf") if isinstance(value, str) else float(value)
 
 
+def _figure_for(arms: dict) -> tuple:
+    """A wider figure when the legend must sit beside many arms."""
+    many = len(arms) > 6
+    return (*new_figure(width_in=9.5 if many else 6.4, height_in=5.0 if many else 4.0), many)
+
+
+def arm_styles(names: list[str]) -> dict[str, dict]:
+    """A distinct colour (and, past ten arms, a dashed line) per arm, the same in every plot."""
+    colours = matplotlib.colormaps["tab10" if len(names) <= 10 else "tab20"]
+    return {
+        name: {"color": colours(k % colours.N), "ls": "-" if k < 10 else "--"} for k, name in enumerate(names)
+    }
+
+
 def plot_learning_curves(arms: dict[str, ArmSummary], path: Path, threshold_mm: float, rng) -> Path:
     """Mean ± 95 % bootstrap CI of the evaluation error per arm (fig. 4.13)."""
-    figure, ax = new_figure()
-    for k, arm in enumerate(arms.values()):
+    figure, ax, many = _figure_for(arms)
+    styles = arm_styles(list(arms))
+    for arm in arms.values():
         mean = arm.scores.mean(axis=0)
         bands = np.array([bootstrap_ci(arm.scores[:, j], np.mean, rng) for j in range(arm.scores.shape[1])])
-        ax.plot(arm.steps, mean, marker="o", color=f"C{k}", label=f"{arm.name} ({len(arm.scores)} seeds)")
-        ax.fill_between(arm.steps, bands[:, 0], bands[:, 1], color=f"C{k}", alpha=0.2)
+        style = styles[arm.name]
+        ax.plot(arm.steps, mean, marker="o", ms=3, **style, label=f"{arm.name} ({len(arm.scores)} seeds)")
+        ax.fill_between(arm.steps, bands[:, 0], bands[:, 1], color=style["color"], alpha=0.12)
     ax.axhline(threshold_mm, color="k", ls=":", lw=0.8, label=f"{threshold_mm:g} mm")
     ax.set(
         xlabel="plant steps",
@@ -226,24 +334,32 @@ def plot_learning_curves(arms: dict[str, ArmSummary], path: Path, threshold_mm: 
         yscale="log",
         title="Sample complexity: evaluation error vs plant steps (fig. 4.13)",
     )
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
+    _legend(ax, many)
     return save_figure(figure, path)
 
 
 def plot_last_rollouts(folder: Path, arms: dict[str, ArmSummary], path: Path) -> Path:
     """Distance to the goal during each arm's last evaluation rollout, seed 0 (fig. 4.14)."""
-    figure, ax = new_figure()
-    for k, name in enumerate(arms):
+    figure, ax, many = _figure_for(arms)
+    styles = arm_styles(list(arms))
+    for name in arms:
         rollout_file = folder / "trials" / f"{name}-seed0" / "last_rollout.npz"
         if rollout_file.exists():
             with np.load(rollout_file) as data:
                 error = np.linalg.norm(data["positions_mm"] - data["reference_mm"], axis=1)
-            ax.plot(np.arange(len(error)) / 40.0, error, color=f"C{k}", label=name)
+            ax.plot(np.arange(len(error)) / 40.0, error, **styles[name], label=name)
     ax.set(xlabel="time (s)", ylabel="distance to goal (mm)", yscale="log", title="Last rollouts (fig. 4.14)")
-    ax.legend()
-    ax.grid(alpha=0.3, which="both")
+    _legend(ax, many)
     return save_figure(figure, path)
+
+
+def _legend(ax, many: bool) -> None:
+    """Legend inside for a few arms, beside the axes for many; a light grid."""
+    if many:
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    else:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
 
 
 def run_study(

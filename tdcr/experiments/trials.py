@@ -28,7 +28,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
     import torch
 
-    from tdcr.agents.config import SacConfig
+    from tdcr.agents.config import SacConfig, WarmStartConfig
     from tdcr.agents.sac import evaluation_schedule, train_sac
     from tdcr.agents.setup import RunSpec, assemble
     from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference
@@ -53,17 +53,16 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
         checkpoint_every=trial.get("checkpoint_every", 0),
         resume=resume,
         run_metadata={"arm": trial["arm"], "spec": trial["spec"]},
+        warm=WarmStartConfig.from_dict(trial.get("warm", {})),
+        guide_policy=Path(trial["guide"]) if trial.get("guide") else None,
     )
-    policy = result.model
     goal = assembled.description.get("goal_mm")
     if goal is not None:  # the last rollout, for the thesis's fig. 4.14
         reference = np.tile(goal, (200, 1))
     else:  # a global policy follows the skew-sine reference (fig. 4.17)
         goals = np.array(assembled.description["evaluation_goals_mm"])
         reference = skew_sine_reference(goals, assembled.backend.reset(None).position_mm)
-    final = rollout(
-        lambda o: policy.predict(o, deterministic=True)[0], assembled.backend, reference, spec.reward_weights
-    )
+    final = rollout(result.policy, assembled.backend, reference, spec.reward_weights)
     np.savez(folder / "last_rollout.npz", reference_mm=final.reference_mm, positions_mm=final.positions_mm)
     plot_rollout(final, folder / "final_rollout.png", f"{trial['arm']} (seed {trial['seed']}), last rollout")
     payload = {
@@ -72,6 +71,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
         "evaluations": result.state.evaluations,
         "steps": int(result.model.num_timesteps),
         "wall_seconds": result.state.wall_seconds,
+        "final_rollout": final.metrics(),
         "description": assembled.description,
     }
     write_json_atomic(folder / TRIAL_RESULT, payload)

@@ -45,6 +45,7 @@ def summarise(folder: Path) -> dict[str, Any]:
     study = _load(folder, "study/study.json")
     local = _load(folder, "local/study.json")
     global_ = _load(folder, "global/study.json")
+    beyond = _load(folder, "beyond/study.json")
     summary: dict[str, Any] = {}
     if characterisation:
         summary["plant"] = {
@@ -79,9 +80,21 @@ def summarise(folder: Path) -> dict[str, Any]:
             "seconds": experts["seconds"],
             "tracking_cost": experts["tracking_cost"],
         }
-    for name, data in (("sample_complexity", study), ("local", local), ("global", global_)):
+    for name, data in (
+        ("sample_complexity", study),
+        ("local", local),
+        ("global", global_),
+        ("beyond", beyond),
+    ):
         if data:
             summary[name] = {"arms": data["arms"], "verdicts": data.get("verdicts", {})}
+    zero_shot = {
+        name: {k: v for k, v in experts["rollouts"]["plant"].items() if k != "plot"}
+        for name in ("sim_expert", "robust_sim_expert")
+        if (experts := _load(folder, f"{name}/sim_expert.json"))
+    }
+    if zero_shot:
+        summary["sim_experts_zero_shot_on_plant"] = zero_shot
     return summary
 
 
@@ -95,10 +108,11 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
     max_pct = narx.get("free_run_max_error_percent_of_range", {})
     overshoot = narx.get("step_overshoot_percent", {})
     peak_lag = summary.get("analysis", {}).get("peak_lag_samples", {}).get("A_to_x", "?")
-    verdicts = "; ".join(
-        f"{arm}: {v['sample_complexity']} (AUC p = {_fmt(v['auc_lower_than_random_p'], 3)})"
-        for arm, v in sc.get("verdicts", {}).items()
-    )
+    verdicts = _verdict_line(sc)
+    beyond_verdicts = _verdict_line(summary.get("beyond", {}))
+    global_arms = summary.get("global", {}).get("arms", {})
+    shaped = global_arms.get("shaped", {})
+    zero_shot = summary.get("sim_experts_zero_shot_on_plant", {})
     return [
         Figure(
             "3.8",
@@ -208,6 +222,33 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
             "follows the reference but oscillates heavily",
             f"final RMS {_fmt(global_.get('final_error_mm_mean', float('nan')))} mm",
         ),
+        Figure(
+            "4.17+",
+            "global/trials/shaped-seed0/final_rollout.png",
+            "Global policy with reward shaping (motion and action-change penalties), skew-sine reference",
+            "future work: shaping against oscillation",
+            "last rollout " + ", ".join(_tracking(arm, values) for arm, values in global_arms.items())
+            if shaped
+            else "",
+        ),
+        Figure(
+            "beyond",
+            "beyond/learning_curves.png",
+            "Warm starts beyond the thesis (issue 7), all arms on the plant",
+            "no warm start reduced the plant samples",
+            beyond_verdicts or "see beyond/study.json",
+        ),
+        Figure(
+            "beyond",
+            "robust_sim_expert/rollout_plant.png",
+            "Robust sim expert (NARX ensemble, random delay and gain) zero-shot on the plant",
+            "the sim expert oscillated on the plant",
+            "; ".join(
+                f"{name}: RMS {_fmt(m.get('rms_error_mm', float('nan')))} mm, oscillation "
+                f"{_fmt(m.get('oscillation_index_mm_s', float('nan')))} mm/s"
+                for name, m in zero_shot.items()
+            ),
+        ),
         Figure("B.1", "sysid/validation_errors.png", "Free-run errors through the validation run", "", ""),
         Figure(
             "twin",
@@ -224,6 +265,26 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
             f"{_fmt(100 * plant.get('invalid_fraction', float('nan')))} % invalid",
         ),
     ]
+
+
+def _tracking(arm: str, figures: dict) -> str:
+    rms = figures.get("last_rollout_rms_error_mm_mean", float("nan"))
+    oscillation = figures.get("last_rollout_oscillation_index_mm_s_mean", float("nan"))
+    return f"{arm}: RMS {_fmt(rms)} mm, oscillation {_fmt(oscillation)} mm/s"
+
+
+def _verdict_line(study: dict) -> str:
+    """One line of verdicts against random: arm, verdict, factor, AUC p-value."""
+    return "; ".join(
+        f"{arm}: {v['sample_complexity']}"
+        + (
+            f", {_fmt(v['fewer_steps_factor'])}× fewer steps"
+            if v.get("fewer_steps_factor") is not None
+            else ""
+        )
+        + f" (AUC p = {_fmt(v['auc_lower_than_random_p'], 3)})"
+        for arm, v in study.get("verdicts", {}).items()
+    )
 
 
 def _embed(path: Path) -> str:

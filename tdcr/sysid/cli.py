@@ -37,6 +37,7 @@ def run_collect(
     excitation: str,
     seed: int,
     force: bool,
+    resume: bool = False,
 ) -> dict[str, Any]:
     from tdcr.sysid.collect import collect_run
     from tdcr.sysid.excitation import ExcitationConfig
@@ -50,11 +51,14 @@ def run_collect(
     twin = MujocoTwin(config)
     payload: dict[str, Any] = {}
     for kind, (signal, n) in runs.items():
-        path = collect_run(twin, signal, n, folder / f"{kind}.parquet", kind=kind, force=force, progress=True)
+        path = collect_run(
+            twin, signal, n, folder / f"{kind}.parquet", kind=kind, force=force, progress=True, resume=resume
+        )
         recording = read_recording(path)
         payload[kind] = {
             "file": str(path),
             "samples": len(recording),
+            "resumed_at": recording.metadata.get("resumed_at", []),
             "invalid_fraction": float(1 - recording.valid.mean()),
             "clipped": int(recording.clipped.sum()),
         }
@@ -88,17 +92,24 @@ def run_collect(
     help="Step-response run (4 mm on A after 1 s).",
 )
 @click.option("--excitation", type=click.Choice(["square", "multisine"]), default="square", show_default=True)
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue the runs a crash left unfinished in --out (same options); finished runs are kept.",
+)
 @force_option
 @json_option
 def collect(
-    config_path, seed, out, samples, validation_samples, step_samples, excitation, force, as_json
+    config_path, seed, out, samples, validation_samples, step_samples, excitation, resume, force, as_json
 ) -> None:
     """Record identification, validation and step runs on the twin (Parquet, crash-safe)."""
+    if resume and force:
+        raise click.UsageError("--resume continues the runs in --out, --force overwrites them: pick one")
     config = load_config(config_path, seed)
-    folder = prepare_output(out, force, "identification.parquet")
+    folder = prepare_output(out, force or resume, "identification.parquet")
     emit(
         run_collect(
-            config, folder, samples, validation_samples, step_samples, excitation, config.seed, force
+            config, folder, samples, validation_samples, step_samples, excitation, config.seed, force, resume
         ),
         as_json,
     )

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
 from tdcr.plant import Plant
 from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
-from tdcr.sysid.recording import RecordingWriter, base_metadata
+from tdcr.sysid.recording import Recording, RecordingError, RecordingWriter, base_metadata, unfinished
 
 
 def plant_description(plant: Plant) -> dict:
@@ -20,6 +22,38 @@ def plant_description(plant: Plant) -> dict:
     return description
 
 
+RESUME_CHECKED = ("kind", "excitation", "n_planned", "rate_hz", "plant")
+"""Metadata a resumed run must share with the run it continues."""
+
+
+def first_difference(recorded: Any, planned: Any, name: str) -> tuple[str, Any, Any] | None:
+    """The first (dotted field, recorded, planned) where two JSON values differ, or None."""
+    if isinstance(recorded, dict) and isinstance(planned, dict):
+        for key in sorted(recorded.keys() | planned.keys()):
+            found = first_difference(recorded.get(key), planned.get(key), f"{name}.{key}")
+            if found:
+                return found
+        return None
+    return None if recorded == planned else (name, recorded, planned)
+
+
+def check_resumable(earlier: Recording, metadata: dict[str, Any], path: Path) -> None:
+    """Refuse to continue ``earlier`` with a run described by another ``metadata``."""
+    planned = json.loads(json.dumps(metadata))
+    for key in RESUME_CHECKED:
+        found = first_difference(earlier.metadata.get(key), planned[key], key)
+        if found:
+            field, old, new = found
+            raise RecordingError(
+                f"{path}: cannot resume: it was recorded with {field}={old!r}, this run has "
+                f"{field}={new!r}; repeat the original options, or pass --force to record it afresh"
+            )
+    if len(earlier) > planned["n_planned"]:
+        raise RecordingError(
+            f"{path}: holds {len(earlier)} rows, more than the {planned['n_planned']} planned"
+        )
+
+
 def collect_run(
     plant: Plant,
     excitation: ExcitationConfig,
@@ -28,11 +62,20 @@ def collect_run(
     kind: str = "identification",
     force: bool = False,
     progress: bool = False,
+    resume: bool = False,
 ) -> Path:
     """Reset the plant, then send one excitation command per arriving reading.
 
     The recording is journaled as it goes (a crash loses at most ``flush_every`` rows)
     and becomes ``path`` (Parquet) when the run ends.
+
+    ``resume``: continue an unfinished run at ``path`` (see :func:`unfinished`) instead of
+    refusing it; a finished one is left as it is, and with nothing there the run starts
+    afresh. A plant cannot be rewound, so the resumed part starts from a tension reset with
+    excitation sample ``k`` (the first one not recorded; the signal is regenerated from its
+    seed, so it is the same one); ``k`` is appended to the metadata's ``resumed_at``.
+    Row ``k`` holds the reset's reading, so its position does not follow from row
+    ``k - 1``'s command, and the plant clock may jump: treat ``resumed_at`` as gaps.
     """
     if n_samples < 1:
         raise ValueError(f"n_samples must be >= 1. Got {n_samples}")
@@ -46,10 +89,29 @@ def collect_run(
         n_planned=n_samples,
         rate_hz=rate,
     )
-    with RecordingWriter(path, metadata, force=force, flush_every=max(1, round(rate))) as writer:
+    earlier = unfinished(path) if resume else None
+    if resume and earlier is None and Path(path).exists():
+        return Path(path)
+    start = 0
+    if earlier is not None:
+        check_resumable(earlier, metadata, Path(path))
+        start = len(earlier)
+        seams = list(earlier.metadata.get("resumed_at", []))
+        metadata["resumed_at"] = [*seams, start] if 0 < start < n_samples else seams
+    with RecordingWriter(
+        path, metadata, force=force, flush_every=max(1, round(rate)), earlier=earlier
+    ) as writer:
+        if start == n_samples:
+            return Path(path)
         reading = plant.reset()
         for command in tqdm(
-            commands, desc=f"collect {kind}", unit="sample", disable=not progress, mininterval=1.0
+            commands[start:],
+            desc=f"collect {kind}",
+            unit="sample",
+            disable=not progress,
+            mininterval=1.0,
+            initial=start,
+            total=n_samples,
         ):
             sent = plant.step(command)
             writer.append(reading, sent.command_mm, sent.clipped)

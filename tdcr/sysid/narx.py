@@ -70,22 +70,66 @@ class NarxStructure:
         return self.hidden * (self.n_regressors + 1) + N_OUTPUTS * (self.hidden + 1)
 
 
+def _float_array(value: object, name: str) -> np.ndarray:
+    """``value`` as a float array, or a ``ValueError`` naming ``name``."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be numbers. Got {type(value).__name__}: {error}") from error
+
+
+def _unit_above(low: np.ndarray) -> np.ndarray:
+    """``low + 1``, or the next float above ``low`` where adding 1 is lost to rounding."""
+    return np.maximum(low + 1.0, np.nextafter(low, np.inf))
+
+
 @dataclass(frozen=True)
 class Normaliser:
-    """Min–max scaling of inputs (mm) and outputs (mm) to 0..1."""
+    """Min–max scaling of inputs (mm) and outputs (mm) to 0..1.
+
+    Built only from finite extrema with ``max > min`` per channel (2 inputs, 3 outputs);
+    anything else is refused with a ``ValueError`` naming the field.
+    """
 
     u_min: np.ndarray
     u_max: np.ndarray
     y_min: np.ndarray
     y_max: np.ndarray
 
+    def __post_init__(self) -> None:
+        for name in ("u_min", "u_max", "y_min", "y_max"):
+            value = getattr(self, name)
+            size = N_INPUTS if name.startswith("u") else N_OUTPUTS
+            array = _float_array(value, f"normaliser {name}")
+            if array.shape != (size,) or not np.all(np.isfinite(array)):
+                raise ValueError(f"normaliser {name} must be {size} finite numbers. Got {value!r}")
+            object.__setattr__(self, name, array)
+        for low, high in (("u_min", "u_max"), ("y_min", "y_max")):
+            span = getattr(self, high) - getattr(self, low)
+            if not np.all((span > 0) & np.isfinite(span)):
+                raise ValueError(f"normaliser {high} must exceed {low} by a finite span on every channel")
+
     @classmethod
     def fit(cls, commands_mm: np.ndarray, positions_mm: np.ndarray) -> Normaliser:
-        """Extrema of a training run; a constant channel gets a unit span (no division by 0)."""
+        """Extrema of a training run; a constant channel gets a unit span (no division by 0).
+
+        ``commands_mm`` (T, 2) and ``positions_mm`` (T, 3), T >= 1, finite.
+        """
+        commands_mm = _float_array(commands_mm, "commands")
+        positions_mm = _float_array(positions_mm, "positions")
+        if commands_mm.ndim != 2 or commands_mm.shape[1] != N_INPUTS or len(commands_mm) == 0:
+            raise ValueError(f"commands must be (T >= 1, {N_INPUTS}) mm. Got shape {commands_mm.shape}")
+        if positions_mm.shape != (len(commands_mm), N_OUTPUTS):
+            raise ValueError(
+                f"positions must be ({len(commands_mm)}, {N_OUTPUTS}) mm like the commands. "
+                f"Got shape {positions_mm.shape}"
+            )
+        if not (np.all(np.isfinite(commands_mm)) and np.all(np.isfinite(positions_mm))):
+            raise ValueError("commands and positions must be finite (repair the recording first)")
         u_min, u_max = commands_mm.min(axis=0), commands_mm.max(axis=0)
         y_min, y_max = positions_mm.min(axis=0), positions_mm.max(axis=0)
-        u_max = np.where(u_max > u_min, u_max, u_min + 1.0)
-        y_max = np.where(y_max > y_min, y_max, y_min + 1.0)
+        u_max = np.where(u_max > u_min, u_max, _unit_above(u_min))
+        y_max = np.where(y_max > y_min, y_max, _unit_above(y_min))
         return cls(u_min, u_max, y_min, y_max)
 
     def u(self, commands_mm: np.ndarray) -> np.ndarray:
@@ -106,9 +150,12 @@ class Normaliser:
 
     @classmethod
     def from_dict(cls, data: dict[str, list[float]]) -> Normaliser:
-        return cls(
-            **{name: np.asarray(data[name], dtype=float) for name in ("u_min", "u_max", "y_min", "y_max")}
-        )
+        """Undo :meth:`to_dict`; missing or unknown fields are a ``ValueError``."""
+        names = {"u_min", "u_max", "y_min", "y_max"}
+        if not isinstance(data, dict) or data.keys() != names:
+            keys = sorted(data) if isinstance(data, dict) else type(data).__name__
+            raise ValueError(f"normaliser needs exactly the fields {sorted(names)}. Got {keys}")
+        return cls(**data)
 
 
 @dataclass

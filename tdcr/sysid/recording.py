@@ -25,7 +25,10 @@ excitation, plant config, whether the run completed, and the repair applied if a
 While a run is recorded, rows go to an Arrow IPC stream journal ``<file>.partial``,
 flushed and fsync'd every ``flush_every`` rows; :meth:`RecordingWriter.close` turns it into
 the Parquet file atomically. After a crash :func:`read_recording` still reads the journal
-(marked incomplete) and :func:`recover` closes it into a Parquet file.
+(marked incomplete) and :func:`recover` closes it into a Parquet file; or
+:func:`unfinished` hands its rows to a new :class:`RecordingWriter` that continues the run
+(``tdcr sysid collect --resume``; the metadata's ``resumed_at`` lists the row indices where
+a resumed part starts).
 """
 
 from __future__ import annotations
@@ -137,26 +140,46 @@ class RecordingWriter:
     """
 
     def __init__(
-        self, path: Path, metadata: dict[str, Any], force: bool = False, flush_every: int = 40
+        self,
+        path: Path,
+        metadata: dict[str, Any],
+        force: bool = False,
+        flush_every: int = 40,
+        earlier: Recording | None = None,
     ) -> None:
+        """``earlier``: the rows of an unfinished run this one continues (see :func:`unfinished`);
+        they start the new journal, which atomically replaces the old one and any incomplete
+        Parquet file at ``path``."""
         self.path = Path(path)
         self.journal = journal_path(self.path)
-        if not force:
+        if not force and earlier is None:
             for existing in (self.path, self.journal):
                 if existing.exists():
                     raise FileExistsError(
                         f"{existing} exists; pass --force to overwrite it"
                         + (" (or `tdcr sysid recover` it)" if existing == self.journal else "")
                     )
-        self.path.unlink(missing_ok=True)
         self.metadata = dict(metadata)
         self.flush_every = flush_every
-        self.count = 0
+        self.count = 0 if earlier is None else len(earlier)
         self._rows: list[dict[str, Any]] = []
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.journal, "wb")  # noqa: SIM115  (closed in close())
+        self._file, self._stream = self._start_journal(earlier)
+        self.path.unlink(missing_ok=True)
+
+    def _start_journal(self, earlier: Recording | None) -> tuple[Any, pa.ipc.RecordBatchStreamWriter]:
+        """A new journal holding the schema, the metadata and ``earlier``'s rows, fsync'd and
+        renamed into place: a crash now leaves the old journal or the new one, never neither."""
         schema = SCHEMA.with_metadata({"tdcr": json.dumps(self.metadata)})
-        self._stream = pa.ipc.new_stream(self._file, schema)
+        temporary = self.journal.with_name(f".{self.journal.name}.tmp")
+        stream_file = open(temporary, "wb")  # noqa: SIM115  (closed in close())
+        stream = pa.ipc.new_stream(stream_file, schema)
+        if earlier is not None and len(earlier):
+            stream.write_table(earlier.to_table().replace_schema_metadata(schema.metadata))
+        stream_file.flush()
+        os.fsync(stream_file.fileno())
+        os.replace(temporary, self.journal)
+        return stream_file, stream
 
     def append(self, reading: Reading, command_mm: np.ndarray, clipped: bool = False) -> None:
         """Record one reading and the command sent in response to it (and if it was clipped)."""
@@ -285,6 +308,22 @@ def read_recording(path: Path) -> Recording:
             f"`tdcr sysid recover {path}` rebuilds it from the journal"
         ) from error
     return _from_table(table, path)
+
+
+def unfinished(path: Path) -> Recording | None:
+    """The rows so far of the run recorded at ``path`` if it did not finish, else None.
+
+    The journal of a killed run wins (it holds every row an incomplete Parquet file written
+    from it could hold); then an incomplete Parquet file (a run stopped by an exception, or
+    recovered). None when ``path`` is a complete recording or nothing was recorded.
+    """
+    path = Path(path)
+    if journal_path(path).exists():
+        return _read_journal(journal_path(path))
+    if path.exists():
+        recording = read_recording(path)
+        return None if recording.complete else recording
+    return None
 
 
 def recover(path: Path) -> Recording:

@@ -1,0 +1,108 @@
+"""The issue-7 study at full size: every warm-start arm over 5 seeds on the twin, plus the
+global policy's arms, starting from a finished quick pipeline (``make demo``).
+
+It makes what the quick profile has too little of: a student per seed, and sim experts
+trained for ``--expert-steps`` on the model, plain and on the randomised ensemble of the
+pipeline's ``ensemble`` stage (both rolled out zero-shot on the plant). The ``sim_expert``
+arm and the prior rollouts are the pipeline's own sim expert (as in the recorded run); the
+``robust_sim_expert`` arm is the long-trained robust one. Then it runs
+:func:`tdcr.experiments.beyond.beyond_arms` (local task) and
+:func:`tdcr.experiments.beyond.global_arms` (global task) with the study's statistics.
+Finished parts and trials are skipped on a rerun. Prints one JSON object.
+
+    python benchmarks/beyond_study.py --pipeline runs/demo --out runs/beyond-full
+        [--seeds 5] [--episodes 40] [--global-episodes 100] [--expert-steps 100000] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from tdcr.agents.clone import clone_students
+from tdcr.agents.setup import RunSpec
+from tdcr.agents.sim_expert import train_sim_expert
+from tdcr.experiments.beyond import beyond_arms, global_arms
+from tdcr.experiments.study import StudyConfig, run_study
+from tdcr.plant import TwinConfig
+
+
+def sim_expert(pipeline: Path, folder: Path, steps: int, robust: bool) -> dict:
+    """A (robust) sim expert trained for ``steps``, or the one already in ``folder``."""
+    if (folder / "sim_expert.json").exists():
+        return json.loads((folder / "sim_expert.json").read_text())
+    spec = RunSpec(backend="model", model_path=str(pipeline / "sysid/model.npz"), task="global")
+    if robust:
+        ensemble = pipeline / "ensemble"
+        spec = replace(
+            spec,
+            ensemble_paths=(str(ensemble / "model-seed1.npz"), str(ensemble / "model-multisine.npz")),
+            randomise_delay_steps=2,
+            randomise_gain=0.1,
+        )
+    title = "Robust sim expert" if robust else "Sim expert"
+    return train_sim_expert(spec, steps, 11, folder, 0, TwinConfig(), title)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pipeline", type=Path, default=Path("runs/demo"))
+    parser.add_argument("--out", type=Path, default=Path("runs/beyond-full"))
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--episodes", type=int, default=40)
+    parser.add_argument("--global-episodes", type=int, default=100)
+    parser.add_argument("--expert-steps", type=int, default=100_000)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    inputs = args.out / "inputs"
+    seeds = list(range(args.seeds))
+    students_folder = inputs / "clone"
+    if not all((students_folder / f"student-seed{k}.pt").exists() for k in seeds):
+        clone_students(
+            args.pipeline / "sysid/model.npz",
+            args.pipeline / "experts/experts.npz",
+            students_folder,
+            seeds,
+            60,
+            None,
+        )
+    students = [str(students_folder / f"student-seed{k}.pt") for k in seeds]
+    plain = sim_expert(args.pipeline, inputs / "sim_expert", args.expert_steps, robust=False)
+    robust = sim_expert(args.pipeline, inputs / "robust_sim_expert", args.expert_steps, robust=True)
+    pipeline_expert = args.pipeline / "sim_expert"
+    prior = [str(students_folder / "demos.parquet"), str(pipeline_expert / "rollouts.parquet")]
+    plant = RunSpec(backend="plant", task="local")
+    local = StudyConfig(
+        arms=beyond_arms(students, prior, str(pipeline_expert / "policy.pt"), robust["policy"]),
+        seeds=args.seeds,
+        episodes=args.episodes,
+        evaluations=12,
+        spec=plant,
+    )
+    global_ = StudyConfig(
+        arms=global_arms(students, prior),
+        seeds=1,
+        episodes=args.global_episodes,
+        evaluations=11,
+        spec=replace(plant, task="global", reward_axes="xz"),
+    )
+    results = {
+        "sim_experts_zero_shot_on_plant": {
+            name: {k: v for k, v in expert["rollouts"]["plant"].items() if k != "plot"}
+            for name, expert in (("sim_expert", plain), ("robust_sim_expert", robust))
+        },
+        "local": run_study(local, args.out / "local", workers=args.workers),
+        "global": run_study(global_, args.out / "global", workers=args.workers),
+    }
+    print(
+        json.dumps({k: v if k == "sim_experts_zero_shot_on_plant" else v["arms"] for k, v in results.items()})
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,103 @@
+"""The warm starts beyond the thesis (issue 7) as study arms, next to the thesis's three.
+
+Every arm starts SAC on the plant's local task from what the model stage produced: the
+cloned students (one per seed), the demonstrations, the sim experts and their rollouts on
+the model. :func:`beyond_arms` names them; ``tdcr study sample-complexity --arms FILE``
+runs any other set.
+
+========================== =====================================================================
+arm                        what differs from SAC from scratch (``random``)
+========================== =====================================================================
+student                    actor = student (the thesis's warm start)
+sim_expert                 actor = sim expert (thesis)
+robust_sim_expert          actor = sim expert trained on a randomised model ensemble
+student_low_entropy        student, exploration std 0.1, α from 0.001, no uniform warm-up
+rlpd                       + prior data 50/50 (demos, sim-expert rollouts), LayerNorm critics, UTD 4
+critic_pretrained          + critics pretrained on prior data (2,000 TD steps), 1,000 critic-only
+                           plant steps
+prior_regularised          + β = 1 pull of the actor towards the student
+prior_regularised_critic   critic_pretrained + prior_regularised
+prior_regularised_strong   prior_regularised_critic with β = 10
+rlpd_regularised           rlpd + prior_regularised
+residual                   agent learns a correction of ±10 % of the range on top of the student
+jump_start                 the student acts for the first 150 steps of each episode, shrinking to
+                           0 over 6,000 steps; the agent starts random
+droq                       from scratch, critics with dropout 0.01 + LayerNorm, UTD 5
+crossq                     from scratch, sb3-contrib CrossQ (UTD 1)
+========================== =====================================================================
+"""
+
+from __future__ import annotations
+
+from tdcr.agents.config import WarmStartConfig
+from tdcr.experiments.study import Arm
+
+LOW_ENTROPY = {"ent_coef": "auto_0.001", "policy_warmup": True}
+"""A learned entropy coefficient starting at 0.001 (SB3 starts at 1, which with rewards of
+~0.05 per step makes the entropy bonus dominate and drives the mean action to 0) and the
+warm-started policy acting from the first step."""
+PRIOR_STD = 0.1
+"""Exploration std of a warm-started actor (±0.8 mm of tendon before tanh)."""
+HIGH_UTD = 4
+"""Gradient steps per plant step of the RLPD arms (≈ 16 ms per plant step: inside 25 ms)."""
+
+
+def beyond_arms(
+    students: list[str], prior_data: list[str], sim_expert: str, robust_sim_expert: str | None
+) -> dict[str, Arm]:
+    """The arms of :mod:`tdcr.experiments.beyond` (``robust_sim_expert`` only if given)."""
+    prior = tuple(prior_data)
+    init = tuple(students)
+    critic = {"prior_data": prior, "critic_pretrain_steps": 2000, "critic_only_steps": 1000}
+    rlpd = {"prior_data": prior, "critic_layer_norm": True}
+    regularised = {"prior_regularisation": 1.0}
+
+    def warm(**fields) -> WarmStartConfig:
+        return WarmStartConfig(initial_action_std=PRIOR_STD, **fields)
+
+    arms = {
+        "random": Arm(),
+        "student": Arm(init=init),
+        "sim_expert": Arm(init=(sim_expert,)),
+        "student_low_entropy": Arm(init=init, warm=warm(), sac=LOW_ENTROPY),
+        "rlpd": Arm(init=init, warm=warm(**rlpd), sac={**LOW_ENTROPY, "gradient_steps": HIGH_UTD}),
+        "critic_pretrained": Arm(init=init, warm=warm(**critic), sac=LOW_ENTROPY),
+        "prior_regularised": Arm(init=init, warm=warm(**regularised), sac=LOW_ENTROPY),
+        "prior_regularised_critic": Arm(init=init, warm=warm(**critic, **regularised), sac=LOW_ENTROPY),
+        "prior_regularised_strong": Arm(
+            init=init, warm=warm(**critic, prior_regularisation=10.0), sac=LOW_ENTROPY
+        ),
+        "rlpd_regularised": Arm(
+            init=init, warm=warm(**rlpd, **regularised), sac={**LOW_ENTROPY, "gradient_steps": HIGH_UTD}
+        ),
+        "residual": Arm(
+            guide=init, warm=warm(guide="residual", residual_scale=0.1), sac={"ent_coef": "auto_0.001"}
+        ),
+        "jump_start": Arm(
+            guide=init, warm=WarmStartConfig(guide="jump_start", jump_start_steps=150, jump_start_until=6000)
+        ),
+        "droq": Arm(
+            warm=WarmStartConfig(critic_dropout=0.01, critic_layer_norm=True), sac={"gradient_steps": 5}
+        ),
+        "crossq": Arm(sac={"algorithm": "crossq"}),
+    }
+    if robust_sim_expert:
+        arms["robust_sim_expert"] = Arm(init=(robust_sim_expert,))
+    return arms
+
+
+SHAPING = {"motion_penalty": 1.0, "action_penalty": 0.1}
+"""Reward shaping of the global policy (the thesis's future work): per step, subtract
+1.0 × the tip's motion and 0.1 × the change of action (normalised units) from the reward."""
+
+
+def global_arms(students: list[str], prior_data: list[str]) -> dict[str, Arm]:
+    """Global policy on the plant: from scratch, with reward shaping, and the two local arms
+    that kept the student's precision (residual on it; pulled towards it)."""
+    arms = beyond_arms(students, prior_data, students[0], None)
+    return {
+        "random": Arm(),
+        "shaped": Arm(spec=SHAPING),
+        "student_residual": arms["residual"],
+        "student_regularised_strong": arms["prior_regularised_strong"],
+    }
