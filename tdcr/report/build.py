@@ -87,7 +87,11 @@ def summarise(folder: Path) -> dict[str, Any]:
         ("beyond", beyond),
     ):
         if data:
-            summary[name] = {"arms": data["arms"], "verdicts": data.get("verdicts", {})}
+            summary[name] = {
+                "arms": data["arms"],
+                "verdicts": data.get("verdicts", {}),
+                "budget_steps": data.get("budget_steps"),
+            }
     zero_shot = {
         name: {k: v for k, v in experts["rollouts"]["plant"].items() if k != "plot"}
         for name in ("sim_expert", "robust_sim_expert")
@@ -274,8 +278,11 @@ def _tracking(arm: str, figures: dict) -> str:
 
 
 def _verdict_line(study: dict) -> str:
-    """One line of verdicts against random: arm, verdict, factor, AUC p-value."""
-    return "; ".join(
+    """The budget, then one verdict per arm against random: verdict, factor, AUC p-value."""
+    if not study.get("verdicts"):
+        return ""
+    seeds = max((arm.get("seeds", 0) for arm in study.get("arms", {}).values()), default=0)
+    return f"{study.get('budget_steps')} plant steps × {seeds} seeds: " + "; ".join(
         f"{arm}: {v['sample_complexity']}"
         + (
             f", {_fmt(v['fewer_steps_factor'])}× fewer steps"
