@@ -4,6 +4,7 @@ prior regularisation, randomised models, and every study arm end to end on a tin
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -372,3 +373,74 @@ def test_study_arms_file_errors_name_the_file(tmp_path, capsys):
     assert main(["study", "sample-complexity", "--arms", str(arms), "--out", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err
     assert str(arms) in err and "prior_fraction" in err
+
+
+def test_residual_deploys_guide_plus_scaled_correction_also_from_its_policy_file(student, tmp_path):
+    warm = WarmStartConfig(guide="residual", residual_scale=0.1)
+    guide = PolicyFile(student)
+    model = build_model(ResidualAction(local_env(), guide, 0.1), SacConfig(seed=2), warm)
+    initialise(model, warm, None)
+    with torch.no_grad():  # a non-zero correction
+        model.actor.mu.bias.fill_(0.7)
+    policy = deployed_policy(model, warm, guide)
+    observation = model.observation_space.sample()
+    correction = model.predict(observation, deterministic=True)[0]
+    assert np.all(np.abs(correction) > 0.1)
+    expected = np.clip(guide(observation) + 0.1 * correction, -1, 1)
+    np.testing.assert_allclose(policy(observation), expected, atol=1e-6)
+    path = save_actor_of(
+        model, tmp_path / "policy.pt", {"residual_of": {"guide": str(student), "scale": 0.1}}
+    )
+    np.testing.assert_allclose(PolicyFile(path)(observation), expected, atol=1e-6)
+
+
+def test_training_pulls_towards_the_prior_once_per_plant_step(student):
+    warm = WarmStartConfig(prior_regularisation=1.0)
+    model = build_model(local_env(), SacConfig(seed=0, learning_starts=50, gradient_steps=2), warm)
+    initialise(model, warm, student)
+    calls = []
+    pull = model._regularise_towards_prior
+    model._regularise_towards_prior = lambda batch_size: calls.append(batch_size) or pull(batch_size)
+    model.learn(80)
+    assert len(calls) == 80 - 50 and set(calls) == {64}
+
+
+def test_randomised_backend_scales_the_start_and_targets_come_from_the_nominal_model(tmp_path):
+    gain = 1.08
+    members = [NarxBackend(linear_narx()), NarxBackend(linear_narx())]
+    backend = RandomisedNarxBackend(members, 0, 0.1, np.random.default_rng(0))
+    start = np.array([4.0, -4.0])
+    while abs(backend.gain - gain) > 0.02:  # draw until the gain is well away from 1
+        backend.reset(start)
+    held = backend.step(start).position_mm  # holding the start command: no jump
+    np.testing.assert_allclose(held, members[0].settled_state(start * backend.gain)[1][-1], atol=1e-9)
+    paths = [str(tmp_path / "a.npz"), str(tmp_path / "b.npz")]
+    for path in paths:
+        linear_narx().save(path)
+    spec = RunSpec(
+        backend="model", model_path=paths[0], ensemble_paths=(paths[1],), randomise_gain=0.1, task="global"
+    )
+    from tdcr.agents.setup import assemble
+
+    first, second = assemble(spec).description, assemble(replace(spec, randomisation_seed=7)).description
+    plain = assemble(replace(spec, ensemble_paths=(), randomise_gain=0.0)).description
+    assert first["points_mm"] == second["points_mm"] == plain["points_mm"]
+
+
+def test_lone_strings_and_empty_prior_files_are_refused_clearly(tmp_path):
+    with pytest.raises(ValueError, match=r"must be a list, e.g. \['demos.parquet'\]"):
+        WarmStartConfig.from_dict({"prior_data": "demos.parquet"})
+    with pytest.raises(ValueError, match="arm init must be a list"):
+        Arm.from_value({"init": "a.pt"})
+    with pytest.raises(ValueError, match="unknown RunSpec field"):
+        Arm.from_value({"spec": {"motion_penalti": 1.0}})
+    empty = TransitionRecorder().demonstrations()
+    empty.observation = np.zeros((0, OBSERVATION_SIZE))
+    empty.next_observation = np.zeros((0, OBSERVATION_SIZE))
+    empty.action = np.zeros((0, 2))
+    empty.to_parquet(tmp_path / "empty.parquet", {})
+    env = local_env()
+    with pytest.raises(ValueError, match="no transitions"):
+        MixedReplayBuffer(
+            10, env.observation_space, env.action_space, "cpu", prior_paths=(str(tmp_path / "empty.parquet"),)
+        )

@@ -91,7 +91,7 @@ class Demonstrations:
 
         def matrix(name: str) -> np.ndarray:
             column = table.column(name).combine_chunks()
-            return column.values.to_numpy().reshape(len(column), -1)
+            return column.values.to_numpy().reshape(len(column), column.type.list_size)
 
         return cls(
             table.column("episode").to_numpy(),

@@ -35,8 +35,15 @@ class JsonConfig:
             raise ValueError(f"unknown {cls.WHAT} key(s) {unknown}; known: {sorted(known)}")
         values = dict(data)
         if cls.TUPLE_FIELD in values:
-            values[cls.TUPLE_FIELD] = tuple(values[cls.TUPLE_FIELD])
+            values[cls.TUPLE_FIELD] = as_tuple(values[cls.TUPLE_FIELD], f"{cls.WHAT} {cls.TUPLE_FIELD}")
         return cls(**values)
+
+
+def as_tuple(value, what: str) -> tuple:
+    """A JSON list as a tuple; a lone string (a likely slip for a one-element list) is refused."""
+    if isinstance(value, str) or not isinstance(value, list | tuple):
+        raise ValueError(f"{what} must be a list, e.g. [{value!r}]. Got {value!r}")
+    return tuple(value)
 
 
 @dataclass(frozen=True)
@@ -150,15 +157,15 @@ class WarmStartConfig(JsonConfig):
     """Dropout probability in the critics' hidden layers (DroQ: 0.01)."""
     critic_pretrain_steps: int = 0
     """Critic-only TD steps on the prior data under the initial actor, before the first plant
-    step (the critic learns the value of the prior policy)."""
+    step (the critics learn the soft value of the initial actor on the prior's states)."""
     critic_only_steps: int = 0
     """Plant steps from the start during which updates train the critics only; the actor
     keeps acting as the prior meanwhile (WSRL's warm-up)."""
     prior_regularisation: float = 0.0
     """Weight β of ‖μ(s) − μ₀(s)‖², the squared distance of the actor's mean action from the
-    initial (warm-started) actor's, minimised in one extra actor step after each update on
-    the same kind of batch (behaviour regularisation towards the prior, as in TD3+BC or
-    kickstarting). 0: off."""
+    initial (warm-started) actor's, minimised in one extra actor step per plant step (after
+    that step's ``gradient_steps`` SAC updates) on a replay batch (behaviour regularisation
+    towards the prior, as in TD3+BC or kickstarting). 0: off."""
     guide: Literal["none", "residual", "jump_start"] = "none"
     """Use the guide policy as a base (``residual``: executed action = guide + scale·agent,
     the agent's mean starts at 0) or as a first actor (``jump_start``: the guide acts for the

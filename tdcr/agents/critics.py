@@ -6,8 +6,9 @@
   and warm starts fit it.
 * :func:`critic_update`: one TD step of the critics alone, with the target computed exactly
   as SB3's SAC does (min of the target critics at the current actor's next action, minus the
-  entropy term), followed by the Polyak update. Used to pretrain the critics on prior data
-  (the value of the prior policy) and for the critic-only warm-up on the plant.
+  entropy term), followed by the Polyak update (every step: SAC's default
+  ``target_update_interval`` of 1). Used to pretrain the critics on prior data (the soft value
+  of the initial actor on the prior's states) and for the critic-only warm-up on the plant.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ from typing import Any
 
 import torch
 
+from tdcr.agents.guides import residual_action
 from tdcr.io import atomic_path
 
 POLICY_FORMAT = "tdcr-policy"
@@ -148,12 +149,21 @@ class PolicyFile:
         self.mu.load_state_dict({k.removeprefix("mu."): v for k, v in state.items() if k.startswith("mu.")})
         self.observation_size = payload["observation_size"]
         self.metadata = payload["metadata"]
+        residual = self.metadata.get("residual_of")
+        self.guide = PolicyFile(Path(residual["guide"])) if residual else None
+        """A residual agent's base policy (file named in the metadata), else None."""
+        self.residual_scale = float(residual["scale"]) if residual else 0.0
 
     def mean_actions(self, observations: torch.Tensor) -> torch.Tensor:
-        """Mean actions (tanh-squashed, as SAC does) for a batch of observations, without gradients."""
+        """The network's own mean actions (tanh-squashed, as SAC does; a residual agent's
+        correction alone) for a batch of observations, without gradients."""
         with torch.no_grad():
             return torch.tanh(self.mu(self.latent_pi(observations.reshape(-1, self.observation_size))))
 
     def __call__(self, observation):
-        """The mean action of one observation."""
-        return self.mean_actions(torch.as_tensor(observation, dtype=torch.float32)).numpy().reshape(-1)
+        """The deployed action for one observation: the mean action, or for a residual agent's
+        file its guide's action plus the scaled correction (clipped)."""
+        own = self.mean_actions(torch.as_tensor(observation, dtype=torch.float32)).numpy().reshape(-1)
+        if self.guide is None:
+            return own
+        return residual_action(self.guide, self.residual_scale, observation, own)

@@ -30,6 +30,8 @@ def load_prior(paths: list[str] | tuple[str, ...], observation_size: int, action
             part = Demonstrations.from_parquet(Path(path))
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: no such prior data file") from None
+        if len(part.step) == 0:
+            raise ValueError(f"{path}: no transitions in this prior data file")
         if part.observation.shape[1] != observation_size or part.action.shape[1] != action_size:
             raise ValueError(
                 f"{path}: transitions have observations of size {part.observation.shape[1]} and "

@@ -38,7 +38,8 @@ class TdcrSAC(SAC):
     * an ``info["guide_action"]`` (from :class:`tdcr.agents.guides.JumpStart`) replaces the
       agent's own action in the replay buffer: the transition that really happened is stored;
     * ``prior_regularisation`` β with ``prior_policy`` μ₀ (set after construction, not saved):
-      after each update, one actor step on β·‖μ(s) − μ₀(s)‖² over a replay batch.
+      after each ``train()`` call (once per plant step, whatever the UTD: at UTD 4 one pull
+      per four actor steps), one actor step on β·‖μ(s) − μ₀(s)‖² over a replay batch.
     """
 
     def __init__(
@@ -375,6 +376,8 @@ def zero_mean_action(actor) -> None:
 def wrap_with_guide(env, warm: WarmStartConfig, guide: Policy | None):
     """``env`` with the guide as residual base or jump-starter (unchanged without a guide)."""
     if warm.guide == "none":
+        if guide is not None:
+            raise ValueError("a guide policy was given but the warm start's guide mode is 'none'")
         return env
     if guide is None:
         raise ValueError(f"guide mode {warm.guide!r} needs a guide policy file")
@@ -391,13 +394,17 @@ def deployed_policy(model: SAC, warm: WarmStartConfig, guide: Policy | None) -> 
     return agent
 
 
+def _needs_init(init_policy: Path | None) -> Path:
+    if init_policy is None:
+        raise ValueError("prior_regularisation needs a warm-start policy (init) to stay close to")
+    return init_policy
+
+
 def initialise(model, warm: WarmStartConfig, init_policy: Path | None) -> dict[str, Any]:
     """Warm-start a fresh agent as ``warm`` says; returns what was done (for ``run.json``)."""
     done: dict[str, Any] = {"init_metadata": warm_start(model, init_policy) if init_policy else None}
     if warm.prior_regularisation:
-        if init_policy is None:
-            raise ValueError("prior_regularisation needs a warm-start policy (init) to stay close to")
-        model.prior_policy = PolicyFile(init_policy)
+        model.prior_policy = PolicyFile(_needs_init(init_policy))
     if warm.guide == "residual":
         zero_mean_action(model.actor)
     if warm.initial_action_std is not None:
@@ -451,7 +458,7 @@ def train_sac(
         if isinstance(env, JumpStart):
             env.total_steps = int(model.num_timesteps)
         if warm.prior_regularisation:
-            model.prior_policy = PolicyFile(init_policy) if init_policy else None
+            model.prior_policy = PolicyFile(_needs_init(init_policy))
     elif resume:
         raise FileNotFoundError(f"{checkpoint / 'model.zip'}: no checkpoint to resume from")
     else:

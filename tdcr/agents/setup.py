@@ -131,21 +131,23 @@ class Assembled:
 def assemble(spec: RunSpec, plant=None) -> Assembled:
     """Backend, task, the (TimeLimit, Monitor) env and its evaluator for ``spec``."""
     backend = make_backend(spec, plant)
+    # targets, goals and evaluations come from the unrandomised model, the same every time
+    fixed = backend.nominal if isinstance(backend, RandomisedNarxBackend) else backend
     weights = spec.reward_weights
     kwargs = {"motion_penalty": spec.motion_penalty, "action_penalty": spec.action_penalty}
     description: dict = {"workspace_mm": backend.workspace.bounds_mm.tolist()}
     if spec.task == "local":
         goal = np.asarray(
-            spec.goal_mm if spec.goal_mm is not None else settled_position(backend, DEFAULT_LOCAL_COMMAND_MM),
+            spec.goal_mm if spec.goal_mm is not None else settled_position(fixed, DEFAULT_LOCAL_COMMAND_MM),
             dtype=float,
         )
         task = LocalTask(goal, reward_weights=weights)
-        evaluator = goal_evaluator(backend, goal, weights)
+        evaluator = goal_evaluator(fixed, goal, weights)
         description["goal_mm"] = goal.tolist()
     else:
-        commands, positions = target_points(backend, spec)
+        commands, positions = target_points(fixed, spec)
         goals = evaluation_goals(positions)
-        neutral = settled_position(backend, (0.0, 0.0))
+        neutral = settled_position(fixed, (0.0, 0.0))
         description.update(
             points_commands_mm=commands.tolist(),
             points_mm=positions.tolist(),
@@ -153,11 +155,11 @@ def assemble(spec: RunSpec, plant=None) -> Assembled:
         )
         if spec.task == "global":
             task = GlobalTask(commands, positions, reward_weights=weights)
-            evaluator = reference_evaluator(backend, step_reference(goals), weights)
+            evaluator = reference_evaluator(fixed, step_reference(goals), weights)
         elif spec.task == "track":
             reference = skew_sine_reference(goals, neutral)
             task = TrackTask(reference, reward_weights=weights)
-            evaluator = reference_evaluator(backend, reference, weights)
+            evaluator = reference_evaluator(fixed, reference, weights)
         else:
             raise ValueError(f"task must be 'local', 'global' or 'track'. Got {spec.task!r}")
     env = gym.make(ENV_ID, backend=backend, task=task, max_episode_steps=task.episode_steps, **kwargs)

@@ -126,7 +126,8 @@ class RandomisedNarxBackend(Backend):
     with every member's damping (e.g. the too-damped square-wave model and the livelier
     multisine one), with latency and with gain error, which is what it meets on the plant.
 
-    Observations are normalised with the first member's workspace throughout.
+    Observations are normalised with the first member's workspace throughout; the start
+    command is scaled by the episode's gain like every later command.
     """
 
     def __init__(
@@ -153,18 +154,21 @@ class RandomisedNarxBackend(Backend):
         self.workspace = members[0].workspace
         self.tendon_limit_mm = members[0].tendon_limit_mm
         self.member, self.gain = members[0], 1.0
+        self.nominal = NarxBackend(
+            members[0].model, settle_s=members[0].settle_steps / members[0].rate_hz, workspace=self.workspace
+        )
+        """The first model without randomisation: where targets, goals and evaluations come from."""
 
     def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
         self.member = self.members[int(self.rng.integers(len(self.members)))]
         self.member.action_delay_steps = int(self.rng.integers(self.max_delay_steps + 1))
         self.gain = float(self.rng.uniform(1 - self.gain_spread, 1 + self.gain_spread))
-        return self.member.reset(start_command_mm)
+        start = None if start_command_mm is None else np.asarray(start_command_mm, dtype=float) * self.gain
+        return self.member.reset(start)
 
     def step(self, command_mm: np.ndarray) -> BackendStep:
         result = self.member.step(np.asarray(command_mm, dtype=float) * self.gain)
-        return BackendStep(
-            result.position_mm, clipped=bool(np.any(np.abs(command_mm) > self.tendon_limit_mm))
-        )
+        return BackendStep(result.position_mm, clipped=result.clipped)
 
 
 class PlantBackend(Backend):

@@ -143,10 +143,14 @@ def study(
 
 
 def read_arms(path: Path) -> dict:
-    """Arms from a JSON file (name → :class:`tdcr.experiments.study.Arm` fields); errors name the file."""
+    """Arms from a JSON file (name → :class:`tdcr.experiments.study.Arm` fields); errors name the
+    file and the arm."""
     from tdcr.experiments.study import Arm
 
-    try:
-        return {name: Arm.from_value(value) for name, value in load_json_object(path).items()}
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{path}: {error}") from None
+    arms = {}
+    for name, value in load_json_object(path).items():
+        try:
+            arms[name] = Arm.from_value(value)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{path}: arm {name!r}: {error}") from None
+    return arms

@@ -22,7 +22,7 @@ evaluation resolution; "> x" when random never got there).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,7 @@ import matplotlib
 import numpy as np
 from scipy.stats import mannwhitneyu
 
-from tdcr.agents.config import SacConfig, WarmStartConfig
+from tdcr.agents.config import SacConfig, WarmStartConfig, as_tuple
 from tdcr.agents.setup import RunSpec
 from tdcr.experiments.trials import run_trials
 from tdcr.io import write_json_atomic
@@ -62,6 +62,15 @@ class Arm:
             "spec": self.spec,
         }
 
+    def __post_init__(self) -> None:
+        for overrides, allowed, what in (
+            (self.sac, {f.name for f in fields(SacConfig)}, "SacConfig"),
+            (self.spec, {f.name for f in fields(RunSpec)}, "RunSpec"),
+        ):
+            unknown = sorted(set(overrides) - allowed)
+            if unknown:
+                raise ValueError(f"unknown {what} field(s) {unknown} in an arm; known: {sorted(allowed)}")
+
     @classmethod
     def from_value(cls, value: Arm | dict | list | tuple | None) -> Arm:
         """An Arm from itself, None (random), a list of policy files, or :meth:`to_dict`'s dict."""
@@ -69,12 +78,18 @@ class Arm:
             return value or cls()
         if isinstance(value, list | tuple):
             return cls(init=tuple(str(v) for v in value))
-        unknown = sorted(set(value) - set(cls.__dataclass_fields__))
+        if not isinstance(value, dict):
+            raise ValueError(f"an arm is an object of arm fields or a list of policy files. Got {value!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(value) - known)
         if unknown:
-            raise ValueError(f"unknown arm key(s) {unknown}; known: {sorted(cls.__dataclass_fields__)}")
+            raise ValueError(f"unknown arm key(s) {unknown}; known: {sorted(known)}")
+        files = {
+            name: None if value.get(name) is None else as_tuple(value[name], f"arm {name}")
+            for name in ("init", "guide")
+        }
         return cls(
-            init=None if value.get("init") is None else tuple(value["init"]),
-            guide=None if value.get("guide") is None else tuple(value["guide"]),
+            **files,
             warm=WarmStartConfig.from_dict(value.get("warm", {})),
             sac=dict(value.get("sac", {})),
             spec=dict(value.get("spec", {})),
