@@ -9,12 +9,12 @@ Random actions; ``ReachEnv`` with a local task. The vectorised case is Gymnasium
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import gymnasium as gym
 import numpy as np
 
+from tdcr.clitools import emit
 from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
 from tdcr.plant import MujocoTwin
 from tdcr.sysid.narx import NarxModel, NarxStructure
@@ -67,11 +67,7 @@ def main() -> None:
             ReachEnv(PlantBackend(MujocoTwin()), LocalTask(GOAL)), args.steps // 4
         ),
     }
-    if args.json:
-        print(json.dumps(results))
-        return
-    for name, value in results.items():
-        print(f"{name:<34}{value:>10,.0f}")
+    emit(results, args.json)
 
 
 if __name__ == "__main__":

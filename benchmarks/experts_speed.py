@@ -11,13 +11,13 @@ per-pair time and the cost difference.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from tdcr.clitools import emit
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
 from tdcr.sysid.narx import NarxModel
 
@@ -51,11 +51,7 @@ def main() -> None:
         "one_by_one_extrapolated_seconds_81_pairs": float(np.mean(single_seconds) * 81),
         "one_by_one_minus_batch_cost_mean": float(np.mean(differences)),
     }
-    if args.json:
-        print(json.dumps(results))
-        return
-    for name, value in results.items():
-        print(f"{name:<44}{value}")
+    emit(results, args.json)
 
 
 if __name__ == "__main__":

@@ -9,12 +9,12 @@ the thesis's structure (delays 1..10, 20 hidden units); weights do not change th
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from tdcr.clitools import emit
 from tdcr.sysid.narx import (
     BatchNarxSimulator,
     NarxModel,
@@ -67,11 +67,7 @@ def main() -> None:
     results = {"single_steps_per_s": max(single_rate(model, args.steps) for _ in range(3))}
     for n_envs in (1024, 4096):
         results[f"batch_{n_envs}_env_steps_per_s"] = max(batch_rate(model, n_envs, 200) for _ in range(3))
-    if args.json:
-        print(json.dumps(results))
-        return
-    for name, value in results.items():
-        print(f"{name:<34}{value:>14,.0f}")
+    emit(results, args.json)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ period.
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.policy_file import save_actor_of
 from tdcr.agents.replay import policy_transitions
 from tdcr.agents.sac import build_model, initialise
+from tdcr.clitools import emit
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend
 from tdcr.sysid.synthetic import linear_narx
 
@@ -86,11 +86,7 @@ def main() -> None:
                 results[f"{name}_threads{threads}_ms_per_step"] = ms_per_step(
                     config, warm, init, args.steps, threads
                 )
-    if args.json:
-        print(json.dumps(results))
-        return
-    for name, value in results.items():
-        print(f"{name:<40}{value:>8.2f} ms   (budget 25 ms)")
+    emit(results, args.json)
 
 
 if __name__ == "__main__":

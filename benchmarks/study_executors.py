@@ -11,12 +11,12 @@ number of trials in flight, since trials are independent.
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
 
 from tdcr.agents.setup import RunSpec
+from tdcr.clitools import emit
 from tdcr.experiments.study import StudyConfig, run_study
 from tdcr.sysid.synthetic import linear_narx
 
@@ -37,11 +37,7 @@ def main() -> None:
             started = time.perf_counter()
             run_study(config, Path(scratch) / executor, executor=executor, workers=2, progress=False)
             results[f"{executor}_seconds_4_trials"] = time.perf_counter() - started
-    if args.json:
-        print(json.dumps(results))
-        return
-    for name, value in results.items():
-        print(f"{name:<28}{value:8.1f}")
+    emit(results, args.json)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ def flatten(payload: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
 
 def format_value(value: Any) -> str:
     if isinstance(value, float):
-        return f"{value:.4g}"
+        return f"{value:,.0f}" if abs(value) >= 1e4 else f"{value:.4g}"
     if isinstance(value, list | tuple):
         return "[" + ", ".join(format_value(v) for v in value) + "]"
     return str(value)

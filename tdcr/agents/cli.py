@@ -8,7 +8,15 @@ from typing import Any
 import click
 import numpy as np
 
-from tdcr.clitools import EXISTING_FILE, emit, json_option, load_config, load_json_object, out_option
+from tdcr.clitools import (
+    EXISTING_FILE,
+    config_option,
+    emit,
+    json_option,
+    load_config,
+    load_json_object,
+    out_option,
+)
 from tdcr.io import write_json_atomic
 
 backend_option = click.option(
@@ -24,12 +32,6 @@ model_option = click.option(
     type=click.Path(exists=True, dir_okay=False),
     default=None,
     help="NARX model file for the model backend.",
-)
-twin_option = click.option(
-    "--config",
-    "config_path",
-    type=EXISTING_FILE,
-    help="Twin config (plant backend).",
 )
 task_option = click.option(
     "--task", type=click.Choice(["local", "global", "track"]), default="local", show_default=True
@@ -76,7 +78,7 @@ def make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid
 @click.command("train")
 @backend_option
 @model_option
-@twin_option
+@config_option
 @task_option
 @goal_option
 @axes_option
@@ -211,7 +213,7 @@ def train(
 @click.argument("policy", type=EXISTING_FILE)
 @backend_option
 @model_option
-@twin_option
+@config_option
 @task_option
 @goal_option
 @axes_option
@@ -275,7 +277,7 @@ def evaluate(
     show_default=True,
     help="Also evaluate the student on the plant (the twin).",
 )
-@twin_option
+@config_option
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the student's initial weights.")
 @click.option("--max-epochs", type=click.IntRange(min=1), default=300, show_default=True)
 @json_option
@@ -309,7 +311,7 @@ def clone_command(model_path, experts_path, out, on_plant, config_path, seed, ma
     required=True,
     help="The sim expert's policy file.",
 )
-@twin_option
+@config_option
 @click.option("--repeats", type=click.IntRange(min=1), default=5, show_default=True)
 @out_option("runs/robustness")
 @json_option
