@@ -131,8 +131,7 @@ class Assembled:
 def assemble(spec: RunSpec, plant=None) -> Assembled:
     """Backend, task, the (TimeLimit, Monitor) env and its evaluator for ``spec``."""
     backend = make_backend(spec, plant)
-    # targets, goals and evaluations come from the unrandomised model, the same every time
-    fixed = backend.nominal if isinstance(backend, RandomisedNarxBackend) else backend
+    fixed = backend.nominal  # targets, goals and evaluations: the same every time
     weights = spec.reward_weights
     kwargs = {"motion_penalty": spec.motion_penalty, "action_penalty": spec.action_penalty}
     description: dict = {"workspace_mm": backend.workspace.bounds_mm.tolist()}

@@ -65,6 +65,11 @@ class Backend(abc.ABC):
     def _reset_delay(self, hold_mm: np.ndarray) -> None:
         self._pending = collections.deque([np.asarray(hold_mm, dtype=float)] * self.action_delay_steps)
 
+    @property
+    def nominal(self) -> Backend:
+        """The same dynamics without randomisation, for targets, goals and evaluations."""
+        return self
+
     @abc.abstractmethod
     def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
         """Return to neutral (or settle at ``start_command_mm``); the first position."""
@@ -154,10 +159,14 @@ class RandomisedNarxBackend(Backend):
         self.workspace = members[0].workspace
         self.tendon_limit_mm = members[0].tendon_limit_mm
         self.member, self.gain = members[0], 1.0
-        self.nominal = NarxBackend(
+        self._nominal = NarxBackend(
             members[0].model, settle_s=members[0].settle_steps / members[0].rate_hz, workspace=self.workspace
         )
-        """The first model without randomisation: where targets, goals and evaluations come from."""
+
+    @property
+    def nominal(self) -> NarxBackend:
+        """The first model with no delay and gain 1 (its own instance: draws never touch it)."""
+        return self._nominal
 
     def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
         self.member = self.members[int(self.rng.integers(len(self.members)))]
