@@ -1,10 +1,13 @@
 """The NARX network (thesis §3.3.4): NumPy inference, normalisation, and a portable file.
 
 ``y[t] = W2 · relu(W1 · z[t] + b1) + b2`` with the regressor
-``z[t] = [u[t-d] for d in input_delays] + [y[t-d] for d in feedback_delays]`` (inputs: tendon
-A and B commands; outputs: tip x, y, z), everything min–max normalised to 0..1 with the
-training run's extrema. Input delay 1 is the command sent right after reading ``t - 1``,
-i.e. the one that produced reading ``t`` (MATLAB's ``narxnet`` convention).
+``z[t] = [u[t-d] for d in input_delays] + [y[t-d] for d in feedback_delays]``, everything
+min–max normalised to 0..1 with the training run's extrema. The widths come from the data
+(:attr:`NarxStructure.n_inputs` / ``n_outputs``): for the endoscope 2 inputs (tendon A and B
+commands) and 3 outputs (tip x, y, z), the defaults; any other system (a two-segment robot
+with 4 inputs, a single-input single-output plant) uses the same code. Input delay 1 is
+the command sent right after reading ``t - 1``, i.e. the one that produced reading ``t``
+(MATLAB's ``narxnet`` convention).
 
 Two simulators: :class:`NarxSimulator` steps one environment, :class:`BatchNarxSimulator`
 steps many at once; both need only NumPy. The model file is a NumPy ``.npz`` (loaded with
@@ -29,7 +32,9 @@ from tdcr.plant.coordinates import Workspace
 MODEL_FORMAT = "tdcr-narx"
 MODEL_FORMAT_VERSION = 1
 N_INPUTS = 2
+"""The endoscope's inputs (tendon pairs A and B): the default width of a model's input."""
 N_OUTPUTS = 3
+"""The endoscope's outputs (tip x, y, z): the default width of a model's output."""
 
 
 class ModelFileError(ValueError):
@@ -46,6 +51,10 @@ class NarxStructure:
     """Delays (samples) of the tip position fed back (thesis: 1..10)."""
     hidden: int = 20
     """ReLU units in the hidden layer (thesis: 20)."""
+    n_inputs: int = N_INPUTS
+    """Input channels u (the endoscope: 2 tendon commands); set from the data when fitting."""
+    n_outputs: int = N_OUTPUTS
+    """Output channels y (the endoscope: tip x, y, z); set from the data when fitting."""
 
     def __post_init__(self) -> None:
         for name in ("input_delays", "feedback_delays"):
@@ -54,8 +63,10 @@ class NarxStructure:
                 raise ValueError(f"{name} must be a non-empty list of integers >= 1. Got {delays!r}")
             if len(set(delays)) != len(delays):
                 raise ValueError(f"{name} must not repeat a delay. Got {delays!r}")
-        if self.hidden < 1:
-            raise ValueError(f"hidden must be >= 1. Got {self.hidden}")
+        for name in ("hidden", "n_inputs", "n_outputs"):
+            value = getattr(self, name)
+            if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1. Got {value!r}")
 
     @property
     def max_delay(self) -> int:
@@ -63,11 +74,11 @@ class NarxStructure:
 
     @property
     def n_regressors(self) -> int:
-        return N_INPUTS * len(self.input_delays) + N_OUTPUTS * len(self.feedback_delays)
+        return self.n_inputs * len(self.input_delays) + self.n_outputs * len(self.feedback_delays)
 
     @property
     def n_parameters(self) -> int:
-        return self.hidden * (self.n_regressors + 1) + N_OUTPUTS * (self.hidden + 1)
+        return self.hidden * (self.n_regressors + 1) + self.n_outputs * (self.hidden + 1)
 
 
 def _float_array(value: object, name: str) -> np.ndarray:
@@ -87,8 +98,9 @@ def _unit_above(low: np.ndarray) -> np.ndarray:
 class Normaliser:
     """Min–max scaling of inputs (mm) and outputs (mm) to 0..1.
 
-    Built only from finite extrema with ``max > min`` per channel (2 inputs, 3 outputs);
-    anything else is refused with a ``ValueError`` naming the field.
+    Built only from finite extrema with ``max > min`` per channel, as many channels as the
+    data has (the endoscope: 2 inputs, 3 outputs); anything else is refused with a
+    ``ValueError`` naming the field.
     """
 
     u_min: np.ndarray
@@ -99,29 +111,41 @@ class Normaliser:
     def __post_init__(self) -> None:
         for name in ("u_min", "u_max", "y_min", "y_max"):
             value = getattr(self, name)
-            size = N_INPUTS if name.startswith("u") else N_OUTPUTS
             array = _float_array(value, f"normaliser {name}")
-            if array.shape != (size,) or not np.all(np.isfinite(array)):
-                raise ValueError(f"normaliser {name} must be {size} finite numbers. Got {value!r}")
+            if array.ndim != 1 or len(array) == 0 or not np.all(np.isfinite(array)):
+                raise ValueError(
+                    f"normaliser {name} must be a non-empty list of finite numbers. Got {value!r}"
+                )
             object.__setattr__(self, name, array)
+        for low, high in (("u_min", "u_max"), ("y_min", "y_max")):
+            if getattr(self, low).shape != getattr(self, high).shape:
+                raise ValueError(f"normaliser {low} and {high} must have one number per channel each")
         for low, high in (("u_min", "u_max"), ("y_min", "y_max")):
             span = getattr(self, high) - getattr(self, low)
             if not np.all((span > 0) & np.isfinite(span)):
                 raise ValueError(f"normaliser {high} must exceed {low} by a finite span on every channel")
 
+    @property
+    def n_inputs(self) -> int:
+        return len(self.u_min)
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.y_min)
+
     @classmethod
     def fit(cls, commands_mm: np.ndarray, positions_mm: np.ndarray) -> Normaliser:
         """Extrema of a training run; a constant channel gets a unit span (no division by 0).
 
-        ``commands_mm`` (T, 2) and ``positions_mm`` (T, 3), T >= 1, finite.
+        ``commands_mm`` (T, n_u) and ``positions_mm`` (T, n_y), T >= 1, finite.
         """
         commands_mm = _float_array(commands_mm, "commands")
         positions_mm = _float_array(positions_mm, "positions")
-        if commands_mm.ndim != 2 or commands_mm.shape[1] != N_INPUTS or len(commands_mm) == 0:
-            raise ValueError(f"commands must be (T >= 1, {N_INPUTS}) mm. Got shape {commands_mm.shape}")
-        if positions_mm.shape != (len(commands_mm), N_OUTPUTS):
+        if commands_mm.ndim != 2 or commands_mm.shape[1] == 0 or len(commands_mm) == 0:
+            raise ValueError(f"commands must be (T >= 1, n_u >= 1). Got shape {commands_mm.shape}")
+        if positions_mm.ndim != 2 or len(positions_mm) != len(commands_mm) or positions_mm.shape[1] == 0:
             raise ValueError(
-                f"positions must be ({len(commands_mm)}, {N_OUTPUTS}) mm like the commands. "
+                f"positions must be ({len(commands_mm)}, n_y >= 1), one row per command. "
                 f"Got shape {positions_mm.shape}"
             )
         if not (np.all(np.isfinite(commands_mm)) and np.all(np.isfinite(positions_mm))):
@@ -174,8 +198,8 @@ class NarxWeights:
         return cls(
             w1=rng.normal(0.0, np.sqrt(2.0 / n_in), (hidden, n_in)),
             b1=np.full(hidden, 0.1),
-            w2=rng.normal(0.0, np.sqrt(1.0 / hidden), (N_OUTPUTS, hidden)),
-            b2=np.full(N_OUTPUTS, 0.5),
+            w2=rng.normal(0.0, np.sqrt(1.0 / hidden), (structure.n_outputs, hidden)),
+            b2=np.full(structure.n_outputs, 0.5),
         )
 
     @property
@@ -185,11 +209,11 @@ class NarxWeights:
     @classmethod
     def from_flat(cls, theta: np.ndarray, structure: NarxStructure) -> NarxWeights:
         n_in, hidden = structure.n_regressors, structure.hidden
-        sizes = np.cumsum([hidden * n_in, hidden, N_OUTPUTS * hidden])
+        sizes = np.cumsum([hidden * n_in, hidden, structure.n_outputs * hidden])
         return cls(
             w1=theta[: sizes[0]].reshape(hidden, n_in),
             b1=theta[sizes[0] : sizes[1]],
-            w2=theta[sizes[1] : sizes[2]].reshape(N_OUTPUTS, hidden),
+            w2=theta[sizes[1] : sizes[2]].reshape(structure.n_outputs, hidden),
             b2=theta[sizes[2] :],
         )
 
@@ -215,6 +239,14 @@ class NarxModel:
     weights: NarxWeights
     metadata: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        widths = (self.normaliser.n_inputs, self.normaliser.n_outputs)
+        if widths != (self.structure.n_inputs, self.structure.n_outputs):
+            raise ValueError(
+                f"the normaliser has {widths[0]} inputs and {widths[1]} outputs but the structure "
+                f"{self.structure.n_inputs} and {self.structure.n_outputs}"
+            )
+
     # --- prediction -----------------------------------------------------------------------
     def one_step_mm(self, commands_mm: np.ndarray, positions_mm: np.ndarray) -> np.ndarray:
         """One-step-ahead predictions (mm) for t = max_delay..T-1 from measured data."""
@@ -225,7 +257,7 @@ class NarxModel:
         """Free-run (parallel) prediction of positions for the whole command sequence.
 
         The first ``max_delay`` positions are the measured ``initial_positions_mm`` (seeds);
-        the rest are the model's own, fed back. Returns (T, 3) mm.
+        the rest are the model's own, fed back. Returns (T, n_outputs) mm.
         """
         seeds = self.structure.max_delay
         if len(initial_positions_mm) < seeds:
@@ -292,17 +324,23 @@ class NarxModel:
                 input_delays=tuple(structure_data["input_delays"]),
                 feedback_delays=tuple(structure_data["feedback_delays"]),
                 hidden=int(structure_data["hidden"]),
+                # Files written before the widths were stored are the endoscope's.
+                n_inputs=int(structure_data.get("n_inputs", N_INPUTS)),
+                n_outputs=int(structure_data.get("n_outputs", N_OUTPUTS)),
             )
             normaliser = Normaliser.from_dict(meta["normaliser"])
         except (KeyError, TypeError, ValueError) as error:
             raise ModelFileError(f"{path}: model metadata misses or has a bad field ({error})") from error
         weights = NarxWeights(arrays["w1"], arrays["b1"], arrays["w2"], arrays["b2"])
         expected = (structure.hidden, structure.n_regressors)
-        if weights.w1.shape != expected or weights.w2.shape != (N_OUTPUTS, structure.hidden):
+        if weights.w1.shape != expected or weights.w2.shape != (structure.n_outputs, structure.hidden):
             raise ModelFileError(
                 f"{path}: weight shapes {weights.w1.shape} do not match the delays {expected}"
             )
-        return cls(structure, normaliser, weights, meta.get("metadata", {}))
+        try:
+            return cls(structure, normaliser, weights, meta.get("metadata", {}))
+        except ValueError as error:
+            raise ModelFileError(f"{path}: {error}") from error
 
 
 def full_layout_weights(model: NarxModel) -> np.ndarray:
@@ -312,13 +350,10 @@ def full_layout_weights(model: NarxModel) -> np.ndarray:
     contiguous delay line in place whatever the delays are.
     """
     structure, depth = model.structure, model.structure.max_delay
-    columns = [(d - 1) * N_INPUTS + c for d in structure.input_delays for c in range(N_INPUTS)]
-    columns += [
-        N_INPUTS * depth + (d - 1) * N_OUTPUTS + c
-        for d in structure.feedback_delays
-        for c in range(N_OUTPUTS)
-    ]
-    full = np.zeros((structure.hidden, (N_INPUTS + N_OUTPUTS) * depth))
+    n_u, n_y = structure.n_inputs, structure.n_outputs
+    columns = [(d - 1) * n_u + c for d in structure.input_delays for c in range(n_u)]
+    columns += [n_u * depth + (d - 1) * n_y + c for d in structure.feedback_delays for c in range(n_y)]
+    full = np.zeros((structure.hidden, (n_u + n_y) * depth))
     full[:, columns] = model.weights.w1
     return full
 
@@ -326,48 +361,49 @@ def full_layout_weights(model: NarxModel) -> np.ndarray:
 class DelayLine:
     """Shared state of the simulators: the full-layout delay line, one column per environment.
 
-    Stored as (5·D, n) so that shifting the line is a move of contiguous rows.
+    Stored as ((n_inputs + n_outputs)·D, n) so that shifting the line is a move of contiguous rows.
     """
 
     def __init__(self, model: NarxModel, n: int) -> None:
         self.model = model
         self.depth = model.structure.max_delay
-        self.n_u = N_INPUTS * self.depth
-        self.line = np.zeros(((N_INPUTS + N_OUTPUTS) * self.depth, n))
+        self.inputs, self.outputs = model.structure.n_inputs, model.structure.n_outputs
+        self.n_u = self.inputs * self.depth
+        self.line = np.zeros(((self.inputs + self.outputs) * self.depth, n))
         self._w1 = full_layout_weights(model)
         self._b1 = model.weights.b1[:, None].copy()
         self._w2 = model.weights.w2.copy()
         self._b2 = model.weights.b2[:, None].copy()
         self._hidden = np.zeros((model.structure.hidden, n))
-        self._output = np.zeros((N_OUTPUTS, n))
+        self._output = np.zeros((self.outputs, n))
         norm = model.normaliser
         self._u_offset, self._u_scale = norm.u_min[:, None], 1.0 / (norm.u_max - norm.u_min)[:, None]
         self._y_offset, self._y_scale = norm.y_min, norm.y_max - norm.y_min
 
     def seed(self, commands_mm: np.ndarray, positions_mm: np.ndarray, index) -> None:
-        """``commands_mm`` (k, D-1, 2) and ``positions_mm`` (k, D, 3), oldest first, for columns ``index``."""
+        """Commands (k, D-1, n_u) and positions (k, D, n_y), oldest first, for columns ``index``."""
         norm = self.model.normaliser
         commands = norm.u(np.asarray(commands_mm, dtype=float))[..., ::-1, :]
         positions = norm.y(np.asarray(positions_mm, dtype=float))[..., ::-1, :]
         column = np.zeros((*commands.shape[:-2], self.line.shape[0]))
         # Commands newest first in slots 0..D-2; advance() shifts them back one slot and
         # writes the new command into slot 0.
-        column[..., : self.n_u - N_INPUTS] = commands.reshape(*commands.shape[:-2], -1)
+        column[..., : self.n_u - self.inputs] = commands.reshape(*commands.shape[:-2], -1)
         column[..., self.n_u :] = positions.reshape(*positions.shape[:-2], -1)
         self.line[:, index] = column.T
 
     def advance(self, commands_mm: np.ndarray) -> np.ndarray:
-        """Shift the commands (n, 2) in, predict, shift the predictions in; positions (n, 3) mm."""
-        line, n_u = self.line, self.n_u
-        line[N_INPUTS:n_u] = line[: n_u - N_INPUTS]
-        np.multiply(np.subtract(commands_mm.T, self._u_offset), self._u_scale, out=line[:N_INPUTS])
+        """Shift the commands (n, n_u) in, predict, shift the predictions in; positions (n, n_y) mm."""
+        line, n_u, inputs, outputs = self.line, self.n_u, self.inputs, self.outputs
+        line[inputs:n_u] = line[: n_u - inputs]
+        np.multiply(np.subtract(commands_mm.T, self._u_offset), self._u_scale, out=line[:inputs])
         np.dot(self._w1, line, out=self._hidden)
         self._hidden += self._b1
         np.maximum(self._hidden, 0.0, out=self._hidden)
         np.dot(self._w2, self._hidden, out=self._output)
         self._output += self._b2
-        line[n_u + N_OUTPUTS :] = line[n_u:-N_OUTPUTS]
-        line[n_u : n_u + N_OUTPUTS] = self._output
+        line[n_u + outputs :] = line[n_u:-outputs]
+        line[n_u : n_u + outputs] = self._output
         return self._y_offset + self._output.T * self._y_scale
 
 
@@ -390,12 +426,12 @@ class NarxSimulator:
         if len(commands_mm) < depth - 1 or len(positions_mm) < depth:
             raise ValueError(f"reset needs {depth - 1} past commands and {depth} past positions")
         commands = np.asarray(commands_mm, dtype=float)[len(commands_mm) - (depth - 1) :].reshape(
-            depth - 1, 2
+            depth - 1, self._line.inputs
         )
         self._line.seed(commands[None], np.asarray(positions_mm, dtype=float)[-depth:][None], [0])
 
     def step(self, command_mm: np.ndarray) -> np.ndarray:
-        """Apply ``command_mm`` (tendons A, B); return the predicted next position (mm)."""
+        """Apply ``command_mm`` (the endoscope: tendons A, B); return the predicted next output (mm)."""
         return self._line.advance(np.asarray(command_mm, dtype=float)[None, :])[0]
 
 
@@ -410,11 +446,11 @@ class BatchNarxSimulator:
     def reset(
         self, commands_mm: np.ndarray, positions_mm: np.ndarray, index: np.ndarray | slice = slice(None)
     ) -> None:
-        """Seed environments ``index``: (..., max_delay - 1, 2) commands, (..., max_delay, 3) positions."""
+        """Seed environments ``index``: commands (..., D - 1, n_u) and positions (..., D, n_y)."""
         self._line.seed(commands_mm, positions_mm, index)
 
     def step(self, commands_mm: np.ndarray) -> np.ndarray:
-        """Commands (n, 2) mm → next positions (n, 3) mm."""
+        """Commands (n, n_u) mm → next outputs (n, n_y) mm."""
         return self._line.advance(np.asarray(commands_mm, dtype=float))
 
 
@@ -435,7 +471,7 @@ def settled_history(
     command = np.asarray(command_mm, dtype=float)
     rest = rest_position_mm(model)
     simulator = NarxSimulator(model)
-    simulator.reset(np.zeros((depth - 1, 2)), np.tile(rest, (depth, 1)))
+    simulator.reset(np.zeros((depth - 1, model.structure.n_inputs)), np.tile(rest, (depth, 1)))
     positions = [rest] * depth
     for _ in range(settle_steps):
         positions.append(simulator.step(command))

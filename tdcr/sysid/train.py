@@ -19,13 +19,14 @@ JᵀJ is accumulated in chunks, so memory stays ~50 MB whatever the run length.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from scipy.linalg import blas
 from tqdm import tqdm
 
-from tdcr.sysid.narx import N_OUTPUTS, NarxModel, NarxStructure, NarxWeights, Normaliser, regressor_matrix
+from tdcr.sysid.narx import NarxModel, NarxStructure, NarxWeights, Normaliser, regressor_matrix
 from tdcr.sysid.recording import Recording
 
 CHUNK = 2000
@@ -78,32 +79,32 @@ class TrainConfig:
 
 # --- Jacobians ------------------------------------------------------------------------------
 def _parameter_slices(structure: NarxStructure) -> tuple[slice, slice, slice, slice]:
-    n_in, hidden = structure.n_regressors, structure.hidden
-    ends = np.cumsum([hidden * n_in, hidden, N_OUTPUTS * hidden, N_OUTPUTS])
+    n_in, hidden, n_out = structure.n_regressors, structure.hidden, structure.n_outputs
+    ends = np.cumsum([hidden * n_in, hidden, n_out * hidden, n_out])
     return slice(0, ends[0]), slice(ends[0], ends[1]), slice(ends[1], ends[2]), slice(ends[2], ends[3])
 
 
 def output_jacobian(weights: NarxWeights, z: np.ndarray, structure: NarxStructure) -> np.ndarray:
-    """∂output/∂θ for a batch of regressors: (n, 3, P), with the regressors held fixed."""
+    """∂output/∂θ for a batch of regressors: (n, n_outputs, P), with the regressors held fixed."""
     pre = z @ weights.w1.T + weights.b1
     active = pre > 0
     activation = np.where(active, pre, 0.0)
-    n, hidden = len(z), structure.hidden
-    gain = weights.w2[None, :, :] * active[:, None, :]  # ∂o_j/∂pre_h, (n, 3, H)
-    jacobian = np.zeros((n, N_OUTPUTS, structure.n_parameters))
+    n, hidden, n_out = len(z), structure.hidden, structure.n_outputs
+    gain = weights.w2[None, :, :] * active[:, None, :]  # ∂o_j/∂pre_h, (n, n_out, H)
+    jacobian = np.zeros((n, n_out, structure.n_parameters))
     s_w1, s_b1, s_w2, s_b2 = _parameter_slices(structure)
-    jacobian[:, :, s_w1] = (gain[:, :, :, None] * z[:, None, None, :]).reshape(n, N_OUTPUTS, -1)
+    jacobian[:, :, s_w1] = (gain[:, :, :, None] * z[:, None, None, :]).reshape(n, n_out, -1)
     jacobian[:, :, s_b1] = gain
-    for j in range(N_OUTPUTS):
+    for j in range(n_out):
         jacobian[:, j, s_w2.start + j * hidden : s_w2.start + (j + 1) * hidden] = activation
-    jacobian[:, :, s_b2] = np.eye(N_OUTPUTS)
+    jacobian[:, :, s_b2] = np.eye(n_out)
     return jacobian
 
 
 def series_parallel_normal_equations(
     weights: NarxWeights, z: np.ndarray, target: np.ndarray, structure: NarxStructure
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Errors e = ŷ − y (n, 3), JᵀJ and Jᵀe of the one-step predictor, accumulated in chunks."""
+    """Errors e = ŷ − y (n, n_outputs), JᵀJ and Jᵀe of the one-step predictor, accumulated in chunks."""
     p = structure.n_parameters
     jtj, jte = np.zeros((p, p)), np.zeros(p)
     errors = weights.forward(z) - target
@@ -115,8 +116,8 @@ def series_parallel_normal_equations(
 
 
 def _feedback_columns(structure: NarxStructure) -> np.ndarray:
-    offset = 2 * len(structure.input_delays)
-    return offset + np.arange(N_OUTPUTS * len(structure.feedback_delays))
+    offset = structure.n_inputs * len(structure.input_delays)
+    return offset + np.arange(structure.n_outputs * len(structure.feedback_delays))
 
 
 def free_run(weights: NarxWeights, structure: NarxStructure, u: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -157,38 +158,38 @@ def free_run_normal_equations(
     contiguous block (no copies per step).
     """
     depth, p = structure.max_delay, structure.n_parameters
-    length, hidden, n_in = len(u), structure.hidden, structure.n_regressors
+    length, hidden, n_in, n_out = len(u), structure.hidden, structure.n_regressors, structure.n_outputs
     u_delays, y_delays = np.array(structure.input_delays), np.array(structure.feedback_delays)
-    w1_feedback = weights.w1[:, _feedback_columns(structure)]  # (H, 3·n_fb)
+    w1_feedback = weights.w1[:, _feedback_columns(structure)]  # (H, n_out·n_fb)
     window_rows = depth - y_delays  # window row k holds the sample depth - k steps back
     s_w1, s_b1, s_w2, s_b2 = _parameter_slices(structure)
     predicted = np.array(y, dtype=float)
-    history = np.zeros((2 * depth, N_OUTPUTS, p))
-    through = np.zeros((N_OUTPUTS, depth, N_OUTPUTS))
-    direct = np.zeros((N_OUTPUTS, p))
-    direct[:, s_b2] = np.eye(N_OUTPUTS)
-    direct_w1 = direct[:, s_w1].reshape(N_OUTPUTS, hidden, n_in)
+    history = np.zeros((2 * depth, n_out, p))
+    through = np.zeros((n_out, depth, n_out))
+    direct = np.zeros((n_out, p))
+    direct[:, s_b2] = np.eye(n_out)
+    direct_w1 = direct[:, s_w1].reshape(n_out, hidden, n_in)
     if not np.shares_memory(direct_w1, direct):
         raise AssertionError("the W1 block of the direct Jacobian must be a view")
-    chunk = np.zeros((CHUNK, N_OUTPUTS, p))
-    chunk_errors = np.zeros((CHUNK, N_OUTPUTS))
+    chunk = np.zeros((CHUNK, n_out, p))
+    chunk_errors = np.zeros((CHUNK, n_out))
     jtj, jte = np.zeros((p, p)), np.zeros(p)
-    errors = np.zeros((length - depth, N_OUTPUTS))
-    jacobian = np.zeros((length - depth, N_OUTPUTS, p)) if keep_jacobian else None
+    errors = np.zeros((length - depth, n_out))
+    jacobian = np.zeros((length - depth, n_out, p)) if keep_jacobian else None
     filled = 0
     for t in range(depth, length):
         z = np.concatenate([u[t - u_delays].ravel(), predicted[t - y_delays].ravel()])
         pre = weights.w1 @ z + weights.b1
         active = pre > 0
         activation = np.where(active, pre, 0.0)
-        gain = weights.w2 * active  # ∂ŷ/∂pre, (3, H)
+        gain = weights.w2 * active  # ∂ŷ/∂pre, (n_out, H)
         np.multiply(gain[:, :, None], z[None, None, :], out=direct_w1)
         direct[:, s_b1] = gain
-        for j in range(N_OUTPUTS):
+        for j in range(n_out):
             direct[j, s_w2.start + j * hidden : s_w2.start + (j + 1) * hidden] = activation
         # Only delays that point at predictions (t - d >= depth) carry sensitivity; the
         # others point at seeds, whose window rows are still zero.
-        through[:, window_rows, :] = (gain @ w1_feedback).reshape(N_OUTPUTS, len(y_delays), N_OUTPUTS)
+        through[:, window_rows, :] = (gain @ w1_feedback).reshape(n_out, len(y_delays), n_out)
         slot = (t - depth) % depth
         window = history[slot : slot + depth]  # samples t - depth .. t - 1, oldest first
         total = direct + np.tensordot(through, window, axes=([1, 2], [0, 1]))
@@ -395,21 +396,42 @@ def contiguous_blocks(length: int, split: tuple[float, float, float]) -> dict[st
     }
 
 
-def identify(recording: Recording, config: TrainConfig, progress: bool = False) -> NarxModel:
-    """Fit a NARX model to a repaired identification run (both stages)."""
-    positions = recording.positions_mm
-    if not np.all(np.isfinite(positions)):
-        raise TrainingError("the recording has invalid samples: run `tdcr sysid repair` first")
-    structure = config.structure
-    blocks = contiguous_blocks(len(recording), config.split)
+def identify_arrays(
+    commands: np.ndarray,
+    outputs: np.ndarray,
+    config: TrainConfig,
+    sample_time_s: float | None = None,
+    progress: bool = False,
+) -> NarxModel:
+    """Fit a NARX model (both stages) to any system's gap-free run: the plain-array entry point.
+
+    ``commands`` (T, n_u) and ``outputs`` (T, n_y) in the system's own units, one row per
+    sample, oldest first; the widths come from the arrays (``config.structure``'s delays and
+    hidden units are kept, its widths replaced). ``sample_time_s`` is recorded in the
+    model's metadata. The model's metadata also holds the resolved training config, the
+    blocks, both stages' histories and the free-run RMSE per block (output units).
+    """
+    commands, outputs = np.asarray(commands, dtype=float), np.asarray(outputs, dtype=float)
+    if commands.ndim != 2 or outputs.ndim != 2 or len(commands) != len(outputs):
+        raise TrainingError(
+            f"commands must be (T, n_u) and outputs (T, n_y) with the same T. "
+            f"Got {commands.shape} and {outputs.shape}"
+        )
+    if not (np.all(np.isfinite(commands)) and np.all(np.isfinite(outputs))):
+        raise TrainingError("commands and outputs must be finite: repair the gaps first")
+    if sample_time_s is not None and not (np.isfinite(sample_time_s) and sample_time_s > 0):
+        raise TrainingError(f"sample_time_s must be a positive number of seconds. Got {sample_time_s!r}")
+    structure = replace(config.structure, n_inputs=commands.shape[1], n_outputs=outputs.shape[1])
+    config = replace(config, structure=structure)
+    blocks = contiguous_blocks(len(commands), config.split)
     shortest = min(s.stop - s.start for s in blocks.values())
     if shortest <= 3 * structure.max_delay:
         raise TrainingError(
             f"the run is too short for delays up to {structure.max_delay}: its smallest block has {shortest} "
             f"samples; record at least {int(10 * structure.max_delay / min(config.split))} samples"
         )
-    normaliser = Normaliser.fit(recording.commands_mm[blocks["train"]], positions[blocks["train"]])
-    u, y = normaliser.u(recording.commands_mm), normaliser.y(positions)
+    normaliser = Normaliser.fit(commands[blocks["train"]], outputs[blocks["train"]])
+    u, y = normaliser.u(commands), normaliser.y(outputs)
     normalised = {name: (u[s], y[s]) for name, s in blocks.items()}
     started = time.perf_counter()
     initial = NarxWeights.initial(structure, np.random.default_rng(config.seed))
@@ -422,31 +444,45 @@ def identify(recording: Recording, config: TrainConfig, progress: bool = False) 
         stage2 = train_closed_loop_lm(weights, structure, normalised, config, progress)
         weights = stage2.weights
     model = NarxModel(structure, normaliser, weights)
-    free_run_rmse = {
-        name: (
-            np.sqrt(
-                np.mean(
-                    (model.free_run_mm(recording.commands_mm[s], positions[s]) - positions[s])[
-                        structure.max_delay :
-                    ]
-                    ** 2,
-                    axis=0,
-                )
-            )
-        ).tolist()
-        for name, s in blocks.items()
-    }
     model.metadata = {
         "train_config": config.to_dict(),
-        "recording": {
-            key: recording.metadata.get(key) for key in ("kind", "seed", "excitation", "n_samples")
-        },
-        "workspace_mm": recording.metadata.get("plant", {}).get("limits", {}).get("workspace_mm"),
-        "rest_position_mm": positions[0].tolist(),
+        "sample_time_s": sample_time_s,
+        "rest_position_mm": outputs[0].tolist(),
         "blocks": {name: [s.start, s.stop] for name, s in blocks.items()},
         "stage1": stage1.to_dict(),
         "stage2": stage2.to_dict() if stage2 else None,
         "seconds": {"stage1": stage1_seconds, "total": time.perf_counter() - started},
-        "free_run_rmse_mm": free_run_rmse,
+        "free_run_rmse_mm": {
+            name: block_free_run_rmse(model, commands[s], outputs[s]) for name, s in blocks.items()
+        },
     }
+    return model
+
+
+def block_free_run_rmse(model: NarxModel, commands: np.ndarray, outputs: np.ndarray) -> list[float]:
+    """RMSE per output channel of the free run over a block, seeded by its first samples."""
+    seeds = model.structure.max_delay
+    errors = (model.free_run_mm(commands, outputs) - outputs)[seeds:]
+    return np.sqrt(np.mean(errors**2, axis=0)).tolist()
+
+
+def identify(recording: Recording, config: TrainConfig, progress: bool = False) -> NarxModel:
+    """Fit a NARX model to a repaired identification run of the plant (both stages).
+
+    :func:`identify_arrays` on its commands and tip positions, plus what the recording
+    knows: its kind, seed and excitation, and the plant's workspace (normalised coordinates).
+    """
+    positions = recording.positions_mm
+    if not np.all(np.isfinite(positions)):
+        raise TrainingError("the recording has invalid samples: run `tdcr sysid repair` first")
+    rate_hz = recording.metadata.get("rate_hz")
+    sample_time_s = 1.0 / float(rate_hz) if rate_hz else None
+    model = identify_arrays(recording.commands_mm, positions, config, sample_time_s, progress)
+    recording_metadata: dict[str, Any] = {
+        "recording": {
+            key: recording.metadata.get(key) for key in ("kind", "seed", "excitation", "n_samples")
+        },
+        "workspace_mm": recording.metadata.get("plant", {}).get("limits", {}).get("workspace_mm"),
+    }
+    model.metadata = {**model.metadata, **recording_metadata}
     return model
