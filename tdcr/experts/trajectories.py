@@ -28,8 +28,6 @@ from scipy.optimize import minimize
 
 from tdcr.io import write_bytes_atomic
 from tdcr.sysid.narx import (
-    N_INPUTS,
-    N_OUTPUTS,
     DelayLine,
     NarxModel,
     full_layout_weights,
@@ -89,7 +87,8 @@ class TorchNarx:
     def __init__(self, model: NarxModel) -> None:
         self.model = model
         self.depth = model.structure.max_delay
-        self.n_u = N_INPUTS * self.depth
+        self.inputs, self.outputs = model.structure.n_inputs, model.structure.n_outputs
+        self.n_u = self.inputs * self.depth
         as_tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float64)  # noqa: E731
         self.w1 = as_tensor(full_layout_weights(model))
         self.b1, self.w2, self.b2 = (
@@ -102,21 +101,21 @@ class TorchNarx:
         self.y_min, self.y_span = as_tensor(norm.y_min), as_tensor(norm.y_max - norm.y_min)
 
     def initial_lines(self, histories: list[tuple[np.ndarray, np.ndarray]]) -> torch.Tensor:
-        """Delay lines (B, 5·D) for settled histories, the same layout the NumPy simulators use."""
+        """Delay lines (B, (n_u + n_y)·D) for settled histories, the same layout the NumPy simulators use."""
         line = DelayLine(self.model, len(histories))
         line.seed(np.array([h[0] for h in histories]), np.array([h[1] for h in histories]), slice(None))
         return torch.as_tensor(line.line.T.copy())
 
     def run(self, lines: torch.Tensor, inputs_mm: torch.Tensor) -> torch.Tensor:
-        """Positions (B, H, 3) mm for inputs (B, H, 2) mm from delay lines (B, 5·D)."""
+        """Outputs (B, H, n_y) mm for inputs (B, H, n_u) mm from delay lines (B, (n_u + n_y)·D)."""
         n_u, positions = self.n_u, []
         u_line, y_line = lines[:, :n_u], lines[:, n_u:]
         for t in range(inputs_mm.shape[1]):
             u = (inputs_mm[:, t] - self.u_min) / self.u_span
-            u_line = torch.cat([u, u_line[:, : n_u - N_INPUTS]], dim=1)
+            u_line = torch.cat([u, u_line[:, : n_u - self.inputs]], dim=1)
             hidden = torch.relu(torch.cat([u_line, y_line], dim=1) @ self.w1.T + self.b1)
             y = hidden @ self.w2.T + self.b2
-            y_line = torch.cat([y, y_line[:, :-N_OUTPUTS]], dim=1)
+            y_line = torch.cat([y, y_line[:, : -self.outputs]], dim=1)
             positions.append(self.y_min + y * self.y_span)
         return torch.stack(positions, dim=1)
 
@@ -204,7 +203,7 @@ def optimise_round(
         return positions, tracking, diversity
 
     def objective(flat: np.ndarray):
-        inputs = torch.tensor(flat.reshape(batch, horizon, N_INPUTS), requires_grad=True)
+        inputs = torch.tensor(flat.reshape(batch, horizon, narx.inputs), requires_grad=True)
         _, tracking, diversity = costs(inputs)
         total = (tracking - diversity).sum()
         total.backward()
@@ -218,7 +217,7 @@ def optimise_round(
         bounds=[(-limit_mm, limit_mm)] * initial_mm.size,
         options={"maxiter": max_iterations},
     )
-    best = np.clip(result.x.reshape(batch, horizon, N_INPUTS), -limit_mm, limit_mm)
+    best = np.clip(result.x.reshape(batch, horizon, narx.inputs), -limit_mm, limit_mm)
     with torch.no_grad():
         positions, tracking, diversity = costs(torch.as_tensor(best))
     return best, positions.numpy(), tracking.numpy(), diversity.numpy(), int(result.nit)
