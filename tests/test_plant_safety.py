@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from conftest import ScriptedPlant
 
-from tdcr.plant import MujocoTwin, Reading
-from tdcr.plant.safety import SafePlant, SafetyConfig
+from tdcr.plant import MujocoTwin, Reading, SensorFaultError
+from tdcr.plant.safety import SafePlant, SafetyConfig, safe_plant, safe_twin
 
 
 class TensionPlant(ScriptedPlant):
@@ -49,6 +49,7 @@ def test_a_million_adversarial_actions_never_exceed_a_limit():
     rng = np.random.default_rng(0)
     previous = np.zeros(2)
     resets_before = plant.resets
+    over_tension = 0
     for _chunk in range(10):
         for command in adversarial_commands(rng, 100_000):
             resets = plant.resets
@@ -57,13 +58,18 @@ def test_a_million_adversarial_actions_never_exceed_a_limit():
             assert np.all(np.isfinite(sent))
             assert np.all(np.abs(sent) <= 8.0)
             assert np.all(np.abs(sent - previous) <= 2.0 + 1e-12)
+            # 0.15 + 0.2·|u| > 1.5 N exactly when |u| > 6.75 mm: such a reading, and only
+            # such a reading, is answered by a safe stop in the same step.
+            exceeded = 0.15 + 0.2 * float(np.abs(sent).max()) > 1.5
+            over_tension += exceeded
+            assert ("tension_stop" in safe.last_interventions) == exceeded
+            assert (plant.resets > resets) == (safe.last_stop is not None)
             previous = np.zeros(2) if plant.resets > resets else sent
         plant.sent.clear()
     counts = safe.interventions
     assert plant.steps == 1_000_000
     assert counts["non_finite_held"] > 0 and counts["clipped"] > 0 and counts["rate_limited"] > 0
-    # 0.15 + 0.2·|u| > 1.5 N for |u| > 6.75 mm: every such reading was followed by a safe stop.
-    assert counts["tension_stop"] > 0
+    assert counts["tension_stop"] == over_tension > 0
     assert counts["watchdog_stop"] == 1
     assert plant.resets - resets_before == counts["tension_stop"] + counts["watchdog_stop"]
 
@@ -109,3 +115,98 @@ def test_rate_limit_ramps_a_step_command_on_the_twin():
     sent = [safe.step((8.0, -8.0)).command_mm for _ in range(10)]
     np.testing.assert_allclose([s[0] for s in sent], [1, 2, 3, 4, 5, 6, 7, 8, 8, 8])
     np.testing.assert_allclose([s[1] for s in sent], [-1, -2, -3, -4, -5, -6, -7, -8, -8, -8])
+
+
+class FaultyPlant(ScriptedPlant):
+    """A scripted plant whose reading of chosen steps (1-based) gets the given fields replaced."""
+
+    def __init__(self, faults: dict[int, dict]) -> None:
+        super().__init__()
+        self.faults = faults
+
+    def step(self, command) -> Reading:
+        reading = super().step(command)
+        fields = {**vars(reading), **self.faults.get(self.steps, {})}
+        fields.pop("position_rejected")
+        return Reading(**fields)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("field", ["tendon_tension_n", "tendon_displacement_mm"])
+def test_a_non_finite_measurement_stops_safely_and_is_counted(field, bad):
+    plant = FaultyPlant({3: {field: np.array([0.15, bad, 0.15, 0.15])}})
+    safe = SafePlant(plant)
+    safe.reset()
+    for _ in range(2):
+        assert safe.step((1.0, 0.0)).valid and safe.last_stop is None
+    reading = safe.step((1.0, 0.0))  # step 3: the faulty reading
+    assert safe.last_interventions == ["non_finite_stop"]
+    assert safe.interventions["non_finite_stop"] == 1 and plant.resets == 2
+    assert np.isnan(safe.last_stop.reading.__getattribute__(field)[1]) == np.isnan(bad)
+    np.testing.assert_array_equal(reading.position_mm, [0.0, 0.0, -195.0])  # the reset's reading
+
+
+def test_a_non_finite_position_is_never_valid():
+    reading = Reading(0.0, np.array([1.0, np.nan, -195.0]), np.zeros(4), np.zeros(4), np.zeros(2))
+    assert not reading.valid and reading.position_mm is None and reading.position_rejected
+    finite = Reading(0.0, np.array([1.0, 2.0, -195.0]), np.zeros(4), np.zeros(4), np.zeros(2))
+    assert finite.valid and not finite.position_rejected
+
+
+def test_a_non_finite_position_given_as_valid_stops_safely():
+    plant = FaultyPlant({2: {"position_mm": np.array([np.inf, 0.0, -195.0])}})
+    safe = SafePlant(plant)
+    safe.reset()
+    safe.step((1.0, 0.0))
+    reading = safe.step((1.0, 0.0))
+    assert safe.last_interventions == ["non_finite_stop"] and plant.resets == 2
+    assert reading.valid and np.all(np.isfinite(reading.position_mm))
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("tendon_tension_n", np.full(3, 0.15)),
+        ("tendon_tension_n", np.full(5, 0.15)),
+        ("position_mm", np.zeros(2)),
+    ],
+)
+def test_a_mis_shaped_reading_is_a_fault_that_stops_the_plant(field, value):
+    plant = FaultyPlant({2: {field: value}})
+    safe = SafePlant(plant)
+    safe.reset()
+    safe.step((1.0, 0.0))
+    with pytest.raises(SensorFaultError, match=rf"{field} has shape \({len(value)},\).*stopped safely"):
+        safe.step((1.0, 0.0))
+    assert safe.interventions["sensor_fault_stop"] == 1 and plant.resets == 2
+
+
+def test_the_layer_hands_a_safe_hold_to_the_twins_fast_hold():
+    direct = MujocoTwin()
+    direct.reset()
+    expected = direct.hold((8.0, -3.0), 5.0)
+    safe = safe_twin()
+    safe.reset()
+    held = safe.hold((8.0, -3.0), 5.0)
+    assert held.time_s == expected.time_s  # 5 s: the analytic path, not 200 checked steps
+    np.testing.assert_array_equal(held.position_mm, expected.position_mm)
+    assert safe.interventions == {}
+
+
+def test_a_rate_limited_hold_ramps_first_then_holds():
+    plant = ScriptedPlant()
+    plant.simulated_hold = True
+    safe = SafePlant(plant, SafetyConfig(max_step_mm=1.0))
+    safe.reset()
+    reading = safe.hold((5.0, 0.0), 1.0)
+    assert [float(s[0]) for s in plant.sent] == [1.0, 2.0, 3.0, 4.0, *[5.0] * 36]
+    assert safe.interventions["rate_limited"] == 4 and reading.command_mm[0] == 5.0
+
+
+def test_safe_plant_wraps_once():
+    safe = safe_plant(ScriptedPlant())
+    assert safe_plant(safe) is safe
+    with pytest.raises(ValueError, match="already behind the safety layer"):
+        safe_plant(safe, SafetyConfig(max_step_mm=1.0))
+    with pytest.raises(TypeError):
+        SafePlant(safe)

@@ -201,3 +201,32 @@ def test_perturbed_stiffer_tube_bends_less():
     stiff = QUIET.perturbed(stiffness=0.3)
     assert stiff.youngs_modulus_pa == pytest.approx(1.3 * QUIET.youngs_modulus_pa)
     assert settled(stiff, (8.0, 0.0))[0] < settled(QUIET, (8.0, 0.0))[0] - 2.0
+
+
+def test_workspace_bounds_do_not_depend_on_the_order_of_the_points():
+    limit = DEFAULT.tendon_limit_mm
+    grid = [(a, b) for a in (-limit, 0.0, limit) for b in (-limit, 0.0, limit)]
+
+    def sequential(commands):  # one twin, one reset, the points held one after another
+        twin = MujocoTwin(DEFAULT)
+        twin.reset()
+        tips = []
+        for command in commands:
+            twin.hold(command, 3.0)
+            tips.append(twin.tip_position_mm())
+        return np.array(tips)
+
+    # With stiction, holding the points in sequence makes the bounds depend on the order ...
+    forward, backward = sequential(grid), sequential(grid[::-1])
+    assert np.abs(forward.min(axis=0) - backward.min(axis=0)).max() > 0.01
+    # ... while each point from a reset of a fresh twin does not: any order, the same bounds.
+    reversed_tips = []
+    for command in grid[::-1]:
+        twin = MujocoTwin(DEFAULT)
+        twin.reset()
+        twin.hold(command, 3.0)
+        reversed_tips.append(twin.tip_position_mm())
+    reversed_tips = np.array(reversed_tips)
+    workspace = measure_workspace(DEFAULT)
+    for i, axis in enumerate("xyz"):
+        assert workspace[axis] == (reversed_tips[:, i].min(), reversed_tips[:, i].max())

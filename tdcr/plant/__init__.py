@@ -10,6 +10,7 @@ from tdcr.plant.interface import (
     PlantLimits,
     PlantNotReadyError,
     Reading,
+    SensorFaultError,
 )
 from tdcr.plant.twin import MujocoTwin, measure_workspace
 
@@ -24,6 +25,7 @@ __all__ = [
     "PlantLimits",
     "PlantNotReadyError",
     "Reading",
+    "SensorFaultError",
     "TrackerConfig",
     "TwinConfig",
     "measure_workspace",

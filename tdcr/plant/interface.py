@@ -30,6 +30,10 @@ class PlantNotReadyError(PlantError):
     """The plant was stepped before its first :meth:`Plant.reset`, or after a fault."""
 
 
+class SensorFaultError(PlantError):
+    """A reading that cannot be interpreted (e.g. a tension array of the wrong length)."""
+
+
 class InvalidCommandError(ValueError):
     """A command is not two finite numbers, or is out of range in strict mode."""
 
@@ -39,7 +43,10 @@ class Reading:
     """One tracker sample and the actuator measurements taken with it.
 
     ``position_mm`` is ``None`` when the tracker reported an invalid sample: an invalid
-    position is never a zero or NaN that could pass as a number.
+    position is never a zero or NaN that could pass as a number. A non-finite position
+    given by a plant is turned into ``None`` here (and ``position_rejected`` set), so it can
+    never reach an observation, a reward or an error. A position that is not 3 numbers, or
+    tensions or displacements that are not 4, raise :class:`SensorFaultError`.
     """
 
     time_s: float
@@ -54,10 +61,30 @@ class Reading:
     """Displacement command for A and B actually sent (after clipping) (mm)."""
     clipped: bool = False
     """True when the requested command exceeded the tendon limit and was clipped."""
+    position_rejected: bool = False
+    """True when the plant gave a non-finite position, which was replaced by ``None``."""
+
+    def __post_init__(self) -> None:
+        for name, size in (("tendon_tension_n", 4), ("tendon_displacement_mm", 4)):
+            shape = np.shape(getattr(self, name))
+            if shape != (size,):
+                raise SensorFaultError(
+                    f"reading's {name} has shape {shape}, expected ({size},) (tendons A-D): "
+                    "check the plant's sensor driver"
+                )
+        if self.position_mm is None:
+            return
+        if np.shape(self.position_mm) != (3,):
+            raise SensorFaultError(
+                f"reading's position_mm has shape {np.shape(self.position_mm)}, expected (3,) (x, y, z)"
+            )
+        if not np.all(np.isfinite(self.position_mm)):
+            object.__setattr__(self, "position_mm", None)
+            object.__setattr__(self, "position_rejected", True)
 
     @property
     def valid(self) -> bool:
-        """Whether the tracker returned a position for this sample."""
+        """Whether the tracker returned a (finite) position for this sample."""
         return self.position_mm is not None
 
 
@@ -123,6 +150,9 @@ class Plant(abc.ABC):
 
     clip_count: int = 0
     """Commands clipped since the plant was created."""
+    simulated_hold: bool = False
+    """True when :meth:`hold` is a simulator's fast path (not real-time stepping); the safety
+    layer then hands a held, already safe command to it and checks its last reading."""
 
     @property
     @abc.abstractmethod

@@ -66,6 +66,8 @@ class MujocoTwin(Plant):
         strict: refuse out-of-range commands instead of clipping them.
     """
 
+    simulated_hold = True
+
     def __init__(self, config: TwinConfig | None = None, strict: bool = False) -> None:
         self.config = config or TwinConfig()
         self.strict = strict
@@ -234,20 +236,29 @@ class MujocoTwin(Plant):
         )
 
 
+def settled_tip_mm(config: TwinConfig, command_mm: tuple[float, float], hold_s: float = 3.0) -> np.ndarray:
+    """True tip position (mm) of a fresh twin of ``config`` after a tension reset and a
+    ``hold_s`` hold of ``command_mm`` (ringing must die out before a steady state is read).
+
+    A fresh twin per call: with stiction and creep the result would otherwise depend on
+    what the twin did before. (The twin's own metadata: it drives the raw twin, not the
+    safety layer, whose construction reads these limits; the commands are constant and
+    within the tendon limit.)
+    """
+    twin = MujocoTwin(config)
+    twin.reset()
+    twin.hold(command_mm, hold_s)
+    return twin.tip_position_mm()
+
+
 @functools.lru_cache(maxsize=16)
 def measure_workspace(config: TwinConfig) -> dict[str, tuple[float, float]]:
     """Range of the true tip position (mm) over the 3×3 grid of commands {-L, 0, L}².
 
-    Each point is held 3 s from a reset on a fresh twin (ringing must die out before a
-    steady state is read). Cached per config.
+    Each point is held 3 s from a tension reset of a fresh twin (:func:`settled_tip_mm`),
+    so the bounds do not depend on the order of the points. Cached per config.
     """
-    twin = MujocoTwin(config)
-    twin.reset()
     limit = config.tendon_limit_mm
-    points = []
-    for a in (-limit, 0.0, limit):
-        for b in (-limit, 0.0, limit):
-            twin.hold((a, b), 3.0)
-            points.append(twin.tip_position_mm())
-    stacked = np.array(points)
+    grid = [(a, b) for a in (-limit, 0.0, limit) for b in (-limit, 0.0, limit)]
+    stacked = np.array([settled_tip_mm(config, command) for command in grid])
     return {axis: (float(stacked[:, i].min()), float(stacked[:, i].max())) for i, axis in enumerate("xyz")}
