@@ -47,3 +47,14 @@ class ScriptedPlant(Plant):
         self.sent.append(command)
         self.steps += 1
         return self._reading(command, self.steps not in self.invalid_steps)
+
+
+class TensionPlant(ScriptedPlant):
+    """A scripted plant whose tension grows with the command: 0.15 N + 0.2 N per mm of |command|."""
+
+    def _reading(self, command: np.ndarray, valid: bool) -> Reading:
+        reading = super()._reading(command, valid)
+        tension = np.full(4, 0.15 + 0.2 * float(np.abs(command).max()))
+        return Reading(
+            reading.time_s, reading.position_mm, reading.tendon_displacement_mm, tension, command.copy()
+        )

@@ -7,12 +7,13 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ScriptedPlant
+from conftest import ScriptedPlant, TensionPlant
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from tdcr.envs import ENV_ID, GlobalTask, LocalTask, NarxBackend, PlantBackend, ReachEnv, TrackerLostError
 from tdcr.plant import MujocoTwin
+from tdcr.plant.safety import SafePlant, SafetyConfig
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, -17.5, -185.0])
@@ -154,3 +155,62 @@ def test_realtime_mode_paces_at_the_tracker_rate_and_counts_misses():
         env.step(np.zeros(2))
         time.sleep(0.06)  # the "policy" takes longer than two tracker periods
     assert slow.deadline_misses >= 4
+
+
+def tension_stop_env(max_episode_steps: int = 200) -> gym.Env:
+    """A plant env that stops safely whenever |command| > 6.75 mm (0.15 + 0.2·6.75 = 1.5 N)."""
+    plant = SafePlant(TensionPlant(), SafetyConfig(tension_limit_n=1.5))
+    backend = PlantBackend(plant, action_delay_steps=0)
+    return gym.make(ENV_ID, backend=backend, task=LocalTask(GOAL), max_episode_steps=max_episode_steps)
+
+
+def test_a_safe_stop_in_mid_episode_ends_it_at_the_reading_that_caused_it():
+    env = tension_stop_env()
+    env.reset(seed=0)
+    plant = env.unwrapped.backend.plant.plant
+    *_, truncated, info = env.step(np.array([0.5, 0.0]))  # 4 mm: 0.95 N
+    assert not truncated and info["safe_stop"] is None
+    observation, _, terminated, truncated, info = env.step(np.array([1.0, 0.0]))  # 8 mm: 1.75 N
+    assert truncated and not terminated and info["safe_stop"] == "tension_stop"
+    assert plant.resets == 2  # the episode's reset and the safe stop
+    # The last observation is where the action led (x = 5·8 mm), not the reset's rest (x = 0).
+    assert info["position_mm"][0] == pytest.approx(40.0) and info["error_mm"] == pytest.approx(
+        np.linalg.norm(np.array([40.0, 0.0, -195.0]) - GOAL)
+    )
+    assert observation[0] == pytest.approx(1.0)  # x normalised over (-40, 40) mm
+    observation, info = env.reset()
+    assert info["position_mm"][0] == 0.0 and env.step(np.zeros(2))[3] is False
+
+
+def test_a_lost_tracker_that_stops_the_plant_ends_the_episode():
+    plant = ScriptedPlant(invalid_steps=set(range(2, 100)))
+    env = ReachEnv(PlantBackend(SafePlant(plant, SafetyConfig(watchdog_steps=5))), LocalTask(GOAL))
+    env.reset(seed=0)
+    steps = [env.step(np.zeros(2)) for _ in range(6)]  # readings 2..6 invalid: the 5th stops
+    assert [step[3] for step in steps] == [False] * 5 + [True]
+    assert steps[-1][4]["safe_stop"] == "watchdog_stop" and not steps[-1][4]["measured"]
+    assert plant.resets == 2
+
+
+def test_no_stored_transition_spans_a_safe_stop():
+    """SB3 on a plant that stops safely about every third random action: every transition in
+    the replay buffer ends where its own action led (x = 5·8·a_A mm on this plant)."""
+    from stable_baselines3 import SAC
+
+    env = tension_stop_env(max_episode_steps=50)
+    model = SAC("MlpPolicy", env, learning_starts=10_000, seed=0, device="cpu")
+    model.learn(400)
+    buffer, n = model.replay_buffer, model.replay_buffer.pos
+    safe = env.unwrapped.backend.plant
+    stops = safe.interventions["tension_stop"]
+    assert n == 400 and stops > 50
+    actions = np.clip(buffer.actions[:n, 0], -1, 1)
+    commands = 8.0 * actions
+    x_next = buffer.next_observations[:n, 0].reshape(n, 10, 9)[:, 0, 0] * 80.0 - 40.0
+    np.testing.assert_allclose(x_next, 5.0 * commands[:, 0], atol=1e-4)
+    stopped = np.abs(commands).max(axis=1) > 6.75
+    assert stopped.sum() == stops
+    # Every stop ended its episode, and SB3 stored each end as a time-out (bootstrapped, not
+    # terminal): the next transition starts from the reset.
+    dones, timeouts = buffer.dones[:n, 0], buffer.timeouts[:n, 0]
+    assert np.all(dones[stopped] == 1) and np.array_equal(dones, timeouts)

@@ -4,21 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import ScriptedPlant
+from conftest import ScriptedPlant, TensionPlant
 
 from tdcr.plant import MujocoTwin, Reading, SensorFaultError
 from tdcr.plant.safety import SafePlant, SafetyConfig, safe_plant, safe_twin
-
-
-class TensionPlant(ScriptedPlant):
-    """Tension grows with the command: 0.15 N + 0.2 N per mm of |command|."""
-
-    def _reading(self, command: np.ndarray, valid: bool) -> Reading:
-        reading = super()._reading(command, valid)
-        tension = np.full(4, 0.15 + 0.2 * float(np.abs(command).max()))
-        return Reading(
-            reading.time_s, reading.position_mm, reading.tendon_displacement_mm, tension, command.copy()
-        )
 
 
 def adversarial_commands(rng: np.random.Generator, n: int) -> list:

@@ -18,6 +18,7 @@ import numpy as np
 
 from tdcr.plant import Plant, PlantError
 from tdcr.plant.coordinates import Workspace
+from tdcr.plant.safety import SafeStop, safe_plant
 from tdcr.sysid.narx import NarxModel, NarxSimulator, model_workspace, settled_history
 from tdcr.sysid.repair import OnlineExtrapolator
 
@@ -42,6 +43,10 @@ class BackendStep:
     """Real-time mode: this step started after its 25 ms slot."""
     interventions: tuple[str, ...] = ()
     """What the plant's safety layer did this step (clipped, rate_limited, tension_stop, ...)."""
+    safe_stop: str | None = None
+    """Why the safety layer reset the plant during this step (it ends the episode), or None.
+    ``position_mm`` is then the reading that caused the stop (extrapolated if invalid), not
+    the reset's: the transition ends where the action led."""
 
 
 class Backend(abc.ABC):
@@ -184,7 +189,9 @@ class PlantBackend(Backend):
     """Any :class:`Plant` (the twin or a bench) as the dynamics.
 
     Args:
-        plant: the robot.
+        plant: the robot; put behind the safety layer (:func:`tdcr.plant.safety.safe_plant`,
+            default limits) unless it already is. A safe stop ends the episode
+            (:attr:`BackendStep.safe_stop`).
         invalid_mode: ``extrapolate`` (eq. 3.7, clipped to the workspace) or ``valid_only``
             (keep the command and wait for the next valid reading).
         action_delay_steps: tracker periods between deciding and sending an action; 1 is the
@@ -206,7 +213,7 @@ class PlantBackend(Backend):
         super().__init__(action_delay_steps)
         if invalid_mode not in ("extrapolate", "valid_only"):
             raise ValueError(f"invalid_mode must be 'extrapolate' or 'valid_only'. Got {invalid_mode!r}")
-        self.plant = plant
+        self.plant = safe_plant(plant)
         limits = plant.limits
         self.workspace = Workspace.from_dict(limits.workspace_mm)
         self.tendon_limit_mm = limits.tendon_limit_mm
@@ -242,8 +249,8 @@ class PlantBackend(Backend):
         return run + 1
 
     def _interventions(self) -> tuple[str, ...]:
-        """The safety layer's interventions of the last step, if the plant has one."""
-        return tuple(getattr(self.plant, "last_interventions", ()))
+        """The safety layer's interventions of the last step."""
+        return tuple(self.plant.last_interventions)
 
     def _pace(self) -> bool:
         """Wait for this step's slot in real-time mode; True if the slot was already past."""
@@ -263,15 +270,33 @@ class PlantBackend(Backend):
             self._next_deadline += period
         return missed
 
+    def _last_stop(self) -> SafeStop | None:
+        """The safety layer's safe stop of the last plant step."""
+        return self.plant.last_stop
+
     def step(self, command_mm: np.ndarray) -> BackendStep:
         sent = self._delayed(command_mm)
         missed = self._pace()
         reading = self.plant.step(sent)
         skipped = 0
         if self.invalid_mode == "valid_only":
-            while not reading.valid:
+            while not reading.valid and self._last_stop() is None:
                 skipped = self._count_invalid(skipped)
                 reading = self.plant.step(sent)
+        stop = self._last_stop()
+        if stop is not None:  # the plant was reset: end the episode with what the action led to
+            cause = stop.reading.position_mm if stop.reading is not None else None
+            position, extrapolated = self.extrapolator.update(cause)
+            return BackendStep(
+                position.copy(),
+                measured=not extrapolated,
+                clipped=reading.clipped,
+                skipped_readings=skipped,
+                deadline_missed=missed,
+                interventions=self._interventions(),
+                safe_stop=stop.reason,
+            )
+        if self.invalid_mode == "valid_only":
             self.extrapolator.update(reading.position_mm)
             return BackendStep(
                 reading.position_mm.copy(), True, reading.clipped, skipped, missed, self._interventions()

@@ -61,13 +61,17 @@ class ReachEnv(gym.Env):
     ## Episode end
 
     Never terminates; truncation after the task's ``episode_steps`` (200 = 5 s) through
-    ``TimeLimit`` when made with ``gymnasium.make("tdcr/Reach-v0", ...)``.
+    ``TimeLimit`` when made with ``gymnasium.make("tdcr/Reach-v0", ...)``, and at once when
+    the plant's safety layer made a safe stop (the plant was reset: over-tension, a
+    non-finite reading, a lost tracker); ``info["safe_stop"]`` then names the reason and
+    the observation is the reading that caused the stop, not the reset's.
 
     ## Info
 
     ``position_mm``, ``goal_mm``, ``error_mm`` (unweighted distance), ``measured`` (False
     when the position was extrapolated), ``clipped``, ``skipped_readings``,
-    ``deadline_missed``.
+    ``deadline_missed``, ``safety_interventions``, ``safe_stop`` (None, or why the episode
+    was cut).
 
     ## Arguments
 
@@ -136,6 +140,7 @@ class ReachEnv(gym.Env):
             "skipped_readings": result.skipped_readings,
             "deadline_missed": result.deadline_missed,
             "safety_interventions": list(result.interventions),
+            "safe_stop": result.safe_stop,
         }
 
     # --- gymnasium API ------------------------------------------------------------------------
@@ -173,4 +178,7 @@ class ReachEnv(gym.Env):
             )
         observation = self._push(self._frame(result.position_mm, action, goal))
         self._action, self._position = action, result.position_mm
-        return observation, reward, False, False, self._info(result, goal)
+        # A safe stop reset the plant: the episode ends here (truncated), so no transition
+        # spans the reset; the next one starts with reset().
+        truncated = result.safe_stop is not None
+        return observation, reward, False, truncated, self._info(result, goal)
