@@ -199,3 +199,103 @@ def test_safe_plant_wraps_once():
         safe_plant(safe, SafetyConfig(max_step_mm=1.0))
     with pytest.raises(TypeError):
         SafePlant(safe)
+
+
+@pytest.fixture
+def twin_commands_only_through_the_layer(monkeypatch):
+    """Fail any step of a MujocoTwin that does not come through the safety layer. The one
+    exception is the twin measuring its own workspace (``settled_tip_mm``), which the layer
+    reads as the plant's limits when it is built."""
+    from tdcr.plant import twin as twin_module
+
+    inside: list[str] = []
+
+    def tracked(function, name):
+        def wrapper(*args, **kwargs):
+            inside.append(name)
+            try:
+                return function(*args, **kwargs)
+            finally:
+                inside.pop()
+
+        return wrapper
+
+    monkeypatch.setattr(SafePlant, "_send", tracked(SafePlant._send, "layer"))
+    monkeypatch.setattr(SafePlant, "reset", tracked(SafePlant.reset, "layer"))
+    monkeypatch.setattr(twin_module, "settled_tip_mm", tracked(twin_module.settled_tip_mm, "workspace"))
+    steps = {"layer": 0}
+    raw_step = MujocoTwin.step
+
+    def step(self, command):
+        assert inside, "a MujocoTwin was commanded without the safety layer"
+        steps[inside[0]] = steps.get(inside[0], 0) + 1
+        return raw_step(self, command)
+
+    monkeypatch.setattr(MujocoTwin, "step", step)
+    return steps
+
+
+def expected_safety() -> dict:
+    return {**SafetyConfig().to_dict(), "tension_limit_n": 10.0}
+
+
+def test_collection_sweeps_and_replays_command_the_twin_through_the_layer(
+    twin_commands_only_through_the_layer, tmp_path
+):
+    from tdcr.agents.robustness import open_loop_spread
+    from tdcr.plant.sweep import steady_state_sweep
+    from tdcr.sysid.collect import collect_run
+    from tdcr.sysid.excitation import ExcitationConfig
+    from tdcr.sysid.recording import read_recording
+
+    path = collect_run(MujocoTwin(), ExcitationConfig(), 40, tmp_path / "identification.parquet")
+    assert read_recording(path).metadata["plant"]["safety"] == expected_safety()
+    sweep = steady_state_sweep(MujocoTwin(), n_per_axis=2, settle_s=0.1, average_s=0.05)
+    assert sweep.safety == expected_safety()
+    runs = open_loop_spread(MujocoTwin(), np.full((5, 2), 2.0), np.zeros(2), repeats=2, settle_s=0.1)
+    assert runs.paths_mm.shape == (2, 5, 3)
+    assert twin_commands_only_through_the_layer["layer"] > 40 + 4 * 20 + 2 * 5
+
+
+def test_the_fidelity_analyses_command_the_twin_through_the_layer(twin_commands_only_through_the_layer):
+    from tdcr.plant import TwinConfig
+    from tdcr.plant import characterise as ch
+
+    config = TwinConfig()
+    ch.static_map(config, n_levels=2)
+    ch.cross_correlation(config, n_samples=50, max_lag=5)
+    ch.step_response(config, duration_s=0.2)
+    ch.hysteresis_loop(config, step_mm=4.0, hold_s=0.1)
+    ch.creep_experiment(config, hold_s=4.0, resets=1)
+    ch.dropout_statistics(config, n_samples=50)
+    assert twin_commands_only_through_the_layer["layer"] > 0
+
+
+def test_training_and_evaluation_plants_are_behind_the_layer(twin_commands_only_through_the_layer):
+    from tdcr.agents.setup import RunSpec, assemble
+
+    assembled = assemble(RunSpec(backend="plant", task="local", safety_max_step_mm=3.0))
+    assert assembled.description["safety"] == {**expected_safety(), "max_step_mm": 3.0}
+    assembled.env.reset(seed=0)
+    assembled.env.step(np.ones(2))  # sent one step later (the thesis's synchronisation)
+    info = assembled.env.step(np.ones(2))[4]
+    assert info["safety_interventions"] == ["rate_limited"]
+    np.testing.assert_array_equal(assembled.backend.plant._last, [3.0, 3.0])  # 3 mm sent, not 8
+
+
+def test_a_safe_stop_ends_a_recording_and_keeps_its_rows(tmp_path):
+    from tdcr.plant.safety import SafeStopError
+    from tdcr.sysid.collect import collect_run
+    from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
+    from tdcr.sysid.recording import read_recording
+
+    excitation = ExcitationConfig(seed=3)
+    commands = excitation_commands(excitation, 400)
+    first = int(np.argmax(np.abs(commands).max(axis=1) > 6.75))  # 0.15 + 0.2·|u| > 1.5 N
+    assert first > 0
+    plant = SafePlant(TensionPlant(), SafetyConfig(tension_limit_n=1.5))
+    with pytest.raises(SafeStopError, match=rf"sample {first + 1}: .*tension_stop"):
+        collect_run(plant, excitation, 400, tmp_path / "run.parquet")
+    recording = read_recording(tmp_path / "run.parquet")
+    assert not recording.metadata["complete"] and len(recording) == first + 1
+    np.testing.assert_allclose(recording.commands_mm, commands[: first + 1])

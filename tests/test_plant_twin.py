@@ -11,6 +11,7 @@ from scipy.optimize import brentq
 
 from tdcr.plant import MujocoTwin, TwinConfig, measure_workspace
 from tdcr.plant import characterise as ch
+from tdcr.plant.safety import safe_twin
 
 DEFAULT = TwinConfig()
 QUIET = dataclasses.replace(DEFAULT, tendon_friction_n=0.0, creep_stiffness_ratio=0.0)
@@ -18,9 +19,9 @@ QUIET = dataclasses.replace(DEFAULT, tendon_friction_n=0.0, creep_stiffness_rati
 
 
 def settled(config: TwinConfig, command: tuple[float, float], hold_s: float = 3.0) -> np.ndarray:
-    twin = MujocoTwin(config)
-    twin.reset()
-    return ch.ramp_and_settle_mm(twin, np.array(command, dtype=float))
+    plant = safe_twin(config)
+    plant.reset()
+    return ch.ramp_and_settle_mm(plant, np.array(command, dtype=float))
 
 
 # --- 1. antagonistic pairs, static map -----------------------------------------------------------

@@ -16,6 +16,7 @@ from tdcr.agents.policy_file import PolicyFile
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.io import write_json_atomic
 from tdcr.plant import Plant
+from tdcr.plant.safety import safe_plant
 from tdcr.plotting import new_figure, save_figure
 
 
@@ -38,10 +39,16 @@ class OpenLoopRuns:
 def open_loop_spread(
     plant: Plant, inputs_mm: np.ndarray, start_command_mm: np.ndarray, repeats: int, settle_s: float = 2.0
 ) -> OpenLoopRuns:
-    """Replay ``inputs_mm`` open loop ``repeats`` times; tracked positions (invalid: last valid)."""
+    """Replay ``inputs_mm`` open loop ``repeats`` times on ``plant`` (through the safety
+    layer); tracked positions (invalid: last valid).
+
+    A safe stop during a replay raises :class:`~tdcr.plant.safety.SafeStopError` (the rest
+    of that path would start from a reset, not follow the inputs)."""
+    plant = safe_plant(plant)
     paths = []
-    for _ in range(repeats):
+    for repeat in range(repeats):
         plant.reset()
+        stops = plant.stops
         reading = plant.hold(start_command_mm, settle_s)
         last = reading.position_mm
         path = []
@@ -49,6 +56,7 @@ def open_loop_spread(
             reading = plant.step(command)
             last = reading.position_mm if reading.valid else last
             path.append(last)
+        plant.refuse_stops_since(stops, f"open-loop replay {repeat + 1} of {repeats}")
         paths.append(path)
     return OpenLoopRuns(np.array(paths, dtype=float))
 
@@ -91,7 +99,9 @@ def plot_open_loop(result: OpenLoopRuns, goal_mm: np.ndarray, path: Path, title:
 def robustness_study(model, experts, policy_path: Path, plant: Plant, folder: Path, repeats: int = 5) -> dict:
     """Figs. 4.6 and 4.7: from the centre point to the farthest one, the first expert
     trajectory and the sim expert's own commands on the model, each replayed ``repeats``×
-    open loop on ``plant``; plots and ``robustness.json`` in ``folder``."""
+    open loop on ``plant`` (through the safety layer, whose config goes in the JSON); plots
+    and ``robustness.json`` in ``folder``."""
+    plant = safe_plant(plant)
     centre = len(experts.points_mm) // 2
     goal = int(np.argmax(np.linalg.norm(experts.points_mm - experts.points_mm[centre], axis=1)))
     index = int(np.nonzero((experts.start == centre) & (experts.goal == goal) & (experts.round == 0))[0][0])
@@ -108,5 +118,6 @@ def robustness_study(model, experts, policy_path: Path, plant: Plant, folder: Pa
             result, experts.points_mm[goal], folder / f"{name}_open_loop.png", name.replace("_", " ")
         )
         payload[name] = {**result.figures(), "goal_mm": experts.points_mm[goal].tolist(), "plot": str(plot)}
+    payload["safety"] = plant.description()
     write_json_atomic(folder / "robustness.json", payload)
     return payload

@@ -28,7 +28,7 @@ from tdcr.envs.evaluation import (
     step_reference,
 )
 from tdcr.plant import MujocoTwin, TwinConfig
-from tdcr.plant.safety import SafePlant, SafetyConfig
+from tdcr.plant.safety import SafetyConfig, safe_plant
 from tdcr.sysid.narx import NarxModel
 
 DEFAULT_LOCAL_COMMAND_MM = (4.0, 4.0)
@@ -68,10 +68,11 @@ class RunSpec:
     """None: 1 on the plant (the thesis's synchronisation), 0 on the model."""
     motion_penalty: float = 0.0
     action_penalty: float = 0.0
-    safety_max_step_mm: float = 16.0
-    """Plant: the safety layer's rate limit per tracker period (16 mm: full range, no limit);
-    the layer always holds non-finite commands, clips to ±8 mm and stops safely on excess
-    tension or a lost tracker."""
+    safety_max_step_mm: float = SafetyConfig.max_step_mm
+    """Plant: the safety layer's rate limit per tracker period (mm); the one default is
+    :attr:`SafetyConfig.max_step_mm` (16 mm, the full range: why in its docstring). The layer
+    always holds non-finite commands, clips to ±8 mm and stops safely on excess tension, a
+    non-finite reading or a lost tracker (which ends the episode)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -103,7 +104,7 @@ def make_backend(spec: RunSpec, plant=None) -> Backend:
     if spec.backend == "plant":
         plant = plant or MujocoTwin(TwinConfig.from_dict(spec.twin_config, source="twin config"))
         delay = 1 if spec.action_delay_steps is None else spec.action_delay_steps
-        safe = SafePlant(plant, SafetyConfig(max_step_mm=spec.safety_max_step_mm))
+        safe = safe_plant(plant, SafetyConfig(max_step_mm=spec.safety_max_step_mm))
         return PlantBackend(safe, invalid_mode=spec.invalid_mode, action_delay_steps=delay)
     raise ValueError(f"backend must be 'model' or 'plant'. Got {spec.backend!r}")
 
@@ -135,6 +136,8 @@ def assemble(spec: RunSpec, plant=None) -> Assembled:
     weights = spec.reward_weights
     kwargs = {"motion_penalty": spec.motion_penalty, "action_penalty": spec.action_penalty}
     description: dict = {"workspace_mm": backend.workspace.bounds_mm.tolist()}
+    if isinstance(backend, PlantBackend):
+        description["safety"] = backend.plant.description()
     if spec.task == "local":
         goal = np.asarray(
             spec.goal_mm if spec.goal_mm is not None else settled_position(fixed, DEFAULT_LOCAL_COMMAND_MM),

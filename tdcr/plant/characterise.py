@@ -1,8 +1,9 @@
 """The twin's fidelity report: measure each bench behaviour the thesis describes.
 
-Every analysis takes a :class:`TwinConfig`, drives a fresh :class:`MujocoTwin` and returns
-a typed result with the raw series (for plots) and the figures of merit (for JSON and
-tests). :func:`characterise` runs them all.
+Every analysis takes a :class:`TwinConfig` (and a :class:`SafetyConfig`), drives a fresh
+:class:`MujocoTwin` through the safety layer (:func:`safe_twin`; the ground truth is read
+from the twin behind it) and returns a typed result with the raw series (for plots) and the
+figures of merit (for JSON and tests). :func:`characterise` runs them all.
 """
 
 from __future__ import annotations
@@ -14,23 +15,24 @@ import numpy as np
 from tqdm import tqdm
 
 from tdcr.plant.config import TwinConfig
+from tdcr.plant.safety import SafePlant, SafetyConfig, safe_twin
 from tdcr.plant.signals import random_square_wave, triangle_levels
-from tdcr.plant.twin import MujocoTwin
 
 SETTLE_S = 3.0
 """Hold time before a steady state is read; shorter holds mistake ringing for hysteresis."""
 
 
 def settled_position_mm(
-    twin: MujocoTwin, command: tuple[float, float], hold_s: float, average_s: float
+    plant: SafePlant, command: tuple[float, float], hold_s: float, average_s: float
 ) -> np.ndarray:
     """Hold ``command`` for ``hold_s``; the true tip position averaged over the last ``average_s``."""
-    samples = max(1, round(average_s * twin.config.control_rate_hz))
-    twin.hold(command, max(hold_s - average_s, twin.config.control_period_s))
+    config = plant.plant.config
+    samples = max(1, round(average_s * config.control_rate_hz))
+    plant.hold(command, max(hold_s - average_s, config.control_period_s))
     positions = []
     for _ in range(samples):
-        twin.step(command)
-        positions.append(twin.tip_position_mm())
+        plant.step(command)
+        positions.append(plant.plant.tip_position_mm())
     return np.mean(positions, axis=0)
 
 
@@ -55,28 +57,30 @@ class StaticMap:
         }
 
 
-def static_map(config: TwinConfig, pair: int = 0, n_levels: int = 17) -> StaticMap:
+def static_map(
+    config: TwinConfig, pair: int = 0, n_levels: int = 17, safety: SafetyConfig | None = None
+) -> StaticMap:
     """Settle at ``n_levels`` commands from -limit to +limit on ``pair`` (0 = A/D, 1 = B/C).
 
     Each level starts from a tension reset and is reached by a 2 s ramp (a step would
     ring, and stiction would freeze a random point of the ringing), then held 3 s.
     """
-    twin = MujocoTwin(config)
+    plant = safe_twin(config, safety)
     commands = np.linspace(-config.tendon_limit_mm, config.tendon_limit_mm, n_levels)
     positions = []
     for level in commands:
-        twin.reset()
+        plant.reset()
         target = np.array((level, 0.0) if pair == 0 else (0.0, level))
-        positions.append(ramp_and_settle_mm(twin, target))
+        positions.append(ramp_and_settle_mm(plant, target))
     return StaticMap(pair, commands, np.array(positions))
 
 
-def ramp_and_settle_mm(twin: MujocoTwin, target_mm: np.ndarray, ramp_s: float = 2.0) -> np.ndarray:
+def ramp_and_settle_mm(plant: SafePlant, target_mm: np.ndarray, ramp_s: float = 2.0) -> np.ndarray:
     """Ramp linearly from 0 to ``target_mm`` over ``ramp_s``, then settle; true tip (mm)."""
-    n = round(ramp_s * twin.config.control_rate_hz)
+    n = round(ramp_s * plant.limits.rate_hz)
     for k in range(1, n + 1):
-        twin.step(target_mm * k / n)
-    return settled_position_mm(twin, tuple(target_mm), SETTLE_S, 0.5)
+        plant.step(target_mm * k / n)
+    return settled_position_mm(plant, tuple(target_mm), SETTLE_S, 0.5)
 
 
 # --- 2. delay: cross-correlation ------------------------------------------------------------
@@ -112,16 +116,20 @@ def normalised_correlation(a: np.ndarray, b: np.ndarray, max_lag: int) -> np.nda
 
 
 def cross_correlation(
-    config: TwinConfig, n_samples: int = 2400, max_lag: int = 40, seed: int = 1
+    config: TwinConfig,
+    n_samples: int = 2400,
+    max_lag: int = 40,
+    seed: int = 1,
+    safety: SafetyConfig | None = None,
 ) -> CrossCorrelation:
     """Drive the thesis's random square wave and correlate commands with the tracked tip."""
-    twin = MujocoTwin(config)
-    twin.reset()
+    plant = safe_twin(config, safety)
+    plant.reset()
     commands = random_square_wave(np.random.default_rng(seed), n_samples, amplitude_mm=config.tendon_limit_mm)
     positions = np.empty((n_samples, 3))
     for k, command in enumerate(commands):
-        twin.step(command)
-        positions[k] = twin.tip_position_mm()
+        plant.step(command)
+        positions[k] = plant.plant.tip_position_mm()
     return correlations(commands, positions, max_lag)
 
 
@@ -189,17 +197,19 @@ def _ringing(deviation: np.ndarray, peaks: np.ndarray) -> dict:
     }
 
 
-def step_response(config: TwinConfig, step_mm: float = 4.0, duration_s: float = 4.0) -> StepResponse:
+def step_response(
+    config: TwinConfig, step_mm: float = 4.0, duration_s: float = 4.0, safety: SafetyConfig | None = None
+) -> StepResponse:
     """Hold 0 for 1 s, then step pair A/D to ``step_mm``; record the true tip."""
-    twin = MujocoTwin(config)
-    twin.reset()
+    plant = safe_twin(config, safety)
+    plant.reset()
     rate = config.control_rate_hz
     times, positions = [], []
     for k in range(round((1.0 + duration_s) * rate)):
         t = k / rate
-        twin.step((step_mm if t >= 1.0 else 0.0, 0.0))
+        plant.step((step_mm if t >= 1.0 else 0.0, 0.0))
         times.append(t)
-        positions.append(twin.tip_position_mm())
+        positions.append(plant.plant.tip_position_mm())
     return StepResponse(np.array(times), np.array(positions), step_mm, 1.0)
 
 
@@ -236,13 +246,17 @@ class HysteresisLoop:
         }
 
 
-def _sweep_x(config: TwinConfig, levels: np.ndarray, hold_s: float) -> np.ndarray:
-    twin = MujocoTwin(config)
-    twin.reset()
-    return np.array([settled_position_mm(twin, (level, 0.0), hold_s, 0.5)[0] for level in levels])
+def _sweep_x(
+    config: TwinConfig, levels: np.ndarray, hold_s: float, safety: SafetyConfig | None
+) -> np.ndarray:
+    plant = safe_twin(config, safety)
+    plant.reset()
+    return np.array([settled_position_mm(plant, (level, 0.0), hold_s, 0.5)[0] for level in levels])
 
 
-def hysteresis_loop(config: TwinConfig, step_mm: float = 0.5, hold_s: float = 1.5) -> HysteresisLoop:
+def hysteresis_loop(
+    config: TwinConfig, step_mm: float = 0.5, hold_s: float = 1.5, safety: SafetyConfig | None = None
+) -> HysteresisLoop:
     """Sweep 0 → +L → -L → +L → 0 in ``step_mm`` increments, each held ``hold_s``.
 
     Creep is switched off in both runs so the loop isolates stiction.
@@ -250,8 +264,8 @@ def hysteresis_loop(config: TwinConfig, step_mm: float = 0.5, hold_s: float = 1.
     base = dataclasses.replace(config, creep_stiffness_ratio=0.0)
     levels = triangle_levels(config.tendon_limit_mm, step_mm)
     n = round(config.tendon_limit_mm / step_mm)
-    with_friction = _sweep_x(base, levels, hold_s)
-    without = _sweep_x(dataclasses.replace(base, tendon_friction_n=0.0), levels, hold_s)
+    with_friction = _sweep_x(base, levels, hold_s, safety)
+    without = _sweep_x(dataclasses.replace(base, tendon_friction_n=0.0), levels, hold_s, safety)
     return HysteresisLoop(levels, with_friction, without, slice(n, 5 * n))
 
 
@@ -285,19 +299,19 @@ class CreepExperiment:
 
 
 def _resets_hold_resets(
-    config: TwinConfig, command: tuple[float, float], hold_s: float, resets: int
+    config: TwinConfig, command: tuple[float, float], hold_s: float, resets: int, safety: SafetyConfig | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    twin = MujocoTwin(config)
+    plant = safe_twin(config, safety)
 
     def rest_positions() -> np.ndarray:
         rests = []
         for _ in range(resets):
-            twin.reset()
-            rests.append(twin.tip_position_mm())
+            plant.reset()
+            rests.append(plant.plant.tip_position_mm())
         return np.array(rests)
 
     before = rest_positions()
-    twin.hold(command, hold_s)
+    plant.hold(command, hold_s)
     return before, rest_positions()
 
 
@@ -306,6 +320,7 @@ def creep_experiment(
     hold_command_mm: tuple[float, float] = (8.0, 0.0),
     hold_s: float = 3600.0,
     resets: int = 5,
+    safety: SafetyConfig | None = None,
 ) -> CreepExperiment:
     """Thesis fig. 4.1: reset ×5, hold a bent pose for ``hold_s``, reset ×5."""
     frictionless = dataclasses.replace(config, tendon_friction_n=0.0)
@@ -314,7 +329,9 @@ def creep_experiment(
         "no_creep": dataclasses.replace(frictionless, creep_stiffness_ratio=0.0),
         "full_twin": config,
     }
-    rests = {name: _resets_hold_resets(run, hold_command_mm, hold_s, resets) for name, run in runs.items()}
+    rests = {
+        name: _resets_hold_resets(run, hold_command_mm, hold_s, resets, safety) for name, run in runs.items()
+    }
     return CreepExperiment(hold_command_mm, hold_s, rests)
 
 
@@ -359,14 +376,17 @@ def _split_means(values: np.ndarray, key: np.ndarray) -> tuple[float, float]:
     return float(values[key <= median].mean()), float(values[key > median].mean())
 
 
-def dropout_statistics(config: TwinConfig, n_samples: int = 4800, seed: int = 2) -> DropoutStatistics:
+def dropout_statistics(
+    config: TwinConfig, n_samples: int = 4800, seed: int = 2, safety: SafetyConfig | None = None
+) -> DropoutStatistics:
     """Drive the random square wave and record acceleration and validity of each reading."""
-    twin = MujocoTwin(config)
-    twin.reset()
+    plant = safe_twin(config, safety)
+    twin = plant.plant
+    plant.reset()
     commands = random_square_wave(np.random.default_rng(seed), n_samples, amplitude_mm=config.tendon_limit_mm)
     accelerations, lateral, invalid = np.empty(n_samples), np.empty(n_samples), np.empty(n_samples)
     for k, command in enumerate(commands):
-        reading = twin.step(command)
+        reading = plant.step(command)
         accelerations[k] = twin.last_acceleration_m_s2
         lateral[k] = np.hypot(*twin.tip_position_mm()[:2])
         invalid[k] = not reading.valid
@@ -385,10 +405,12 @@ class Characterisation:
     hysteresis: HysteresisLoop
     creep: CreepExperiment
     dropouts: DropoutStatistics
+    safety: dict = dataclasses.field(default_factory=dict)
+    """The safety layer's config every analysis ran under."""
 
     def figures(self) -> dict:
-        """Figures of merit of every analysis, JSON-ready."""
-        return {name: getattr(self, name).figures() for name in ANALYSES}
+        """Figures of merit of every analysis and the safety config, JSON-ready."""
+        return {**{name: getattr(self, name).figures() for name in ANALYSES}, "safety": self.safety}
 
 
 ANALYSES = {
@@ -402,11 +424,14 @@ ANALYSES = {
 """Every analysis of the report, by the name its results carry."""
 
 
-def characterise(config: TwinConfig, progress: bool = False) -> Characterisation:
+def characterise(
+    config: TwinConfig, progress: bool = False, safety: SafetyConfig | None = None
+) -> Characterisation:
     """Run the whole fidelity report (about 10 minutes of simulated time, ~20 s here)."""
+    safety = safety or SafetyConfig()
     results = {}
     with tqdm(ANALYSES.items(), desc="characterise", unit="analysis", disable=not progress) as bar:
         for name, analysis in bar:
             bar.set_postfix_str(name)
-            results[name] = analysis(config)
-    return Characterisation(**results)
+            results[name] = analysis(config, safety=safety)
+    return Characterisation(**results, safety=safe_twin(config, safety).description())

@@ -91,6 +91,7 @@ def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dic
             for i, axis in enumerate("xyz")
         },
         "files": {"data": str(folder / "sweep.csv"), "plot": str(folder / "sweep.png")},
+        "safety": result.safety,
     }
     write_json_atomic(folder / "sweep.json", payload)
     return payload

@@ -28,11 +28,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from tdcr.plant.config import TwinConfig
-from tdcr.plant.interface import Plant, PlantLimits, Reading, SensorFaultError
+from tdcr.plant.interface import Plant, PlantError, PlantLimits, Reading, SensorFaultError
 from tdcr.plant.twin import MujocoTwin
 
 SAFE_STOPS = ("tension_stop", "non_finite_stop", "watchdog_stop", "sensor_fault_stop")
 """Interventions that reset the plant."""
+
+
+class SafeStopError(PlantError):
+    """The safety layer stopped the plant where the caller cannot go on (a recording, a
+    sweep, an open-loop replay): its data after the reset would not follow from its commands."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +109,20 @@ class SafePlant(Plant):
     @property
     def clip_count(self) -> int:  # type: ignore[override]
         return self.interventions["clipped"]
+
+    @property
+    def stops(self) -> int:
+        """Safe stops so far."""
+        return sum(self.interventions[reason] for reason in SAFE_STOPS)
+
+    def refuse_stops_since(self, stops_before: int, what: str) -> None:
+        """Raise :class:`SafeStopError` if a safe stop happened since ``stops`` was ``stops_before``."""
+        if self.stops > stops_before:
+            reasons = {r: self.interventions[r] for r in SAFE_STOPS if self.interventions[r]}
+            raise SafeStopError(
+                f"{what}: the safety layer stopped the plant ({reasons}), so what follows would not "
+                "come from the commands; check the plant (tensions, tracker) and run it again"
+            )
 
     def description(self) -> dict:
         """The safety config in force, with the tension limit it resolved to (for metadata)."""

@@ -9,14 +9,21 @@ from typing import Any
 from tqdm import tqdm
 
 from tdcr.plant import Plant
+from tdcr.plant.safety import SafePlant, safe_plant
 from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
 from tdcr.sysid.recording import Recording, RecordingError, RecordingWriter, base_metadata, unfinished
 
 
-def plant_description(plant: Plant) -> dict:
-    """What a recording says about the plant: its limits and, for the twin, its config."""
-    config = getattr(plant, "config", None)
-    description = {"class": type(plant).__name__, "limits": plant.limits.to_dict()}
+def plant_description(plant: SafePlant) -> dict:
+    """What a recording says about the plant: its limits, the safety layer's config and, for
+    the twin, its config."""
+    inner = plant.plant
+    config = getattr(inner, "config", None)
+    description = {
+        "class": type(inner).__name__,
+        "limits": plant.limits.to_dict(),
+        "safety": plant.description(),
+    }
     if config is not None and hasattr(config, "to_dict"):
         description["config"] = config.to_dict()
     return description
@@ -66,8 +73,11 @@ def collect_run(
 ) -> Path:
     """Reset the plant, then send one excitation command per arriving reading.
 
-    The recording is journaled as it goes (a crash loses at most ``flush_every`` rows)
-    and becomes ``path`` (Parquet) when the run ends.
+    The plant is driven through the safety layer (:func:`safe_plant`; its config goes in
+    the metadata). The recording is journaled as it goes (a crash loses at most
+    ``flush_every`` rows) and becomes ``path`` (Parquet) when the run ends. A safe stop
+    ends the run with :class:`~tdcr.plant.safety.SafeStopError`: the rows before it are
+    kept as an unfinished recording, which ``resume`` continues from a tension reset.
 
     ``resume``: continue an unfinished run at ``path`` (see :func:`unfinished`) instead of
     refusing it; a finished one is left as it is, and with nothing there the run starts
@@ -79,6 +89,7 @@ def collect_run(
     """
     if n_samples < 1:
         raise ValueError(f"n_samples must be >= 1. Got {n_samples}")
+    plant = safe_plant(plant)
     rate = plant.limits.rate_hz
     commands = excitation_commands(excitation, n_samples, rate)
     metadata = base_metadata(
@@ -113,7 +124,10 @@ def collect_run(
             initial=start,
             total=n_samples,
         ):
+            stops = plant.stops
             sent = plant.step(command)
-            writer.append(reading, sent.command_mm, sent.clipped)
+            answer = sent if plant.last_stop is None else plant.last_stop.reading  # not the reset's
+            writer.append(reading, answer.command_mm, answer.clipped)
+            plant.refuse_stops_since(stops, f"{path}: sample {writer.count}")
             reading = sent
     return Path(path)
