@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import pickle
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from tdcr.agents.config import SacConfig
+from tdcr.agents.env_state import EnvStateError, load_env_state, save_env_state
 from tdcr.agents.sac import TrainResult, train_sac
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.sysid.synthetic import linear_narx
@@ -61,7 +64,7 @@ def spec(request, tmp_path) -> RunSpec:
 
 def test_resumed_run_matches_the_uninterrupted_one_bit_for_bit(tmp_path, spec):
     whole = train(spec, tmp_path / "whole")
-    assert (tmp_path / "whole" / "checkpoint" / "environment.pkl").exists()
+    assert (tmp_path / "whole" / "checkpoint" / "environment.npz").exists()
     shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "resumed" / "checkpoint")
     resumed = train(spec, tmp_path / "resumed", resume=True)
 
@@ -76,3 +79,102 @@ def test_resumed_run_matches_the_uninterrupted_one_bit_for_bit(tmp_path, spec):
         np.testing.assert_array_equal(getattr(buffers[0], name)[:TOTAL], getattr(buffers[1], name)[:TOTAL])
     assert [e["step"] for e in resumed.state.evaluations] == SCHEDULE
     assert resumed.state.evaluations == whole.state.evaluations
+
+    # Without the env state the resumed run starts a fresh episode, and diverges from there.
+    shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "fresh" / "checkpoint")
+    (tmp_path / "fresh" / "checkpoint" / "environment.npz").unlink()
+    fresh = train(spec, tmp_path / "fresh", resume=True).model.replay_buffer
+    np.testing.assert_array_equal(fresh.observations[:CHECKPOINT], buffers[1].observations[:CHECKPOINT])
+    assert not np.array_equal(fresh.observations[CHECKPOINT:TOTAL], buffers[1].observations[CHECKPOINT:TOTAL])
+
+
+class Payload:
+    """Unpickling this creates ``marker``: the proof that a file ran code."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def model_env_state(tmp_path) -> tuple[list, Path]:
+    path = tmp_path / "linear.npz"
+    linear_narx().save(path)
+    envs = [assemble(RunSpec(backend="model", model_path=str(path))).env]
+    envs[0].reset(seed=0)
+    envs[0].step(np.ones(2))
+    assert save_env_state(envs, tmp_path / "environment.npz")
+    return envs, tmp_path / "environment.npz"
+
+
+def crafted_files(tmp_path, marker: Path, good: Path) -> dict[str, Path]:
+    """Files an attacker (or a disk) could leave where the env state is read."""
+    files = {name: tmp_path / f"{name}.npz" for name in ("pickle", "object_array", "truncated", "foreign")}
+    files["pickle"].write_bytes(pickle.dumps(Payload(marker)))
+    np.savez(files["object_array"], **{"state.json": np.array([Payload(marker)], dtype=object)})
+    files["truncated"].write_bytes(good.read_bytes()[:200])
+    np.savez(files["foreign"], **{"state.json": np.frombuffer(b'{"format": "other"}', dtype=np.uint8)})
+    return files
+
+
+def test_a_crafted_or_corrupt_env_state_gives_one_line_and_runs_nothing(tmp_path):
+    envs, good = model_env_state(tmp_path)
+    marker = tmp_path / "ran"
+    for name, path in crafted_files(tmp_path, marker, good).items():
+        with pytest.raises(EnvStateError) as raised:
+            load_env_state(envs, path)
+        message = str(raised.value)
+        assert "\n" not in message and str(path) in message, name
+        assert not marker.exists(), name
+    load_env_state(envs, good)  # the real one still loads
+
+
+def test_an_env_state_of_another_twin_config_is_refused_naming_the_field(tmp_path):
+    from tdcr.envs import LocalTask, PlantBackend, ReachEnv
+    from tdcr.plant import MujocoTwin, TwinConfig
+
+    def env(seed: int):
+        return ReachEnv(PlantBackend(MujocoTwin(TwinConfig(seed=seed))), LocalTask(np.zeros(3)))
+
+    saved = env(0)
+    saved.reset(seed=0)
+    assert save_env_state([saved], tmp_path / "environment.npz")
+    with pytest.raises(EnvStateError, match=r"config\.seed: the checkpoint's env had 0, this run's has 1"):
+        load_env_state([env(1)], tmp_path / "environment.npz")
+
+
+def test_the_checkpointed_model_loads_without_unpickling(tmp_path):
+    import base64
+    import json
+    import zipfile
+
+    from tdcr.agents.config import WarmStartConfig
+    from tdcr.agents.sac import MODEL_STATE_KEYS, build_model, load_without_unpickling
+
+    envs, _ = model_env_state(tmp_path)
+    model = build_model(envs[0], SacConfig(seed=0), WarmStartConfig())
+    model.save(tmp_path / "model.zip")
+    state = {key: getattr(model, key) for key in MODEL_STATE_KEYS}
+    marker = tmp_path / "ran"
+    payload = {":serialized:": base64.b64encode(pickle.dumps(Payload(marker))).decode()}
+
+    def crafted(**entries) -> Path:
+        with zipfile.ZipFile(tmp_path / "model.zip") as source:
+            data = {**json.loads(source.read("data")), **entries}
+            members = {name: source.read(name) for name in source.namelist() if name != "data"}
+        path = tmp_path / f"crafted{len(entries)}-{sorted(entries)[0]}.zip"
+        with zipfile.ZipFile(path, "w") as target:
+            target.writestr("data", json.dumps(data))
+            for name, content in members.items():
+                target.writestr(name, content)
+        return path
+
+    # Every entry SB3 pickled is rebuilt, a poisoned one included: nothing is unpickled ...
+    loaded = load_without_unpickling(crafted(_last_obs=payload, lr_schedule=payload), model, state)
+    assert not marker.exists()
+    assert_same_state(loaded.get_parameters(), model.get_parameters())
+    # ... and an entry a resume does not know is refused, not unpickled.
+    with pytest.raises(EnvStateError, match=r"pickled entries \['evil'\]"):
+        load_without_unpickling(crafted(evil=payload), model, state)
+    assert not marker.exists()

@@ -44,6 +44,11 @@ _DIVERGENCE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
 )
 
+_PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+"""What a checkpoint saves of MuJoCo's data: everything ``mj_step`` integrates from."""
+_MUTABLE_MODEL_FIELDS = ("qpos_spring", "actuator_gainprm", "actuator_biasprm")
+"""Model fields the twin writes at run time (creep reference; tension vs displacement mode)."""
+
 _HOLD_SETTLE_S = 3.0
 """Simulated time a hold runs in full physics before creep is advanced analytically."""
 _HOLD_CHUNKS = 12
@@ -152,6 +157,39 @@ class MujocoTwin(Plant):
             self.time_s += chunk_s - resettle_s
             reading = self._step_for(command, resettle_s)
         return reading
+
+    # --- state for checkpoints ------------------------------------------------------------
+    physics_attributes = ("model", "data")
+    """Attributes whose state :meth:`physics_state` holds (the rest are plain values)."""
+
+    def physics_state(self) -> dict[str, np.ndarray]:
+        """The simulator's mutable state as arrays: MuJoCo's integration state (time, qpos,
+        qvel, act, warm start, controls, applied forces; ``mj_getState``), the model fields
+        the twin changes at run time (creep reference, tension/displacement mode) and the
+        divergence-warning counters. With :meth:`restore_physics_state`, a twin continues
+        bit for bit (the next ``mj_step`` recomputes everything derived)."""
+        state = np.empty(mujoco.mj_stateSize(self.model, _PHYSICS_STATE))
+        mujoco.mj_getState(self.model, self.data, state, _PHYSICS_STATE)
+        return {
+            "integration": state,
+            "warnings": np.array([self.data.warning[w].number for w in _DIVERGENCE_WARNINGS]),
+            **{name: getattr(self.model, name).copy() for name in _MUTABLE_MODEL_FIELDS},
+        }
+
+    def restore_physics_state(self, state: dict[str, np.ndarray]) -> None:
+        """Undo :meth:`physics_state` (of a twin of the same config); ValueError if it does not fit."""
+        expected = self.physics_state()
+        for name, value in expected.items():
+            given = state.get(name)
+            if not isinstance(given, np.ndarray) or given.shape != value.shape:
+                raise ValueError(
+                    f"physics state {name!r} has shape {np.shape(given)}, expected {value.shape}"
+                )
+        mujoco.mj_setState(self.model, self.data, state["integration"], _PHYSICS_STATE)
+        for w, number in zip(_DIVERGENCE_WARNINGS, state["warnings"], strict=True):
+            self.data.warning[w].number = int(number)
+        for name in _MUTABLE_MODEL_FIELDS:
+            getattr(self.model, name)[...] = state[name]
 
     # --- internals ------------------------------------------------------------------------
     def _step_for(self, command: object, duration_s: float) -> Reading:
