@@ -4,21 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import ScriptedPlant
+from conftest import ScriptedPlant, TensionPlant
 
-from tdcr.plant import MujocoTwin, Reading
-from tdcr.plant.safety import SafePlant, SafetyConfig
-
-
-class TensionPlant(ScriptedPlant):
-    """Tension grows with the command: 0.15 N + 0.2 N per mm of |command|."""
-
-    def _reading(self, command: np.ndarray, valid: bool) -> Reading:
-        reading = super()._reading(command, valid)
-        tension = np.full(4, 0.15 + 0.2 * float(np.abs(command).max()))
-        return Reading(
-            reading.time_s, reading.position_mm, reading.tendon_displacement_mm, tension, command.copy()
-        )
+from tdcr.plant import MujocoTwin, Reading, SensorFaultError
+from tdcr.plant.safety import SafePlant, SafetyConfig, safe_plant, safe_twin
 
 
 def adversarial_commands(rng: np.random.Generator, n: int) -> list:
@@ -49,6 +38,7 @@ def test_a_million_adversarial_actions_never_exceed_a_limit():
     rng = np.random.default_rng(0)
     previous = np.zeros(2)
     resets_before = plant.resets
+    over_tension = 0
     for _chunk in range(10):
         for command in adversarial_commands(rng, 100_000):
             resets = plant.resets
@@ -57,13 +47,18 @@ def test_a_million_adversarial_actions_never_exceed_a_limit():
             assert np.all(np.isfinite(sent))
             assert np.all(np.abs(sent) <= 8.0)
             assert np.all(np.abs(sent - previous) <= 2.0 + 1e-12)
+            # 0.15 + 0.2·|u| > 1.5 N exactly when |u| > 6.75 mm: such a reading, and only
+            # such a reading, is answered by a safe stop in the same step.
+            exceeded = 0.15 + 0.2 * float(np.abs(sent).max()) > 1.5
+            over_tension += exceeded
+            assert ("tension_stop" in safe.last_interventions) == exceeded
+            assert (plant.resets > resets) == (safe.last_stop is not None)
             previous = np.zeros(2) if plant.resets > resets else sent
         plant.sent.clear()
     counts = safe.interventions
     assert plant.steps == 1_000_000
     assert counts["non_finite_held"] > 0 and counts["clipped"] > 0 and counts["rate_limited"] > 0
-    # 0.15 + 0.2·|u| > 1.5 N for |u| > 6.75 mm: every such reading was followed by a safe stop.
-    assert counts["tension_stop"] > 0
+    assert counts["tension_stop"] == over_tension > 0
     assert counts["watchdog_stop"] == 1
     assert plant.resets - resets_before == counts["tension_stop"] + counts["watchdog_stop"]
 
@@ -109,3 +104,198 @@ def test_rate_limit_ramps_a_step_command_on_the_twin():
     sent = [safe.step((8.0, -8.0)).command_mm for _ in range(10)]
     np.testing.assert_allclose([s[0] for s in sent], [1, 2, 3, 4, 5, 6, 7, 8, 8, 8])
     np.testing.assert_allclose([s[1] for s in sent], [-1, -2, -3, -4, -5, -6, -7, -8, -8, -8])
+
+
+class FaultyPlant(ScriptedPlant):
+    """A scripted plant whose reading of chosen steps (1-based) gets the given fields replaced."""
+
+    def __init__(self, faults: dict[int, dict]) -> None:
+        super().__init__()
+        self.faults = faults
+
+    def step(self, command) -> Reading:
+        reading = super().step(command)
+        fields = {**vars(reading), **self.faults.get(self.steps, {})}
+        fields.pop("position_rejected")
+        return Reading(**fields)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("field", ["tendon_tension_n", "tendon_displacement_mm"])
+def test_a_non_finite_measurement_stops_safely_and_is_counted(field, bad):
+    plant = FaultyPlant({3: {field: np.array([0.15, bad, 0.15, 0.15])}})
+    safe = SafePlant(plant)
+    safe.reset()
+    for _ in range(2):
+        assert safe.step((1.0, 0.0)).valid and safe.last_stop is None
+    reading = safe.step((1.0, 0.0))  # step 3: the faulty reading
+    assert safe.last_interventions == ["non_finite_stop"]
+    assert safe.interventions["non_finite_stop"] == 1 and plant.resets == 2
+    assert np.isnan(safe.last_stop.reading.__getattribute__(field)[1]) == np.isnan(bad)
+    np.testing.assert_array_equal(reading.position_mm, [0.0, 0.0, -195.0])  # the reset's reading
+
+
+def test_a_non_finite_position_is_never_valid():
+    reading = Reading(0.0, np.array([1.0, np.nan, -195.0]), np.zeros(4), np.zeros(4), np.zeros(2))
+    assert not reading.valid and reading.position_mm is None and reading.position_rejected
+    finite = Reading(0.0, np.array([1.0, 2.0, -195.0]), np.zeros(4), np.zeros(4), np.zeros(2))
+    assert finite.valid and not finite.position_rejected
+
+
+def test_a_non_finite_position_given_as_valid_stops_safely():
+    plant = FaultyPlant({2: {"position_mm": np.array([np.inf, 0.0, -195.0])}})
+    safe = SafePlant(plant)
+    safe.reset()
+    safe.step((1.0, 0.0))
+    reading = safe.step((1.0, 0.0))
+    assert safe.last_interventions == ["non_finite_stop"] and plant.resets == 2
+    assert reading.valid and np.all(np.isfinite(reading.position_mm))
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("tendon_tension_n", np.full(3, 0.15)),
+        ("tendon_tension_n", np.full(5, 0.15)),
+        ("position_mm", np.zeros(2)),
+    ],
+)
+def test_a_mis_shaped_reading_is_a_fault_that_stops_the_plant(field, value):
+    plant = FaultyPlant({2: {field: value}})
+    safe = SafePlant(plant)
+    safe.reset()
+    safe.step((1.0, 0.0))
+    with pytest.raises(SensorFaultError, match=rf"{field} has shape \({len(value)},\).*stopped safely"):
+        safe.step((1.0, 0.0))
+    assert safe.interventions["sensor_fault_stop"] == 1 and plant.resets == 2
+
+
+def test_the_layer_hands_a_safe_hold_to_the_twins_fast_hold():
+    direct = MujocoTwin()
+    direct.reset()
+    expected = direct.hold((8.0, -3.0), 5.0)
+    safe = safe_twin()
+    safe.reset()
+    held = safe.hold((8.0, -3.0), 5.0)
+    assert held.time_s == expected.time_s  # 5 s: the analytic path, not 200 checked steps
+    np.testing.assert_array_equal(held.position_mm, expected.position_mm)
+    assert safe.interventions == {}
+
+
+def test_a_rate_limited_hold_ramps_first_then_holds():
+    plant = ScriptedPlant()
+    plant.simulated_hold = True
+    safe = SafePlant(plant, SafetyConfig(max_step_mm=1.0))
+    safe.reset()
+    reading = safe.hold((5.0, 0.0), 1.0)
+    assert [float(s[0]) for s in plant.sent] == [1.0, 2.0, 3.0, 4.0, *[5.0] * 36]
+    assert safe.interventions["rate_limited"] == 4 and reading.command_mm[0] == 5.0
+
+
+def test_safe_plant_wraps_once():
+    safe = safe_plant(ScriptedPlant())
+    assert safe_plant(safe) is safe
+    with pytest.raises(ValueError, match="already behind the safety layer"):
+        safe_plant(safe, SafetyConfig(max_step_mm=1.0))
+    with pytest.raises(TypeError):
+        SafePlant(safe)
+
+
+@pytest.fixture
+def twin_commands_only_through_the_layer(monkeypatch):
+    """Fail any step of a MujocoTwin that does not come through the safety layer. The one
+    exception is the twin measuring its own workspace (``settled_tip_mm``), which the layer
+    reads as the plant's limits when it is built."""
+    from tdcr.plant import twin as twin_module
+
+    inside: list[str] = []
+
+    def tracked(function, name):
+        def wrapper(*args, **kwargs):
+            inside.append(name)
+            try:
+                return function(*args, **kwargs)
+            finally:
+                inside.pop()
+
+        return wrapper
+
+    monkeypatch.setattr(SafePlant, "_send", tracked(SafePlant._send, "layer"))
+    monkeypatch.setattr(SafePlant, "reset", tracked(SafePlant.reset, "layer"))
+    monkeypatch.setattr(twin_module, "settled_tip_mm", tracked(twin_module.settled_tip_mm, "workspace"))
+    steps = {"layer": 0}
+    raw_step = MujocoTwin.step
+
+    def step(self, command):
+        assert inside, "a MujocoTwin was commanded without the safety layer"
+        steps[inside[0]] = steps.get(inside[0], 0) + 1
+        return raw_step(self, command)
+
+    monkeypatch.setattr(MujocoTwin, "step", step)
+    return steps
+
+
+def expected_safety() -> dict:
+    return {**SafetyConfig().to_dict(), "tension_limit_n": 10.0}
+
+
+def test_collection_sweeps_and_replays_command_the_twin_through_the_layer(
+    twin_commands_only_through_the_layer, tmp_path
+):
+    from tdcr.agents.robustness import open_loop_spread
+    from tdcr.plant.sweep import steady_state_sweep
+    from tdcr.sysid.collect import collect_run
+    from tdcr.sysid.excitation import ExcitationConfig
+    from tdcr.sysid.recording import read_recording
+
+    path = collect_run(MujocoTwin(), ExcitationConfig(), 40, tmp_path / "identification.parquet")
+    assert read_recording(path).metadata["plant"]["safety"] == expected_safety()
+    sweep = steady_state_sweep(MujocoTwin(), n_per_axis=2, settle_s=0.1, average_s=0.05)
+    assert sweep.safety == expected_safety()
+    runs = open_loop_spread(MujocoTwin(), np.full((5, 2), 2.0), np.zeros(2), repeats=2, settle_s=0.1)
+    assert runs.paths_mm.shape == (2, 5, 3)
+    assert twin_commands_only_through_the_layer["layer"] > 40 + 4 * 20 + 2 * 5
+
+
+def test_the_fidelity_analyses_command_the_twin_through_the_layer(twin_commands_only_through_the_layer):
+    from tdcr.plant import TwinConfig
+    from tdcr.plant import characterise as ch
+
+    config = TwinConfig()
+    ch.static_map(config, n_levels=2)
+    ch.cross_correlation(config, n_samples=50, max_lag=5)
+    ch.step_response(config, duration_s=0.2)
+    ch.hysteresis_loop(config, step_mm=4.0, hold_s=0.1)
+    ch.creep_experiment(config, hold_s=4.0, resets=1)
+    ch.dropout_statistics(config, n_samples=50)
+    assert twin_commands_only_through_the_layer["layer"] > 0
+
+
+def test_training_and_evaluation_plants_are_behind_the_layer(twin_commands_only_through_the_layer):
+    from tdcr.agents.setup import RunSpec, assemble
+
+    assembled = assemble(RunSpec(backend="plant", task="local", safety_max_step_mm=3.0))
+    assert assembled.description["safety"] == {**expected_safety(), "max_step_mm": 3.0}
+    assembled.env.reset(seed=0)
+    assembled.env.step(np.ones(2))  # sent one step later (the thesis's synchronisation)
+    info = assembled.env.step(np.ones(2))[4]
+    assert info["safety_interventions"] == ["rate_limited"]
+    np.testing.assert_array_equal(assembled.backend.plant._last, [3.0, 3.0])  # 3 mm sent, not 8
+
+
+def test_a_safe_stop_ends_a_recording_and_keeps_its_rows(tmp_path):
+    from tdcr.plant.safety import SafeStopError
+    from tdcr.sysid.collect import collect_run
+    from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
+    from tdcr.sysid.recording import read_recording
+
+    excitation = ExcitationConfig(seed=3)
+    commands = excitation_commands(excitation, 400)
+    first = int(np.argmax(np.abs(commands).max(axis=1) > 6.75))  # 0.15 + 0.2·|u| > 1.5 N
+    assert first > 0
+    plant = SafePlant(TensionPlant(), SafetyConfig(tension_limit_n=1.5))
+    with pytest.raises(SafeStopError, match=rf"sample {first + 1}: .*tension_stop"):
+        collect_run(plant, excitation, 400, tmp_path / "run.parquet")
+    recording = read_recording(tmp_path / "run.parquet")
+    assert not recording.metadata["complete"] and len(recording) == first + 1
+    np.testing.assert_allclose(recording.commands_mm, commands[: first + 1])

@@ -44,6 +44,11 @@ _DIVERGENCE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
 )
 
+_PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+"""What a checkpoint saves of MuJoCo's data: everything ``mj_step`` integrates from."""
+_MUTABLE_MODEL_FIELDS = ("qpos_spring", "actuator_gainprm", "actuator_biasprm")
+"""Model fields the twin writes at run time (creep reference; tension vs displacement mode)."""
+
 _HOLD_SETTLE_S = 3.0
 """Simulated time a hold runs in full physics before creep is advanced analytically."""
 _HOLD_CHUNKS = 12
@@ -65,6 +70,8 @@ class MujocoTwin(Plant):
         config: physical parameters; see :class:`TwinConfig` for units and defaults.
         strict: refuse out-of-range commands instead of clipping them.
     """
+
+    simulated_hold = True
 
     def __init__(self, config: TwinConfig | None = None, strict: bool = False) -> None:
         self.config = config or TwinConfig()
@@ -151,6 +158,39 @@ class MujocoTwin(Plant):
             reading = self._step_for(command, resettle_s)
         return reading
 
+    # --- state for checkpoints ------------------------------------------------------------
+    physics_attributes = ("model", "data")
+    """Attributes whose state :meth:`physics_state` holds (the rest are plain values)."""
+
+    def physics_state(self) -> dict[str, np.ndarray]:
+        """The simulator's mutable state as arrays: MuJoCo's integration state (time, qpos,
+        qvel, act, warm start, controls, applied forces; ``mj_getState``), the model fields
+        the twin changes at run time (creep reference, tension/displacement mode) and the
+        divergence-warning counters. With :meth:`restore_physics_state`, a twin continues
+        bit for bit (the next ``mj_step`` recomputes everything derived)."""
+        state = np.empty(mujoco.mj_stateSize(self.model, _PHYSICS_STATE))
+        mujoco.mj_getState(self.model, self.data, state, _PHYSICS_STATE)
+        return {
+            "integration": state,
+            "warnings": np.array([self.data.warning[w].number for w in _DIVERGENCE_WARNINGS]),
+            **{name: getattr(self.model, name).copy() for name in _MUTABLE_MODEL_FIELDS},
+        }
+
+    def restore_physics_state(self, state: dict[str, np.ndarray]) -> None:
+        """Undo :meth:`physics_state` (of a twin of the same config); ValueError if it does not fit."""
+        expected = self.physics_state()
+        for name, value in expected.items():
+            given = state.get(name)
+            if not isinstance(given, np.ndarray) or given.shape != value.shape:
+                raise ValueError(
+                    f"physics state {name!r} has shape {np.shape(given)}, expected {value.shape}"
+                )
+        mujoco.mj_setState(self.model, self.data, state["integration"], _PHYSICS_STATE)
+        for w, number in zip(_DIVERGENCE_WARNINGS, state["warnings"], strict=True):
+            self.data.warning[w].number = int(number)
+        for name in _MUTABLE_MODEL_FIELDS:
+            getattr(self.model, name)[...] = state[name]
+
     # --- internals ------------------------------------------------------------------------
     def _step_for(self, command: object, duration_s: float) -> Reading:
         """Step with a constant command for ``duration_s`` (at least one step)."""
@@ -234,20 +274,29 @@ class MujocoTwin(Plant):
         )
 
 
+def settled_tip_mm(config: TwinConfig, command_mm: tuple[float, float], hold_s: float = 3.0) -> np.ndarray:
+    """True tip position (mm) of a fresh twin of ``config`` after a tension reset and a
+    ``hold_s`` hold of ``command_mm`` (ringing must die out before a steady state is read).
+
+    A fresh twin per call: with stiction and creep the result would otherwise depend on
+    what the twin did before. (The twin's own metadata: it drives the raw twin, not the
+    safety layer, whose construction reads these limits; the commands are constant and
+    within the tendon limit.)
+    """
+    twin = MujocoTwin(config)
+    twin.reset()
+    twin.hold(command_mm, hold_s)
+    return twin.tip_position_mm()
+
+
 @functools.lru_cache(maxsize=16)
 def measure_workspace(config: TwinConfig) -> dict[str, tuple[float, float]]:
     """Range of the true tip position (mm) over the 3×3 grid of commands {-L, 0, L}².
 
-    Each point is held 3 s from a reset on a fresh twin (ringing must die out before a
-    steady state is read). Cached per config.
+    Each point is held 3 s from a tension reset of a fresh twin (:func:`settled_tip_mm`),
+    so the bounds do not depend on the order of the points. Cached per config.
     """
-    twin = MujocoTwin(config)
-    twin.reset()
     limit = config.tendon_limit_mm
-    points = []
-    for a in (-limit, 0.0, limit):
-        for b in (-limit, 0.0, limit):
-            twin.hold((a, b), 3.0)
-            points.append(twin.tip_position_mm())
-    stacked = np.array(points)
+    grid = [(a, b) for a in (-limit, 0.0, limit) for b in (-limit, 0.0, limit)]
+    stacked = np.array([settled_tip_mm(config, command) for command in grid])
     return {axis: (float(stacked[:, i].min()), float(stacked[:, i].max())) for i, axis in enumerate("xyz")}
