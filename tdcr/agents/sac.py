@@ -26,7 +26,8 @@ from tdcr.agents.policy_file import PolicyFile, save_actor_of, warm_start
 from tdcr.io import atomic_path, write_bytes_atomic, write_json_atomic
 
 Evaluator = Callable[[Policy], dict[str, float]]
-"""Deterministic policy → metrics (must include ``score_mm``: lower is better)."""
+"""Deterministic policy → metrics; must include ``score_mm`` (mm, lower is better) and ``return``
+(the sum of rewards, higher is better: it selects the best policy, :func:`best_evaluation`)."""
 
 
 class TdcrSAC(SAC):
@@ -128,8 +129,27 @@ class TrainState:
     wall_seconds: float = 0.0
 
 
+BEST_POLICY = "best_policy.pt"
+"""The best evaluated policy of a run, beside the final ``policy.pt`` (same format)."""
+
+
+def best_evaluation(evaluations: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The evaluation with the highest ``return`` (the earliest of equals), with its ``index``
+    in the run: the thesis's best rollout ("the highest return on the validation trajectory",
+    figs. 4.11, 4.12, 4.16). None before the first evaluation."""
+    if not evaluations:
+        return None
+    index = max(range(len(evaluations)), key=lambda k: (evaluations[k]["return"], -k))
+    return {"index": index, **evaluations[index]}
+
+
 class EvaluationCallback(BaseCallback):
-    """Evaluate the deterministic policy at the scheduled step counts; log CSV + TensorBoard."""
+    """Evaluate the deterministic policy at the scheduled step counts; log CSV + TensorBoard.
+
+    ``on_best`` (optional) is called with :func:`best_evaluation` whenever an evaluation's
+    return beats every earlier one of the run (a resumed run's earlier ones included), so the
+    policy at that moment can be kept (:data:`BEST_POLICY`).
+    """
 
     def __init__(
         self,
@@ -139,16 +159,21 @@ class EvaluationCallback(BaseCallback):
         state: TrainState,
         csv_path: Path,
         reset_after: bool = True,
+        on_best: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         super().__init__()
         self.evaluator, self.policy, self.state, self.csv_path = evaluator, policy, state, csv_path
         done = {e["step"] for e in state.evaluations}
         self.pending = [s for s in schedule if s not in done]
         self.reset_after = reset_after
+        self.on_best = on_best
 
     def evaluate_now(self) -> dict[str, Any]:
         metrics = {"step": int(self.num_timesteps), **self.evaluator(self.policy)}
         self.state.evaluations.append(metrics)
+        best = best_evaluation(self.state.evaluations)
+        if self.on_best is not None and best["index"] == len(self.state.evaluations) - 1:
+            self.on_best(best)
         for key, value in metrics.items():
             if key != "step":
                 self.logger.record(f"eval/{key}", value)
@@ -443,8 +468,10 @@ def train_sac(
     ``warm`` (default: none) adds the warm-start techniques of :class:`WarmStartConfig`;
     ``guide_policy`` is the policy file its residual or jump-start guide runs.
     ``folder`` receives ``run.json`` (the resolved config), ``evaluations.csv``, TensorBoard
-    and CSV logs, ``checkpoint/`` and at the end ``model.zip`` and ``policy.pt`` (SAC only:
-    a CrossQ actor has batch renormalisation, which policy files do not describe).
+    and CSV logs, ``checkpoint/``, ``best_policy.pt`` (rewritten atomically whenever an
+    evaluation's return beats the run's best so far; its metadata's ``best_evaluation`` says
+    which) and at the end ``model.zip`` and ``policy.pt`` (policy files: SAC only, a CrossQ
+    actor has batch renormalisation, which policy files do not describe).
     """
     folder = Path(folder)
     checkpoint = folder / "checkpoint"
@@ -484,7 +511,19 @@ def train_sac(
         )
     model.set_logger(configure(str(folder / "logs"), ["csv", "tensorboard"]))
     policy = deployed_policy(model, warm, guide)
-    evaluation = EvaluationCallback(evaluator, policy, schedule, state, folder / "evaluations.csv")
+
+    def keep_best(best: dict[str, Any]) -> None:
+        metadata = policy_metadata(model, warm, guide_policy, run_metadata)
+        save_actor_of(model, folder / BEST_POLICY, {**metadata, "best_evaluation": best})
+
+    evaluation = EvaluationCallback(
+        evaluator,
+        policy,
+        schedule,
+        state,
+        folder / "evaluations.csv",
+        on_best=keep_best if config.algorithm == "sac" else None,
+    )
     callbacks = CallbackList(
         [
             evaluation,
@@ -502,17 +541,27 @@ def train_sac(
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False)
     state.wall_seconds = time.perf_counter() - started
     model.save(folder / "model.zip")
-    metadata = {"trained_steps": int(model.num_timesteps), **(run_metadata or {})}
-    if warm.guide == "residual":
-        metadata["residual_of"] = {"guide": str(guide_policy), "scale": warm.residual_scale}
     if config.algorithm == "sac":  # CrossQ's batch-renormalised actor lives in model.zip only
-        save_actor_of(model, folder / "policy.pt", metadata)
+        save_actor_of(model, folder / "policy.pt", policy_metadata(model, warm, guide_policy, run_metadata))
     write_json_atomic(
         folder / "result.json",
         {
             "num_timesteps": int(model.num_timesteps),
             "evaluations": state.evaluations,
+            "best_evaluation": best_evaluation(state.evaluations),
             "wall_seconds": state.wall_seconds,
         },
     )
     return TrainResult(model, state, folder, policy)
+
+
+def policy_metadata(
+    model: SAC, warm: WarmStartConfig, guide_policy: Path | None, run_metadata: dict[str, Any] | None
+) -> dict[str, Any]:
+    """What a policy file of this run records: the steps trained so far, the run's metadata
+    and, for a residual agent, its guide and scale (so that the file deploys guide plus
+    correction, :class:`tdcr.agents.policy_file.PolicyFile`)."""
+    metadata = {"trained_steps": int(model.num_timesteps), **(run_metadata or {})}
+    if warm.guide == "residual":
+        metadata["residual_of"] = {"guide": str(guide_policy), "scale": warm.residual_scale}
+    return metadata
