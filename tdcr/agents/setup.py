@@ -21,12 +21,15 @@ from tdcr.envs import (
     TrackTask,
 )
 from tdcr.envs.evaluation import (
+    Reference,
     evaluation_goals,
+    global_reference,
     goal_evaluator,
     reference_evaluator,
     skew_sine_reference,
-    step_reference,
+    thesis_reference,
 )
+from tdcr.experts.points import GRID_EXTENT, GRID_POINTS, command_grid
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.plant.safety import SafePlant, SafetyConfig
 from tdcr.sysid.narx import NarxModel
@@ -57,10 +60,14 @@ class RunSpec:
     task: Literal["local", "global", "track"] = "local"
     goal_mm: tuple[float, float, float] | None = None
     """Local goal; default: the backend's settled position at ``DEFAULT_LOCAL_COMMAND_MM``."""
-    grid: int = 3
+    grid: int = GRID_POINTS
     """Global/track: points per axis of the command grid whose settled positions are the targets."""
-    grid_extent: float = 0.75
-    """Fraction of the tendon limit the grid spans (the thesis kept away from the edge)."""
+    grid_extent: float = GRID_EXTENT
+    """Fraction of the tendon limit the grid spans: by default the experts' grid (one
+    definition, :data:`tdcr.experts.points.GRID_EXTENT`)."""
+    evaluation_reference: Reference | None = None
+    """Global task: the reference its evaluations follow (``step`` or ``skew``); None: the
+    thesis's, step on the model (§3.5.2) and skew-sine on the plant (§3.5.4)."""
     reward_axes: str = "xyz"
     """Axes rewarded (the global plant policy of the thesis: ``xz``)."""
     invalid_mode: Literal["extrapolate", "valid_only"] = "extrapolate"
@@ -115,8 +122,7 @@ def settled_position(backend: Backend, command_mm) -> np.ndarray:
 
 def target_points(backend: Backend, spec: RunSpec) -> tuple[np.ndarray, np.ndarray]:
     """Commands of the grid and the positions the backend settles at (measured now)."""
-    levels = np.linspace(-spec.grid_extent, spec.grid_extent, spec.grid) * backend.tendon_limit_mm
-    commands = np.array([(a, b) for a in levels for b in levels])
+    commands = command_grid(spec.grid, spec.grid_extent, backend.tendon_limit_mm)
     return commands, np.array([settled_position(backend, c) for c in commands])
 
 
@@ -154,7 +160,9 @@ def assemble(spec: RunSpec, plant=None) -> Assembled:
         )
         if spec.task == "global":
             task = GlobalTask(commands, positions, reward_weights=weights)
-            evaluator = reference_evaluator(fixed, step_reference(goals), weights)
+            kind = spec.evaluation_reference or thesis_reference(spec.backend)
+            evaluator = reference_evaluator(fixed, global_reference(kind, goals, neutral), weights)
+            description["evaluation_reference"] = kind
         elif spec.task == "track":
             reference = skew_sine_reference(goals, neutral)
             task = TrackTask(reference, reward_weights=weights)

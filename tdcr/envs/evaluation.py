@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -198,16 +199,46 @@ def goal_evaluator(
     return evaluate
 
 
+@dataclass(frozen=True)
+class ReferenceEvaluator:
+    """Evaluator that follows ``reference_mm``; ``score_mm`` is the RMS tracking error."""
+
+    backend: Backend
+    reference_mm: np.ndarray
+    reward_weights: tuple[float, float, float] | np.ndarray = (1.0, 1.0, 1.0)
+    steps_per_goal: int = STEPS_PER_GOAL
+
+    def __call__(self, policy: Policy) -> dict:
+        run = rollout(policy, self.backend, self.reference_mm, self.reward_weights, self.steps_per_goal)
+        metrics = run.metrics()
+        return {"score_mm": metrics["rms_error_mm"], **metrics}
+
+
 def reference_evaluator(
     backend: Backend,
     reference_mm: np.ndarray,
     reward_weights=(1.0, 1.0, 1.0),
     steps_per_goal: int = STEPS_PER_GOAL,
-) -> Callable[[Policy], dict]:
+) -> ReferenceEvaluator:
     """Evaluator that follows a reference; ``score_mm`` is the RMS tracking error."""
+    return ReferenceEvaluator(backend, np.asarray(reference_mm, dtype=float), reward_weights, steps_per_goal)
 
-    def evaluate(policy: Policy) -> dict:
-        metrics = rollout(policy, backend, reference_mm, reward_weights, steps_per_goal).metrics()
-        return {"score_mm": metrics["rms_error_mm"], **metrics}
 
-    return evaluate
+Reference = Literal["step", "skew"]
+
+
+def thesis_reference(backend_kind: str) -> Reference:
+    """The reference the thesis evaluated a global policy on: in simulation the step reference
+    (the validation trajectory, §3.5.2, figs. 4.10, 4.11), on the plant the skew-sine one built
+    from the points measured there (§3.5.4, fig. 4.17: "the evaluation trajectory is
+    constructed out of this same list, using skew sines")."""
+    return "skew" if backend_kind == "plant" else "step"
+
+
+def global_reference(kind: Reference, goals_mm: np.ndarray, start_mm: np.ndarray) -> np.ndarray:
+    """The 12-goal evaluation reference of a global policy: ``step`` or ``skew`` (from ``start_mm``)."""
+    if kind == "step":
+        return step_reference(goals_mm)
+    if kind == "skew":
+        return skew_sine_reference(goals_mm, start_mm)
+    raise ValueError(f"an evaluation reference is 'step' or 'skew'. Got {kind!r}")

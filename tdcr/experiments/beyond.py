@@ -1,4 +1,4 @@
-"""The warm starts beyond the thesis (issue 7) as study arms, next to the thesis's three.
+"""The warm starts beyond the thesis as study arms, next to the thesis's three.
 
 Every arm starts SAC on the plant's local task from what the model stage produced: the
 cloned students (one per seed), the demonstrations, the sim experts and their rollouts on

@@ -40,7 +40,7 @@ class Profile:
     global_episodes: int
     global_evaluations: int
     beyond_episodes: int
-    """Episodes per trial of the beyond-the-thesis arms (issue 7)."""
+    """Episodes per trial of the beyond-the-thesis arms."""
 
 
 PROFILES = {
@@ -319,7 +319,6 @@ def _global(ctx: Context) -> dict:
         1,
         task="global",
         reward_axes="xz",
-        grid_extent=0.75,
     )
     return run_study(config, ctx.path("global"), ctx.executor, ctx.workers)
 

@@ -2,9 +2,11 @@
 
 An arm is a way of starting SAC on the plant (:class:`Arm`): the thesis's arms differ only
 in the actor's initialisation (``random``: none; a policy file per seed for warm starts);
-the further arms (issue 7) add prior data, critic pretraining, a guide policy, another
+the warm starts beyond the thesis add prior data, critic pretraining, a guide policy, another
 algorithm or reward shaping. Every (arm, seed) is one trial on the plant; all arms of a seed
-share the SAC seed, so the random arm's initial network is the student's basis. Per arm:
+share the SAC seed, so the random arm's initial network is the student's basis. As in the
+thesis, arms from scratch get only valid readings, arms with a prior policy extrapolated
+ones (:meth:`Arm.run_spec`). Per arm:
 
 * learning curve: the deterministic evaluation's steady-state error (mm) against plant
   steps, mean over seeds with a 95 % bootstrap confidence interval;
@@ -51,7 +53,22 @@ class Arm:
     sac: dict = field(default_factory=dict)
     """SacConfig fields that differ from the study's (e.g. ``gradient_steps``, ``ent_coef``)."""
     spec: dict = field(default_factory=dict)
-    """RunSpec fields that differ from the study's (e.g. reward shaping penalties)."""
+    """RunSpec fields that differ from the study's (e.g. reward shaping penalties). An arm
+    from scratch (:attr:`from_scratch`) defaults to ``invalid_mode="valid_only"``; set
+    ``{"invalid_mode": "extrapolate"}`` here to override."""
+
+    @property
+    def from_scratch(self) -> bool:
+        """No prior policy: neither an initial actor nor a guide."""
+        return self.init is None and self.guide is None
+
+    def run_spec(self, study: RunSpec) -> RunSpec:
+        """The study's RunSpec with this arm's overrides. An arm from scratch sees only valid
+        readings unless its ``spec`` says otherwise: the thesis's from-scratch agent got only
+        valid readings, the sim-trained policies invalid ones extrapolated online (eq. 3.7,
+        SPEC §4), so the arms with a prior policy keep the study's ``invalid_mode``."""
+        defaults = {"invalid_mode": "valid_only"} if self.from_scratch else {}
+        return replace(study, **{**defaults, **self.spec})
 
     def to_dict(self) -> dict:
         return {
@@ -147,7 +164,7 @@ def trial_specs(config: StudyConfig, folder: Path) -> list[dict[str, Any]]:
     for name, arm in config.arms.items():
         init = _per_seed(arm.init, name, "policy", config.seeds)
         guide = _per_seed(arm.guide, name, "guide", config.seeds)
-        spec = replace(config.spec, **arm.spec)
+        spec = arm.run_spec(config.spec)
         sac = SacConfig.from_dict({**config.sac.to_dict(), **arm.sac})
         for seed in range(config.seeds):
             trials.append(

@@ -9,6 +9,7 @@ import click
 import numpy as np
 
 from tdcr.clitools import EXISTING_FILE, emit, force_option, json_option, out_option, prepare_output
+from tdcr.experts.points import GRID_EXTENT, GRID_POINTS
 from tdcr.io import write_json_atomic
 
 
@@ -56,11 +57,13 @@ def run_experts(model_path: Path, folder: Path, config, sweep: Path | None) -> d
 @click.command("experts")
 @click.option("--model", "model_path", type=EXISTING_FILE, required=True)
 @out_option("runs/experts")
-@click.option("--grid", type=click.IntRange(min=1), default=3, show_default=True, help="Points per axis.")
+@click.option(
+    "--grid", type=click.IntRange(min=1), default=GRID_POINTS, show_default=True, help="Points per axis."
+)
 @click.option(
     "--extent",
     type=click.FloatRange(0, 1, min_open=True),
-    default=0.5,
+    default=GRID_EXTENT,
     show_default=True,
     help="Fraction of the tendon limit the point grid spans.",
 )

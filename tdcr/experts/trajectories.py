@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 
+from tdcr.experts.points import GRID_EXTENT, GRID_POINTS, command_grid
 from tdcr.io import write_bytes_atomic
 from tdcr.sysid.narx import (
     N_INPUTS,
@@ -46,9 +47,9 @@ SMOOTHING = 1e-6
 class ExpertConfig:
     """Knobs of expert generation (defaults: the thesis's)."""
 
-    grid: int = 3
+    grid: int = GRID_POINTS
     """Points per axis of the command grid (3 × 3 = 9 points)."""
-    extent: float = 0.5
+    extent: float = GRID_EXTENT
     """Fraction of the tendon limit the grid spans (the thesis kept away from the edge)."""
     horizon: int = 40
     """Steps per trajectory (40 = 1 s)."""
@@ -71,11 +72,8 @@ class ExpertConfig:
 
 
 def grid_commands(config: ExpertConfig, limit_mm: float) -> np.ndarray:
-    """The grid of constant commands (row-major, A slow, B fast)."""
-    levels = (
-        np.linspace(-config.extent, config.extent, config.grid) * limit_mm if config.grid > 1 else np.zeros(1)
-    )
-    return np.array([(a, b) for a in levels for b in levels])
+    """The grid of constant commands of ``config`` (:func:`command_grid`)."""
+    return command_grid(config.grid, config.extent, limit_mm)
 
 
 def steady_points(model: NarxModel, commands_mm: np.ndarray, settle_steps: int) -> np.ndarray:

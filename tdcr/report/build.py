@@ -238,7 +238,7 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
         Figure(
             "beyond",
             "beyond/learning_curves.png",
-            "Warm starts beyond the thesis (issue 7), all arms on the plant",
+            "Warm starts beyond the thesis, all arms on the plant",
             "no warm start reduced the plant samples",
             beyond_verdicts or "see beyond/study.json",
         ),
