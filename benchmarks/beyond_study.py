@@ -78,7 +78,7 @@ def main() -> None:
     prior = [str(students_folder / "demos.parquet"), str(pipeline_expert / "rollouts.parquet")]
     plant = RunSpec(backend="plant", task="local")
     local = StudyConfig(
-        arms=beyond_arms(students, prior, str(pipeline_expert / "policy.pt"), robust["policy"]),
+        arms=beyond_arms(students, prior, str(pipeline_expert / "best_policy.pt"), robust["policy"]),
         seeds=args.seeds,
         episodes=args.episodes,
         evaluations=12,

@@ -75,6 +75,34 @@ def test_verdicts_need_non_overlapping_intervals():
     assert result["same"]["sample_complexity"] == "no evidence"
 
 
+def test_budgets_too_small_to_decide_give_no_verdict():
+    rng = np.random.default_rng(0)
+    # the quick profile: 1,000 steps × 2 seeds, random never below 5 mm, the warm start from step 0
+    quick = {"random": arm("random", [np.inf, np.inf], [30, 31]), "warm": arm("warm", [0, 0], [4, 5])}
+    result = verdicts(quick, {name: a.figures(rng, 1000) for name, a in quick.items()})["warm"]
+    assert result["sample_complexity"] == "budget too small to decide"
+    assert result["undecided_because"] == "2 seeds, a verdict needs at least 3"
+    assert result["fewer_steps_factor"] is None
+    assert result["auc_lower_than_random_p"] == pytest.approx(1 / 6)  # the smallest p for 2 + 2 seeds
+    # enough seeds, but random's own steps to the threshold are not measured within the budget
+    censored = {
+        "random": arm("random", [np.inf, 5000, np.inf, np.inf, 4000], [30] * 5),
+        "warm": arm("warm", [0, 200, 0, 0, 400], [4] * 5),
+    }
+    result = verdicts(censored, {name: a.figures(rng, 6000) for name, a in censored.items()})["warm"]
+    assert result["sample_complexity"] == "budget too small to decide"
+    assert result["undecided_because"].startswith("random's steps to the threshold not measured")
+    # three seeds, random measured: a verdict
+    decided = {
+        "random": arm("random", [4000, 4400, 4200], [9, 10, 11]),
+        "warm": arm("warm", [200, 400, 200], [2, 3, 2]),
+    }
+    result = verdicts(decided, {name: a.figures(rng, 6000) for name, a in decided.items()})["warm"]
+    assert result["sample_complexity"] == "reduced"
+    assert result["fewer_steps_factor"] == pytest.approx(4200 / 200)
+    assert "undecided_because" not in result
+
+
 def test_never_reaching_the_threshold_is_reported_as_beyond_the_budget():
     figures = arm("slow", [float("inf")] * 3, [9, 9, 9]).figures(np.random.default_rng(0), 6000)
     assert figures["steps_to_threshold_median"] == "> 6000"
@@ -100,6 +128,21 @@ def test_study_runs_trials_and_a_rerun_skips_them(tmp_path, tiny_study, executor
     second = run_study(tiny_study, folder, executor=executor, workers=2, progress=False)
     assert (folder / "trials" / "random-seed0" / "result.json").stat().st_mtime == stamp
     assert second["arms"] == first["arms"]
+
+
+def test_a_study_shows_the_rollout_of_each_arms_best_evaluated_policy(tmp_path, tiny_study):
+    folder = tmp_path / "study"
+    payload = run_study(replace(tiny_study, seeds=1, evaluations=3), folder, workers=1, progress=False)
+    trial = json.loads((folder / "trials" / "random-seed0" / "trial.json").read_text())
+    best = max(trial["evaluations"], key=lambda e: e["return"])
+    shown = payload["shown_rollouts"]["random"]
+    assert shown["best_evaluation"]["step"] == best["step"]
+    # the model is deterministic: the best policy's rollout replays its evaluation
+    assert shown["best_rollout"]["steady_state_error_mm"] == pytest.approx(best["score_mm"], abs=1e-3)
+    assert shown["final_rollout"] == trial["final_rollout"]
+    assert (folder / "best_rollouts.png").exists() and (
+        folder / "trials/random-seed0/best_rollout.npz"
+    ).exists()
 
 
 def test_finished_trials_are_read_back_not_rerun(tmp_path):

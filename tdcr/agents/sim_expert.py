@@ -17,7 +17,7 @@ import numpy as np
 from tdcr.agents.config import SacConfig
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.replay import policy_transitions
-from tdcr.agents.sac import evaluation_schedule, train_sac
+from tdcr.agents.sac import BEST_POLICY, evaluation_schedule, train_sac
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs import PlantBackend
 from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
@@ -33,10 +33,13 @@ PRIOR_EPISODES = 50
 def train_sim_expert(
     spec: RunSpec, steps: int, n_evaluations: int, folder: Path, seed: int, twin: TwinConfig, title: str
 ) -> dict:
-    """Train SAC on the model backend of ``spec`` (global task), resuming a killed run; then
-    roll it out on the model (step and skew-sine references) and zero-shot on the plant, and
-    record ``PRIOR_EPISODES`` episodes on the model as prior data (``rollouts.parquet``).
-    The metrics go to ``sim_expert.json``."""
+    """Train SAC on the model backend of ``spec`` (global task), resuming a killed run. The sim
+    expert is the run's best policy by validation return (``best_policy.pt``), as in the thesis
+    ("the agent's policy that lead to the highest return on the validation trajectory", §4.4.1):
+    it is rolled out on the model (step and skew-sine references, figs. 4.11, 4.12) and
+    zero-shot on the plant (fig. 4.9), records ``PRIOR_EPISODES`` episodes on the model as
+    prior data (``rollouts.parquet``) and is what later stages start from. The metrics go to
+    ``sim_expert.json``."""
     folder = Path(folder)
     assembled = assemble(spec)
     schedule = evaluation_schedule(steps, n_evaluations, early=1.0)
@@ -52,7 +55,8 @@ def train_sim_expert(
         progress=True,
         run_metadata={"spec": spec.to_dict(), "role": title},
     )
-    policy = PolicyFile(folder / "policy.pt")
+    best = folder / BEST_POLICY
+    policy = PolicyFile(best)
     plain_model = assemble(replace(spec, ensemble_paths=(), randomise_delay_steps=0, randomise_gain=0.0))
     goals = np.array(plain_model.description["evaluation_goals_mm"])
     neutral = plain_model.backend.reset(None).position_mm
@@ -67,16 +71,16 @@ def train_sim_expert(
         "plot": str(plot_rollout(on_plant, folder / "rollout_plant.png", f"{title} on the plant (step)")),
     }
     prior = policy_transitions(policy, plain_model.env, PRIOR_EPISODES, seed)
-    prior.to_parquet(
-        folder / "rollouts.parquet", {"env_id": "tdcr/Reach-v0", "policy": str(folder / "policy.pt")}
-    )
+    prior.to_parquet(folder / "rollouts.parquet", {"env_id": "tdcr/Reach-v0", "policy": str(best)})
     plot_training(
         result.state.evaluations, folder / "training.png", f"{title}: evaluation over training (fig. 4.10)"
     )
     payload = {
         "evaluations": result.state.evaluations,
         "rollouts": rollouts,
-        "policy": str(folder / "policy.pt"),
+        "policy": str(best),
+        "best_evaluation": policy.metadata["best_evaluation"],
+        "final_policy": str(folder / "policy.pt"),
         "prior_data": str(folder / "rollouts.parquet"),
     }
     write_json_atomic(folder / "sim_expert.json", payload)

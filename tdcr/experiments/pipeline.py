@@ -245,8 +245,8 @@ def _beyond(ctx: Context) -> dict:
     arms = beyond_arms(
         _students(ctx),
         _prior_data(ctx),
-        str(ctx.path("sim_expert/policy.pt")),
-        str(ctx.path("robust_sim_expert/policy.pt")),
+        str(ctx.path("sim_expert/best_policy.pt")),
+        str(ctx.path("robust_sim_expert/best_policy.pt")),
     )
     config = _study_config(
         ctx, arms, ctx.profile.beyond_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
@@ -265,7 +265,7 @@ def _robustness(ctx: Context) -> dict:
     return robustness_study(
         model,
         experts,
-        ctx.path("sim_expert/policy.pt"),
+        ctx.path("sim_expert/best_policy.pt"),
         MujocoTwin(ctx.twin),
         ctx.path("robustness"),
         repeats=5,
@@ -283,7 +283,11 @@ def _study_config(ctx: Context, arms: dict, episodes: int, evaluations: int, see
 def _study(ctx: Context) -> dict:
     from tdcr.experiments.study import run_study
 
-    arms = {"random": None, "student": _students(ctx), "sim_expert": [str(ctx.path("sim_expert/policy.pt"))]}
+    arms = {
+        "random": None,
+        "student": _students(ctx),
+        "sim_expert": [str(ctx.path("sim_expert/best_policy.pt"))],
+    }
     config = _study_config(
         ctx, arms, ctx.profile.study_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
     )
@@ -348,7 +352,7 @@ STAGES = [
         "sim_expert",
         ("sim_expert_steps", "sim_expert_evaluations"),
         ("identify",),
-        ("sim_expert/policy.pt", "sim_expert/sim_expert.json", "sim_expert/rollouts.parquet"),
+        ("sim_expert/best_policy.pt", "sim_expert/sim_expert.json", "sim_expert/rollouts.parquet"),
         _sim_expert,
     ),
     Stage(
@@ -369,7 +373,7 @@ STAGES = [
         "robust_sim_expert",
         ("sim_expert_steps", "sim_expert_evaluations"),
         ("identify", "ensemble"),
-        ("robust_sim_expert/policy.pt", "robust_sim_expert/sim_expert.json"),
+        ("robust_sim_expert/best_policy.pt", "robust_sim_expert/sim_expert.json"),
         _robust_sim_expert,
     ),
     Stage(

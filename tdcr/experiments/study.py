@@ -17,9 +17,11 @@ ones (:meth:`Arm.run_spec`). Per arm:
 
 The verdict compares each arm with ``random``: *reduced* when its CI of steps to the
 threshold lies entirely below random's, *increased* when entirely above, otherwise *no
-evidence*; a one-sided Mann–Whitney U test on the per-seed AUC backs it with a p-value, and
+evidence*; *budget too small to decide* with fewer than 3 seeds or while random's own steps
+to the threshold are not measured within the budget (:func:`undecided_reason`); a one-sided
+Mann–Whitney U test on the per-seed AUC backs it with a p-value, and
 ``fewer_steps_factor`` is random's median over the arm's (at least one episode, the
-evaluation resolution; "> x" when random never got there).
+evaluation resolution).
 """
 
 from __future__ import annotations
@@ -285,10 +287,35 @@ def summarise(results: list[dict], config: StudyConfig) -> dict[str, ArmSummary]
     return arms
 
 
+MIN_SEEDS_FOR_VERDICT = 3
+"""Fewest seeds per arm for a verdict: with n seeds per arm the one-sided Mann–Whitney U
+test's smallest possible p-value is 1/C(2n, n), 1/6 ≈ 0.17 for 2 seeds and 0.05 for 3."""
+UNDECIDED = "budget too small to decide"
+
+
+def undecided_reason(arm: dict, baseline: dict, baseline_name: str = "random") -> str | None:
+    """Why a budget is too small to decide against the baseline, or None if it is not.
+
+    Deciding needs at least :data:`MIN_SEEDS_FOR_VERDICT` seeds in both arms and the
+    baseline's own steps to the threshold measured: both ends of its 95 % CI within the
+    budget. A baseline that has not stayed below the threshold within the budget makes every
+    arm that has look "reduced", however it does later (a warm start that begins below the
+    threshold and is washed out after the budget).
+    """
+    seeds = min(arm["seeds"], baseline["seeds"])
+    if seeds < MIN_SEEDS_FOR_VERDICT:
+        return f"{seeds} seeds, a verdict needs at least {MIN_SEEDS_FOR_VERDICT}"
+    if any(isinstance(v, str) for v in baseline["steps_to_threshold_ci95"]):
+        low, high = baseline["steps_to_threshold_ci95"]
+        return f"{baseline_name}'s steps to the threshold not measured within the budget (CI {low} to {high})"
+    return None
+
+
 def verdicts(
     arms: dict[str, ArmSummary], figures: dict[str, dict], baseline: str = "random"
 ) -> dict[str, dict]:
-    """Does each warm start reduce sample complexity against ``baseline``?"""
+    """Does each warm start reduce sample complexity against ``baseline``? (Or is the budget
+    too small to decide, :func:`undecided_reason`.)"""
     if baseline not in arms:
         return {}
     base_low, base_high = (_numeric(v) for v in figures[baseline]["steps_to_threshold_ci95"])
@@ -297,7 +324,16 @@ def verdicts(
         if name == baseline:
             continue
         low, high = (_numeric(v) for v in figures[name]["steps_to_threshold_ci95"])
-        verdict = "reduced" if high < base_low else "increased" if low > base_high else "no evidence"
+        reason = undecided_reason(figures[name], figures[baseline], baseline)
+        verdict = (
+            UNDECIDED
+            if reason
+            else "reduced"
+            if high < base_low
+            else "increased"
+            if low > base_high
+            else "no evidence"
+        )
         p_value = (
             float(mannwhitneyu(arm.auc, arms[baseline].auc, alternative="less").pvalue)
             if len(arm.auc) > 1
@@ -305,7 +341,10 @@ def verdicts(
         )
         out[name] = {
             "sample_complexity": verdict,
-            "fewer_steps_factor": fewer_steps_factor(
+            **({"undecided_because": reason} if reason else {}),
+            "fewer_steps_factor": None
+            if reason
+            else fewer_steps_factor(
                 figures[baseline]["steps_to_threshold_median"], figures[name]["steps_to_threshold_median"]
             ),
             "auc_lower_than_random_p": p_value,
@@ -370,19 +409,37 @@ def plot_learning_curves(arms: dict[str, ArmSummary], path: Path, threshold_mm: 
     return save_figure(figure, path)
 
 
-def plot_last_rollouts(folder: Path, arms: dict[str, ArmSummary], path: Path) -> Path:
-    """Distance to the goal during each arm's last evaluation rollout, seed 0 (fig. 4.14)."""
+ROLLOUT_PLOTS = {
+    "last": ("last_rollout.npz", "Last rollouts (fig. 4.14)"),
+    "best": ("best_rollout.npz", "Rollouts of the best evaluated policies (fig. 4.16)"),
+}
+"""Which rollout of a trial a plot shows: the final policy's, or the best evaluated one's."""
+
+
+def plot_rollouts(folder: Path, arms: dict[str, ArmSummary], path: Path, kind: str = "last") -> Path:
+    """Distance to the goal during each arm's ``kind`` rollout (:data:`ROLLOUT_PLOTS`), seed 0."""
+    file_name, title = ROLLOUT_PLOTS[kind]
     figure, ax, many = _figure_for(arms)
     styles = arm_styles(list(arms))
     for name in arms:
-        rollout_file = folder / "trials" / f"{name}-seed0" / "last_rollout.npz"
+        rollout_file = folder / "trials" / f"{name}-seed0" / file_name
         if rollout_file.exists():
             with np.load(rollout_file) as data:
                 error = np.linalg.norm(data["positions_mm"] - data["reference_mm"], axis=1)
             ax.plot(np.arange(len(error)) / 40.0, error, **styles[name], label=name)
-    ax.set(xlabel="time (s)", ylabel="distance to goal (mm)", yscale="log", title="Last rollouts (fig. 4.14)")
+    ax.set(xlabel="time (s)", ylabel="distance to goal (mm)", yscale="log", title=title)
     _legend(ax, many)
     return save_figure(figure, path)
+
+
+def shown_rollouts(results: list[dict]) -> dict[str, dict]:
+    """Per arm, what the rollout plots show (seed 0): its last rollout's metrics, its best
+    rollout's and the evaluation the best policy came from (the report's captions)."""
+    return {
+        r["arm"]: {key: r[key] for key in ("final_rollout", "best_rollout", "best_evaluation") if key in r}
+        for r in results
+        if r["seed"] == 0
+    }
 
 
 def _legend(ax, many: bool) -> None:
@@ -423,8 +480,10 @@ def run_study(
             "learning_curves": str(
                 plot_learning_curves(arms, folder / "learning_curves.png", config.threshold_mm, rng)
             ),
-            "last_rollouts": str(plot_last_rollouts(folder, arms, folder / "last_rollouts.png")),
+            "last_rollouts": str(plot_rollouts(folder, arms, folder / "last_rollouts.png", "last")),
+            "best_rollouts": str(plot_rollouts(folder, arms, folder / "best_rollouts.png", "best")),
         },
+        "shown_rollouts": shown_rollouts(results),
     }
     write_json_atomic(folder / "study.json", payload)
     return payload

@@ -29,7 +29,8 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from tdcr.agents.config import SacConfig, WarmStartConfig
-    from tdcr.agents.sac import evaluation_schedule, train_sac
+    from tdcr.agents.policy_file import PolicyFile
+    from tdcr.agents.sac import BEST_POLICY, evaluation_schedule, train_sac
     from tdcr.agents.setup import RunSpec, assemble
     from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference
 
@@ -65,6 +66,16 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     final = rollout(result.policy, assembled.backend, reference, spec.reward_weights)
     np.savez(folder / "last_rollout.npz", reference_mm=final.reference_mm, positions_mm=final.positions_mm)
     plot_rollout(final, folder / "final_rollout.png", f"{trial['arm']} (seed {trial['seed']}), last rollout")
+    best = {}
+    if (folder / BEST_POLICY).exists():  # the best evaluated policy's rollout (fig. 4.16)
+        best_policy = PolicyFile(folder / BEST_POLICY)
+        run = rollout(best_policy, assembled.backend, reference, spec.reward_weights)
+        np.savez(folder / "best_rollout.npz", reference_mm=run.reference_mm, positions_mm=run.positions_mm)
+        step = best_policy.metadata["best_evaluation"]["step"]
+        plot_rollout(
+            run, folder / "best_rollout.png", f"{trial['arm']} (seed {trial['seed']}), best (step {step})"
+        )
+        best = {"best_rollout": run.metrics(), "best_evaluation": best_policy.metadata["best_evaluation"]}
     payload = {
         "arm": trial["arm"],
         "seed": trial["seed"],
@@ -72,6 +83,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
         "steps": int(result.model.num_timesteps),
         "wall_seconds": result.state.wall_seconds,
         "final_rollout": final.metrics(),
+        **best,
         "description": assembled.description,
     }
     write_json_atomic(folder / TRIAL_RESULT, payload)

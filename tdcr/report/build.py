@@ -91,7 +91,10 @@ def summarise(folder: Path) -> dict[str, Any]:
                 "arms": data["arms"],
                 "verdicts": data.get("verdicts", {}),
                 "budget_steps": data.get("budget_steps"),
+                "shown_rollouts": data.get("shown_rollouts", {}),
             }
+    if sim_expert := _load(folder, "sim_expert/sim_expert.json"):
+        summary["sim_expert"] = _sim_expert_summary(sim_expert)
     zero_shot = {
         name: {k: v for k, v in experts["rollouts"]["plant"].items() if k != "plot"}
         for name in ("sim_expert", "robust_sim_expert")
@@ -100,6 +103,26 @@ def summarise(folder: Path) -> dict[str, Any]:
     if zero_shot:
         summary["sim_experts_zero_shot_on_plant"] = zero_shot
     return summary
+
+
+def _evaluation(evaluation: dict) -> dict:
+    """The fields of an evaluation the captions use."""
+    return {k: evaluation[k] for k in ("index", "step", "score_mm", "return") if k in evaluation}
+
+
+def _sim_expert_summary(run: dict) -> dict:
+    """The sim expert's training (first, last and best evaluation) and the best policy's rollouts."""
+    evaluations = run["evaluations"]
+    return {
+        "evaluations": len(evaluations),
+        "first_evaluation": _evaluation(evaluations[0]),
+        "last_evaluation": _evaluation(evaluations[-1]),
+        "best_evaluation": _evaluation(run.get("best_evaluation", {})),
+        "rollouts": {
+            name: {k: v for k, v in metrics.items() if k != "plot"}
+            for name, metrics in run["rollouts"].items()
+        },
+    }
 
 
 def figures(folder: Path, summary: dict) -> list[Figure]:
@@ -117,6 +140,9 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
     global_arms = summary.get("global", {}).get("arms", {})
     shaped = global_arms.get("shaped", {})
     zero_shot = summary.get("sim_experts_zero_shot_on_plant", {})
+    expert = summary.get("sim_expert", {})
+    expert_rollouts = expert.get("rollouts", {})
+    local_shown = summary.get("local", {}).get("shown_rollouts", {}).get("random", {})
     return [
         Figure(
             "3.8",
@@ -197,40 +223,78 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
             "metrics in the title",
         ),
         Figure(
-            "4.10", "sim_expert/training.png", "Sim expert: evaluation during training", "the error falls", ""
+            "4.10",
+            "sim_expert/training.png",
+            "Sim expert: evaluation during training",
+            "§3.5.2, §4.4.1: the global policy's performance over one training session in simulation (100 "
+            "evaluations on the 12-goal validation trajectory); the evaluation with the highest return "
+            "gives the policy of figs. 4.11 and 4.12",
+            _training_line(expert),
         ),
-        Figure("4.11", "sim_expert/rollout_step.png", "Sim expert on the 12-goal reference (model)", "", ""),
         Figure(
-            "4.12", "sim_expert/rollout_skew.png", "Sim expert on the skew-sine reference (model)", "", ""
+            "4.11",
+            "sim_expert/rollout_step.png",
+            "Sim expert (best policy) on the 12-goal step reference (model)",
+            "§4.4.1, §5.1.4: the rollout with the highest return on the validation trajectory; the "
+            'reference "can be seen to be tracked well, although there are some places where the agent '
+            'has a small steady-state error"',
+            _best_rollout_line(expert, expert_rollouts.get("step"), "overshoot_mm", "overshoot"),
+        ),
+        Figure(
+            "4.12",
+            "sim_expert/rollout_skew.png",
+            "Sim expert (best policy) on the skew-sine reference (model)",
+            '§4.4.1, §5.1.4: the same best policy on the skew-sine reference: x and z "track the '
+            'reference trajectory well, albeit with small errors and sometimes oscillatory behaviour"; '
+            "y deviates around 10 s and 20 s",
+            _best_rollout_line(expert, expert_rollouts.get("skew"), "oscillation_index_mm_s", "oscillation"),
         ),
         Figure(
             "4.13",
             "study/learning_curves.png",
             "Sample complexity over seeds",
-            "neither warm start helped; the sim expert was worse (1 seed each)",
+            "§4.4.2, §5.1.4: neither warm start helped; the sim expert increased the sample complexity, "
+            "the student had little effect (one run each)",
             verdicts or "see study.json",
         ),
-        Figure("4.14", "study/last_rollouts.png", "Last rollouts of each arm", "", ""),
+        Figure(
+            "4.14",
+            "study/last_rollouts.png",
+            "Last rollouts of each arm (seed 0)",
+            '§4.4.2, §5.1.4: after 300 episodes the policy from the sim expert "is poorest and shows '
+            'oscillatory behaviour"; the random one reaches the goal but "fluctuates heavily"; the '
+            "student's barely moves and settles away from the goal in y and z",
+            _shown_line(sc, "final_rollout"),
+        ),
         Figure(
             "4.15",
             "local/learning_curves.png",
             "Local policy from scratch on the plant",
-            "steady-state error < 5 mm after 500 episodes",
+            '§4.4.3, §5.1.4: from scratch, 500 episodes: "a steady state error of less than 5 mm"',
             f"final {_fmt(local.get('final_error_mm_mean', float('nan')), 2)} mm",
         ),
-        Figure("4.16", "local/last_rollouts.png", "Local policy: last rollout", "", ""),
+        Figure(
+            "4.16",
+            "local/best_rollouts.png",
+            "Local policy from scratch: rollout of the best evaluated policy",
+            "§4.4.3, §5.1.4: the best rollout after 500 episodes from scratch reaches the goal with "
+            '"a steady state error of less than 5 mm"',
+            _local_best_line(local_shown),
+        ),
         Figure(
             "4.17",
             "global/trials/random-seed0/final_rollout.png",
             "Global policy on the plant, skew-sine reference",
-            "follows the reference but oscillates heavily",
+            '§4.4.3, §5.1.4: "able to follow the reference with moderate success, generally following '
+            'the reference position, but oscillating heavily"',
             f"final RMS {_fmt(global_.get('final_error_mm_mean', float('nan')))} mm",
         ),
         Figure(
             "4.17+",
             "global/trials/shaped-seed0/final_rollout.png",
             "Global policy with reward shaping (motion and action-change penalties), skew-sine reference",
-            "future work: shaping against oscillation",
+            '§6.1 (future work): penalise overshoot and oscillation "by punishing the agent for motion '
+            'or actuator action"',
             "last rollout " + ", ".join(_tracking(arm, values) for arm, values in global_arms.items())
             if shaped
             else "",
@@ -239,21 +303,38 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
             "beyond",
             "beyond/learning_curves.png",
             "Warm starts beyond the thesis, all arms on the plant",
-            "no warm start reduced the plant samples",
+            '§6.1: "the sample complexity is not reduced using the different methods of '
+            'initialisation" (the actor alone, from the student or the sim expert), though "the idea '
+            'behind these methods is shown to work in literature"; these arms were not tried',
             beyond_verdicts or "see beyond/study.json",
         ),
         Figure(
             "beyond",
             "robust_sim_expert/rollout_plant.png",
             "Robust sim expert (NARX ensemble, random delay and gain) zero-shot on the plant",
-            "the sim expert oscillated on the plant",
+            '§5.1.3: the sim expert "is more robust to modelling errors", but "due to the identified '
+            "system having a larger damping than the physical system, the learned actions lead to "
+            'oscillation around the goal position" on the setup (fig. 4.9); a robust expert was not tried',
             "; ".join(
                 f"{name}: RMS {_fmt(m.get('rms_error_mm', float('nan')))} mm, oscillation "
                 f"{_fmt(m.get('oscillation_index_mm_s', float('nan')))} mm/s"
                 for name, m in zero_shot.items()
             ),
         ),
-        Figure("B.1", "sysid/validation_errors.png", "Free-run errors through the validation run", "", ""),
+        Figure(
+            "B.1",
+            "sysid/validation_errors.png",
+            "Free-run errors through the validation run",
+            "App. B, §5.1.2: the maximum multi-step prediction error is \"below 20% of the coordinate's "
+            'range", largest when changing direction near the edges of the workspace',
+            "RMSE "
+            + ", ".join(
+                f"{a} {_fmt(narx.get('free_run_rmse_mm', {}).get(a, float('nan')), 2)} mm" for a in "xyz"
+            )
+            + "; max "
+            + ", ".join(f"{a} {_fmt(max_pct.get(a, float('nan')))} %" for a in "xyz")
+            + " of the range",
+        ),
         Figure(
             "twin",
             "plant/hysteresis_loop.png",
@@ -271,6 +352,60 @@ def figures(folder: Path, summary: dict) -> list[Figure]:
     ]
 
 
+def _training_line(expert: dict) -> str:
+    """Fig. 4.10: first, last and best evaluation of the sim expert's training."""
+    if not expert:
+        return ""
+    first, last, best = expert["first_evaluation"], expert["last_evaluation"], expert["best_evaluation"]
+    line = (
+        f"{expert['evaluations']} evaluations, RMS error on the step reference {_fmt(first['score_mm'])} mm "
+        f"at step {first['step']}, {_fmt(last['score_mm'])} mm at step {last['step']}"
+    )
+    if best:
+        line += (
+            f"; highest return at evaluation {best['index'] + 1} (step {best['step']}, "
+            f"{_fmt(best['score_mm'])} mm)"
+        )
+    return line
+
+
+def _best_rollout_line(expert: dict, metrics: dict | None, key: str, name: str) -> str:
+    """Figs. 4.11, 4.12: which evaluation the best policy came from and its rollout's metrics."""
+    if not metrics:
+        return ""
+    best = expert.get("best_evaluation", {})
+    origin = f"best policy (evaluation {best['index'] + 1}, step {best['step']})" if best else "policy"
+    unit = "mm/s" if key.endswith("mm_s") else "mm"
+    return (
+        f"{origin}: RMS {_fmt(metrics['rms_error_mm'])} mm, steady state "
+        f"{_fmt(metrics['steady_state_error_mm'])} mm, {name} {_fmt(metrics[key])} {unit}"
+    )
+
+
+def _shown_line(study: dict, which: str) -> str:
+    """Fig. 4.14: each arm's rollout shown (seed 0): steady-state error and oscillation."""
+    shown = study.get("shown_rollouts", {})
+    return "; ".join(
+        f"{arm}: steady state {_fmt(r[which]['steady_state_error_mm'])} mm, oscillation "
+        f"{_fmt(r[which]['oscillation_index_mm_s'])} mm/s"
+        for arm, r in shown.items()
+        if which in r
+    )
+
+
+def _local_best_line(shown: dict) -> str:
+    """Fig. 4.16: the best evaluated local policy's rollout and where it came from."""
+    if "best_rollout" not in shown:
+        return ""
+    best, rollout = shown["best_evaluation"], shown["best_rollout"]
+    return (
+        f"best policy (evaluation {best['index'] + 1}, step {best['step']}): steady state "
+        f"{_fmt(rollout['steady_state_error_mm'])} mm, oscillation "
+        f"{_fmt(rollout['oscillation_index_mm_s'])} mm/s; last policy "
+        f"{_fmt(shown['final_rollout']['steady_state_error_mm'])} mm"
+    )
+
+
 def _tracking(arm: str, figures: dict) -> str:
     rms = figures.get("last_rollout_rms_error_mm_mean", float("nan"))
     oscillation = figures.get("last_rollout_oscillation_index_mm_s_mean", float("nan"))
@@ -284,6 +419,7 @@ def _verdict_line(study: dict) -> str:
     seeds = max((arm.get("seeds", 0) for arm in study.get("arms", {}).values()), default=0)
     return f"{study.get('budget_steps')} plant steps × {seeds} seeds: " + "; ".join(
         f"{arm}: {v['sample_complexity']}"
+        + (f" ({v['undecided_because']})" if v.get("undecided_because") else "")
         + (
             f", {_fmt(v['fewer_steps_factor'])}× fewer steps"
             if v.get("fewer_steps_factor") is not None
