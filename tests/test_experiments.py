@@ -202,6 +202,16 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     for expert in ("sim_expert", "robust_sim_expert"):
         assert summary["sim_experts_zero_shot_on_plant"][expert]["rms_error_mm"] > 0
     assert (tmp_path / "report.html").stat().st_size > 100_000  # images are embedded
+    assert "Thesis: —" not in (tmp_path / "report.html").read_text()
+    # the sim expert the later stages start from is the best one by validation return
+    expert = json.loads((tmp_path / "sim_expert" / "sim_expert.json").read_text())
+    best = max(expert["evaluations"], key=lambda e: e["return"])
+    assert expert["policy"] == str(tmp_path / "sim_expert" / "best_policy.pt")
+    assert summary["sim_expert"]["best_evaluation"]["step"] == best["step"]
+    study_arms = json.loads((tmp_path / "study" / "study_config.json").read_text())["arms"]
+    assert study_arms["sim_expert"]["init"] == [expert["policy"]]
+    global_trial = json.loads((tmp_path / "global/trials/random-seed0/trial.json").read_text())
+    assert global_trial["description"]["evaluation_reference"] == "skew"
     lines.clear()
     run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
     assert all("up to date, skipped" in line for line in lines)

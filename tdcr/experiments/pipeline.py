@@ -384,7 +384,13 @@ STAGES = [
         _beyond,
     ),
     Stage("robustness", (), ("experts", "sim_expert"), ("robustness/robustness.json",), _robustness),
-    Stage("local", ("local_episodes", "study_evaluations"), (), ("local/study.json",), _local),
+    Stage(
+        "local",
+        ("local_episodes", "study_evaluations"),
+        (),
+        ("local/study.json", "local/best_rollouts.png"),
+        _local,
+    ),
     Stage(
         "global",
         ("global_episodes", "global_evaluations", "seeds"),
