@@ -356,8 +356,12 @@ class DelayLine:
         column[..., self.n_u :] = positions.reshape(*positions.shape[:-2], -1)
         self.line[:, index] = column.T
 
-    def advance(self, commands_mm: np.ndarray) -> np.ndarray:
-        """Shift the commands (n, 2) in, predict, shift the predictions in; positions (n, 3) mm."""
+    def advance(self, commands_mm: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+        """Shift the commands (n, 2) in, predict, shift the predictions in; positions (n, 3) mm.
+
+        ``offset`` (n, 3), normalised, is added to the predictions before they are fed back:
+        a constant state disturbance (offset-free MPC's model of the plant–model mismatch).
+        """
         line, n_u = self.line, self.n_u
         line[N_INPUTS:n_u] = line[: n_u - N_INPUTS]
         np.multiply(np.subtract(commands_mm.T, self._u_offset), self._u_scale, out=line[:N_INPUTS])
@@ -366,6 +370,8 @@ class DelayLine:
         np.maximum(self._hidden, 0.0, out=self._hidden)
         np.dot(self._w2, self._hidden, out=self._output)
         self._output += self._b2
+        if offset is not None:
+            self._output += offset.T
         line[n_u + N_OUTPUTS :] = line[n_u:-N_OUTPUTS]
         line[n_u : n_u + N_OUTPUTS] = self._output
         return self._y_offset + self._output.T * self._y_scale
@@ -413,9 +419,9 @@ class BatchNarxSimulator:
         """Seed environments ``index``: (..., max_delay - 1, 2) commands, (..., max_delay, 3) positions."""
         self._line.seed(commands_mm, positions_mm, index)
 
-    def step(self, commands_mm: np.ndarray) -> np.ndarray:
-        """Commands (n, 2) mm → next positions (n, 3) mm."""
-        return self._line.advance(np.asarray(commands_mm, dtype=float))
+    def step(self, commands_mm: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+        """Commands (n, 2) mm → next positions (n, 3) mm; ``offset`` as in :meth:`DelayLine.advance`."""
+        return self._line.advance(np.asarray(commands_mm, dtype=float), offset)
 
 
 def rest_position_mm(model: NarxModel) -> np.ndarray:

@@ -1,0 +1,93 @@
+"""MPC on the evaluation protocol: the baseline every learned controller is held against.
+
+:func:`evaluate_mpc` runs :class:`tdcr.control.MpcController` on the model or on the plant
+(the twin, through the plant backend, so the safety layer sits in front) over the
+12-goal step and skew-sine references of :mod:`tdcr.envs.evaluation`, with the same goals
+the learned policies are evaluated on (``tdcr evaluate --task global``), and reports the
+protocol's metrics with the compute per step.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from tdcr.agents.setup import RunSpec, assemble
+from tdcr.control import MpcConfig, MpcController
+from tdcr.envs import PlantBackend
+from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
+from tdcr.io import write_bytes_atomic
+from tdcr.sysid.narx import NarxModel
+
+REFERENCES = ("step", "skew")
+
+
+def controller_for(model: NarxModel, backend, config: MpcConfig) -> MpcController:
+    """An MPC controller matched to ``backend``: its workspace, tendon limit and action delay."""
+    config = replace(config, action_delay_steps=backend.action_delay_steps)
+    return MpcController(model, config, workspace=backend.workspace, tendon_limit_mm=backend.tendon_limit_mm)
+
+
+def evaluate_mpc(
+    model_path: Path,
+    config: MpcConfig,
+    backend: str = "model",
+    twin_config: dict | None = None,
+    out: Path | None = None,
+    realtime: bool = False,
+    references: tuple[str, ...] = REFERENCES,
+) -> dict:
+    """MPC on the evaluation protocol; metrics per reference, solve times, safety interventions.
+
+    On the plant the safety layer's rate limit is set to the controller's own
+    (``max_step_mm``), so any rate-limit intervention would show a violated constraint.
+    ``realtime`` paces the plant backend at 40 Hz and counts missed deadlines.
+    """
+    spec = RunSpec(
+        backend=backend,
+        model_path=str(model_path),
+        twin_config=twin_config or {},
+        task="global",
+        safety_max_step_mm=config.max_step_mm,
+    )
+    assembled = assemble(spec)
+    env_backend = assembled.backend
+    goals = np.array(assembled.description["evaluation_goals_mm"])
+    neutral = env_backend.reset(None).position_mm
+    model = NarxModel.load(Path(model_path))
+    results: dict = {"config": config.to_dict(), "backend": backend, "run_spec": spec.to_dict()}
+    for name in references:
+        if name not in REFERENCES:
+            raise ValueError(f"reference must be one of {REFERENCES}. Got {name!r}")
+        reference = step_reference(goals) if name == "step" else skew_sine_reference(goals, neutral)
+        controller = controller_for(model, env_backend, config)
+        if isinstance(env_backend, PlantBackend):
+            env_backend.realtime = realtime
+            env_backend.deadline_misses = 0
+            env_backend.plant.interventions.clear()
+        result = rollout(controller, env_backend, reference)
+        entry = {**result.metrics(), **controller.stats.summary()}
+        entry["max_rate_mm"] = float(
+            np.abs(np.diff(result.actions, axis=0)).max() * env_backend.tendon_limit_mm
+        )
+        entry["max_command_mm"] = float(np.abs(result.actions).max() * env_backend.tendon_limit_mm)
+        if isinstance(env_backend, PlantBackend):
+            entry["deadline_misses"] = env_backend.deadline_misses if realtime else None
+            entry["safety_interventions"] = dict(env_backend.plant.interventions)
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            title = f"MPC (H = {config.horizon}) on the {backend}, {name} reference"
+            entry["plot"] = str(plot_rollout(result, out / f"mpc_{backend}_{name}.png", title))
+            np.savez(
+                out / f"mpc_{backend}_{name}.npz",
+                reference_mm=result.reference_mm,
+                positions_mm=result.positions_mm,
+                actions=result.actions,
+            )
+        results[name] = entry
+    if out is not None:
+        write_bytes_atomic(out / "mpc.json", json.dumps(results, indent=2).encode())
+    return results

@@ -1,0 +1,9 @@
+"""Stage 3b, model-based control: receding-horizon control on the identified NARX model.
+
+It sits after :mod:`tdcr.experts` (it uses the model and its simulators, no gymnasium);
+the environments and agents use it as a policy (observation → action).
+"""
+
+from tdcr.control.mpc import MpcConfig, MpcController, MpcStats
+
+__all__ = ["MpcConfig", "MpcController", "MpcStats"]

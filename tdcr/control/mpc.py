@@ -1,0 +1,411 @@
+"""Offset-free model-predictive control on the identified NARX model (issue 14).
+
+At every tracker period (25 ms) the controller reads the reach environment's observation
+(10 stacked frames of tip position, previous action, goal direction and distance; the
+plant backend has already replaced invalid readings by eq. 3.7's extrapolation), and
+
+1. rebuilds the model's delay line from it: the last 10 positions and the commands sent
+   between them (with ``action_delay_steps`` = 1, the plant backend's synchronisation, the
+   command decided one step earlier is still pending and is sent first);
+2. updates a constant *state disturbance* ``d`` from the last one-step prediction error,
+   ``d ← d + gain · (x_k − x̂_k|k−1)``, added to every prediction before it is fed back
+   (standard offset-free MPC: at a steady state the predictions equal the measurement,
+   so a static model bias on the plant does not become a steady-state error);
+3. solves, for the next ``horizon`` commands ``u``, the box- and rate-constrained least
+   squares (normalised coordinates, like the reward)
+
+       min Σ_t ‖w ∘ (x̂_t + d − x_goal)/span‖² + move_weight · Σ_t ‖(u_t − u_{t−1})/limit‖²,
+       |u_t| ≤ limit,  |u_t − u_{t−1}| ≤ max_step_mm,
+
+   by projected Levenberg–Marquardt in the increments δ_t = u_t − u_{t−1}: a box
+   ``|δ| ≤ max_step_mm`` (projection = clipping), with ``u_t = clip(u_{t−1} + δ_t, ±limit)``
+   applied in sequence, so every iterate meets both constraints by construction;
+4. applies the first command and keeps the solution, shifted by one step, as the next
+   solve's warm start.
+
+The predictions are the NARX free run of :class:`tdcr.sysid.narx.BatchNarxSimulator` (the
+project's one NumPy forward pass). Its Jacobian in the inputs comes from the same batched
+run: the free run is piecewise affine in its inputs (ReLU hidden layer, linear output,
+linear feedback), so a forward difference is exact wherever no hidden unit changes its
+activity within the step (``difference_mm`` = 1e-4 mm), and all 2·H columns plus the base
+run are one batched simulation (0.5 ms for H = 20 on one core).
+
+A solve is given ``budget_s`` of wall-clock time (``None``: unlimited, deterministic). The
+result of an iteration that ends after the budget is not used; if not even the first
+iteration ends in time, the warm start's first command is applied and the solve is counted
+as an overrun. A numerical failure also falls back to the warm start (counted); nothing
+is raised towards the plant. Many environments can be controlled at once
+(:meth:`MpcController.act_batch`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from tdcr.plant.coordinates import Workspace
+from tdcr.sysid.narx import N_INPUTS, N_OUTPUTS, BatchNarxSimulator, NarxModel, model_workspace
+
+FRAME_SIZE = 9
+"""Values per observation frame of the reach env: position 3, previous action 2, direction 3,
+distance 1 (``tdcr.envs.reach.FRAME``; checked equal by the tests)."""
+RATE_MARGIN = 1e-6
+"""Relative margin kept below the rate limit, so that float32 actions never exceed it."""
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Knobs of the receding-horizon controller (units in the field docs)."""
+
+    horizon: int = 20
+    """Commands optimised per solve (H; 20 = 0.5 s)."""
+    max_step_mm: float = 2.0
+    """Largest change of a command per step (mm), the safety layer's default rate limit."""
+    move_weight: float = 0.05
+    """Weight of the squared command change (normalised by the tendon limit) against the
+    squared tracking error (normalised coordinates): damps ringing."""
+    tracking_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Per-axis weights of the tracking error (as the reward's)."""
+    iterations: int = 6
+    """Levenberg–Marquardt iterations per solve at most."""
+    tolerance: float = 1e-9
+    """Stop when an iteration lowers the cost by less than this (relative)."""
+    initial_damping: float = 1e-3
+    """Levenberg–Marquardt damping at the first iteration (relative to the normal matrix's scale)."""
+    disturbance_gain: float = 0.3
+    """Observer gain of the state disturbance in (0, 1]; 0 switches offset-free tracking off."""
+    action_delay_steps: int = 0
+    """Steps between deciding and sending a command (0 on the model, 1 on the plant backend)."""
+    budget_s: float | None = None
+    """Wall-clock time per solve (s); None: no limit (deterministic)."""
+    difference_mm: float = 1e-4
+    """Step of the forward differences of the Jacobian (mm)."""
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1 or self.iterations < 1:
+            raise ValueError(f"horizon and iterations must be >= 1. Got {self.horizon}, {self.iterations}")
+        if not self.max_step_mm > 0 or self.move_weight < 0 or not self.difference_mm > 0:
+            raise ValueError("max_step_mm and difference_mm must be > 0 and move_weight >= 0")
+        if not 0 <= self.disturbance_gain <= 1:
+            raise ValueError(f"disturbance_gain must lie in [0, 1]. Got {self.disturbance_gain}")
+        if self.action_delay_steps not in (0, 1):
+            raise ValueError(
+                "action_delay_steps must be 0 (model) or 1 (plant backend): the observed frames "
+                f"hold no older commands. Got {self.action_delay_steps}"
+            )
+        if self.budget_s is not None and not self.budget_s > 0:
+            raise ValueError(f"budget_s must be > 0 or None. Got {self.budget_s}")
+        if len(self.tracking_weights) != 3 or min(self.tracking_weights) < 0:
+            raise ValueError(f"tracking_weights must be 3 numbers >= 0. Got {self.tracking_weights}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class MpcStats:
+    """What the solves cost and how they ended."""
+
+    solve_s: list[float] = field(default_factory=list)
+    """Wall-clock time per call of :meth:`MpcController.act_batch` (s)."""
+    iterations: list[int] = field(default_factory=list)
+    """Accepted iterations per environment and solve."""
+    overruns: int = 0
+    """Solves that did not finish one iteration within the budget (warm start applied)."""
+    failures: int = 0
+    """Solves that failed numerically (warm start applied)."""
+
+    def summary(self) -> dict:
+        times = np.asarray(self.solve_s) * 1e3
+        return {
+            "solves": len(self.solve_s),
+            "solve_median_ms": float(np.median(times)) if len(times) else 0.0,
+            "solve_p99_ms": float(np.percentile(times, 99)) if len(times) else 0.0,
+            "solve_max_ms": float(times.max()) if len(times) else 0.0,
+            "mean_iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
+            "overruns": self.overruns,
+            "failures": self.failures,
+        }
+
+
+def sequence_from_increments(
+    previous_mm: np.ndarray, increments_mm: np.ndarray, limit_mm: float, rate_mm: float
+):
+    """Commands ``u_t = clip(u_{t−1} + clip(δ_t, ±rate), ±limit)`` (B, H, 2) from ``u_{−1}`` (B, 2).
+
+    Each command stays within ±limit and moves by at most ``rate`` from the one before
+    (clipping towards an interval that holds ``u_{t−1}`` never lengthens the step).
+    """
+    steps = np.clip(increments_mm, -rate_mm, rate_mm)
+    commands = np.empty_like(steps)
+    current = np.clip(previous_mm, -limit_mm, limit_mm)
+    for t in range(steps.shape[1]):
+        current = np.clip(current + steps[:, t], -limit_mm, limit_mm)
+        commands[:, t] = current
+    return commands
+
+
+class MpcController:
+    """Receding-horizon control of reach-env observations; see the module docstring.
+
+    Args:
+        model: the identified NARX model (the prediction model).
+        config: :class:`MpcConfig`.
+        workspace: the coordinates the observations are normalised in (default: the model's,
+            which is the plant's workspace recorded with the identification run).
+        tendon_limit_mm: command bound (default: the model's input range, as the model env).
+        clock: time source for the budget (seconds; injectable for tests).
+    """
+
+    def __init__(
+        self,
+        model: NarxModel,
+        config: MpcConfig | None = None,
+        workspace: Workspace | None = None,
+        tendon_limit_mm: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.model = model
+        self.config = config or MpcConfig()
+        self.workspace = workspace or model_workspace(model)
+        norm = model.normaliser
+        self.limit_mm = float(tendon_limit_mm or np.max(np.abs(np.concatenate([norm.u_min, norm.u_max]))))
+        self.rate_mm = min(self.config.max_step_mm, 2 * self.limit_mm) * (1 - RATE_MARGIN)
+        self.depth = model.structure.max_delay
+        self.clock = clock
+        self.stats = MpcStats()
+        self._weights = np.asarray(self.config.tracking_weights, dtype=float) / self.workspace.span_mm
+        self._y_span = norm.y_max - norm.y_min
+        self._simulators: dict[int, BatchNarxSimulator] = {}
+        self._state: dict[str, np.ndarray] | None = None
+
+    # --- observation → delay line ------------------------------------------------------------
+    def frames_needed(self) -> int:
+        """Observed frames one solve needs: ``D`` positions and the ``D − 1`` commands sent
+        between them, which were decided ``action_delay_steps`` frames earlier."""
+        return max(self.depth, self.depth - 1 + self.config.action_delay_steps)
+
+    def parse(self, observations: np.ndarray) -> dict[str, np.ndarray]:
+        """Seed commands (B, D−1, 2), positions (B, D, 3), oldest first, pending commands
+        (B, delay, 2), the last decided command (B, 2) (mm) and the goal (B, 3) mm."""
+        observations = np.asarray(observations, dtype=float)
+        if observations.ndim != 2 or observations.shape[1] % FRAME_SIZE:
+            raise ValueError(
+                f"observations must be (B, frames × {FRAME_SIZE}) reach-env observations. "
+                f"Got shape {observations.shape}"
+            )
+        frames = observations.reshape(len(observations), -1, FRAME_SIZE)  # newest first
+        delay = self.config.action_delay_steps
+        if frames.shape[1] < self.frames_needed():
+            raise ValueError(
+                f"the observation stacks {frames.shape[1]} frames; MPC on this model needs "
+                f"{self.frames_needed()} (delays {self.depth}, action delay {delay})"
+            )
+        positions = self.workspace.to_mm(frames[:, : self.depth, 0:3])[:, ::-1]
+        decided = frames[:, :, 3:5] * self.limit_mm  # decided[:, i] = a_{k−1−i}
+        # The command sent after reading k−j is a_{k−j−delay}; seeds: j = 1..D−1, oldest first.
+        commands = decided[:, delay : delay + self.depth - 1][:, ::-1]
+        pending = decided[:, :delay][:, ::-1]
+        goal = self.workspace.to_mm(frames[:, 0, 0:3] + frames[:, 0, 5:8] * frames[:, 0, 8:9])
+        return {
+            "commands": commands,
+            "positions": positions,
+            "pending": pending,
+            "previous": decided[:, 0],
+            "goal": goal,
+            "measured": positions[:, -1],
+        }
+
+    # --- predictions --------------------------------------------------------------------------
+    def _simulator(self, n: int) -> BatchNarxSimulator:
+        if n not in self._simulators:
+            self._simulators[n] = BatchNarxSimulator(self.model, n)
+        return self._simulators[n]
+
+    def predict(self, parsed: dict, disturbance_mm: np.ndarray, commands_mm: np.ndarray) -> np.ndarray:
+        """Predicted positions (B, K, delay + H, 3) mm for K sequences of commands (B, K, H, 2) mm."""
+        batch, k = commands_mm.shape[:2]
+        pending = np.broadcast_to(parsed["pending"][:, None], (batch, k, *parsed["pending"].shape[1:]))
+        inputs = np.concatenate([pending, commands_mm], axis=2).reshape(batch * k, -1, N_INPUTS)
+        simulator = self._simulator(batch * k)
+        simulator.reset(np.repeat(parsed["commands"], k, axis=0), np.repeat(parsed["positions"], k, axis=0))
+        offset = np.repeat(disturbance_mm / self._y_span, k, axis=0)
+        positions = np.empty((batch * k, inputs.shape[1], N_OUTPUTS))
+        for t in range(inputs.shape[1]):
+            positions[:, t] = simulator.step(inputs[:, t], offset)
+        return positions.reshape(batch, k, -1, N_OUTPUTS)
+
+    def _residuals(self, positions_mm: np.ndarray, goal_mm: np.ndarray) -> np.ndarray:
+        """Weighted tracking residuals (..., 3·(delay + H)), normalised coordinates."""
+        shape = positions_mm.shape
+        goal = goal_mm.reshape(goal_mm.shape[0], *([1] * (len(shape) - 2)), N_OUTPUTS)
+        return ((positions_mm - goal) * self._weights).reshape(*shape[:-2], -1)
+
+    def _costs(self, residuals: np.ndarray, increments_mm: np.ndarray) -> np.ndarray:
+        moves = (increments_mm / self.limit_mm).reshape(*increments_mm.shape[:-2], -1)
+        return (residuals**2).sum(-1) + self.config.move_weight * (moves**2).sum(-1)
+
+    # --- one solve ------------------------------------------------------------------------------
+    def _jacobian(self, parsed, disturbance_mm, commands_mm) -> tuple[np.ndarray, np.ndarray]:
+        """Base predictions (B, T, 3) and ∂(tracking residuals)/∂u (B, 3T, 2H) by forward differences."""
+        batch, horizon = commands_mm.shape[:2]
+        n = N_INPUTS * horizon
+        h = self.config.difference_mm
+        perturbed = np.repeat(commands_mm[:, None], n + 1, axis=1)  # (B, 1 + 2H, H, 2)
+        flat = perturbed.reshape(batch, n + 1, n)
+        flat[:, 1:] += h * np.eye(n)
+        positions = self.predict(parsed, disturbance_mm, perturbed)
+        residuals = self._residuals(positions, parsed["goal"])  # (B, 1 + 2H, 3T)
+        jacobian = (residuals[:, 1:] - residuals[:, :1]).transpose(0, 2, 1) / h
+        return positions[:, 0], jacobian
+
+    def _solve(self, parsed, disturbance_mm, warm_mm, started: float):
+        """Projected LM from the (feasible) warm start.
+
+        Returns commands (B, H, 2), their predictions (B, delay + H, 3), accepted iterations
+        (B,) and whether the first iteration missed the budget (then the commands are the warm start).
+        """
+        config, batch = self.config, len(warm_mm)
+        horizon = warm_mm.shape[1]
+        previous = parsed["previous"]
+        # Cumulative-sum map δ → u (per channel) of the linearised sequence.
+        lower = np.tril(np.ones((horizon, horizon)))
+        cumulative = np.kron(lower, np.eye(N_INPUTS))
+        commands = warm_mm
+        best, iterations = None, np.zeros(batch, dtype=int)
+        damping = np.full(batch, config.initial_damping)
+        active, stalls = np.ones(batch, dtype=bool), np.zeros(batch, dtype=int)
+        move = config.move_weight / self.limit_mm**2
+        candidates = np.array([0.01, 1.0, 100.0])
+        for _ in range(config.iterations):
+            base, jacobian = self._jacobian(parsed, disturbance_mm, commands)
+            increments = np.diff(commands, axis=1, prepend=previous[:, None])
+            residuals = self._residuals(base, parsed["goal"])
+            cost = self._costs(residuals, increments)
+            if best is None:
+                best = (commands.copy(), base.copy(), cost.copy())
+                if self._late(started):
+                    return best[0], best[1], iterations, True
+            j_delta = jacobian @ cumulative  # (B, 3T, 2H)
+            normal = j_delta.transpose(0, 2, 1) @ j_delta + move * np.eye(N_INPUTS * horizon)
+            gradient = j_delta.transpose(0, 2, 1) @ residuals[..., None] + move * increments.reshape(
+                batch, -1, 1
+            )
+            normal, gradient = self._free_subproblem(normal, gradient, increments.reshape(batch, -1))
+            scale = np.trace(normal, axis1=1, axis2=2) / normal.shape[1]
+            trials = []
+            for factor in candidates:
+                shifted = normal + (damping * factor * scale)[:, None, None] * np.eye(normal.shape[1])
+                step = np.linalg.solve(shifted, gradient)[..., 0].reshape(batch, horizon, N_INPUTS)
+                trials.append(
+                    sequence_from_increments(previous, increments - step, self.limit_mm, self.rate_mm)
+                )
+            trial_commands = np.stack(trials, axis=1)  # (B, 3, H, 2)
+            trial_positions = self.predict(parsed, disturbance_mm, trial_commands)
+            trial_increments = np.diff(
+                trial_commands, axis=2, prepend=np.repeat(previous[:, None, None], 3, axis=1)
+            )
+            trial_costs = self._costs(self._residuals(trial_positions, parsed["goal"]), trial_increments)
+            if self._late(started):
+                return best[0], best[1], iterations, not np.any(iterations)
+            choice = np.argmin(trial_costs, axis=1)
+            chosen = trial_costs[np.arange(batch), choice]
+            improved = active & np.isfinite(chosen) & (chosen < best[2])
+            gain = np.where(improved, (best[2] - chosen) / np.maximum(best[2], 1e-300), 0.0)
+            rows = np.nonzero(improved)[0]
+            best[0][rows] = trial_commands[rows, choice[rows]]
+            best[1][rows] = trial_positions[rows, choice[rows]]
+            best[2][rows] = chosen[rows]
+            iterations += improved
+            damping = np.where(improved, damping * candidates[choice] / 3.0, damping * 100.0)
+            stalls = np.where(improved, 0, stalls + 1)
+            # Converged: a step that gains almost nothing, or two rounds without any gain.
+            active &= ~((improved & (gain < config.tolerance)) | (stalls >= 2))
+            commands = best[0].copy()
+            if not np.any(active):
+                break
+        return best[0], best[1], iterations, False
+
+    def _free_subproblem(self, normal: np.ndarray, gradient: np.ndarray, increments: np.ndarray):
+        """Fix the increments at their rate bound whose descent direction points outward
+        (projected Newton, Bertsekas 1982): their rows and columns of the normal matrix become
+        the identity and their gradient 0, so the step leaves them where they are and the
+        clipping afterwards does not spoil the step of the others."""
+        at_bound = np.abs(increments) >= self.rate_mm * (1 - 1e-9)
+        outward = at_bound & (np.sign(increments) * gradient[..., 0] < 0)
+        free = (~outward).astype(float)
+        normal = (
+            normal * free[:, :, None] * free[:, None, :] + np.eye(normal.shape[1]) * (1 - free)[:, None, :]
+        )
+        return normal, gradient * free[..., None]
+
+    def _late(self, started: float) -> bool:
+        budget = self.config.budget_s
+        return budget is not None and self.clock() - started > budget
+
+    # --- the policy -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the warm start and the disturbance (also done when the observation history breaks)."""
+        self._state = None
+
+    def _continuing(self, observations: np.ndarray) -> np.ndarray:
+        """Per environment: does this observation continue the last one (frames shifted by one)?"""
+        state = self._state
+        if state is None or state["observation"].shape != observations.shape:
+            return np.zeros(len(observations), dtype=bool)
+        frames = observations.reshape(len(observations), -1, FRAME_SIZE)
+        before = state["observation"].reshape(len(observations), -1, FRAME_SIZE)
+        return np.all(frames[:, 1:] == before[:, :-1], axis=(1, 2))
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        """Actions (B, 2) in [−1, 1] for observations (B, frames × 9) of B environments."""
+        started = self.clock()
+        observations = np.asarray(observations, dtype=np.float32)
+        parsed = self.parse(observations)
+        batch, horizon = len(observations), self.config.horizon
+        continuing = self._continuing(observations)
+        hold = np.repeat(parsed["previous"][:, None], horizon, axis=1)
+        disturbance = np.zeros((batch, N_OUTPUTS))
+        warm = hold
+        if np.any(continuing):
+            state = self._state
+            shifted = np.concatenate([state["commands"][:, 1:], state["commands"][:, -1:]], axis=1)
+            warm = np.where(continuing[:, None, None], shifted, hold)
+            innovation = parsed["measured"] - state["predicted"]
+            disturbance = np.where(
+                continuing[:, None], state["disturbance"] + self.config.disturbance_gain * innovation, 0.0
+            )
+        warm = sequence_from_increments(
+            parsed["previous"],
+            np.diff(warm, axis=1, prepend=parsed["previous"][:, None]),
+            self.limit_mm,
+            self.rate_mm,
+        )
+        with np.errstate(all="ignore"):
+            try:
+                commands, predicted, iterations, overrun = self._solve(parsed, disturbance, warm, started)
+                failed = not (np.all(np.isfinite(commands)) and np.all(np.isfinite(predicted)))
+            except np.linalg.LinAlgError:
+                failed = True
+        if failed:
+            commands, iterations, overrun = warm, np.zeros(batch, dtype=int), False
+            predicted = np.tile(parsed["measured"][:, None], (1, 1, 1))
+            disturbance = np.zeros((batch, N_OUTPUTS))
+        self.stats.failures += int(failed)
+        self.stats.overruns += int(overrun)
+        self._state = {
+            "observation": observations.copy(),
+            "commands": commands,
+            "predicted": predicted[:, 0],
+            "disturbance": disturbance,
+        }
+        self.stats.iterations.extend(int(i) for i in iterations)
+        self.stats.solve_s.append(self.clock() - started)
+        return (commands[:, 0] / self.limit_mm).astype(np.float32)
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        """The action (2,) in [−1, 1] for one observation: a policy for the evaluation protocol."""
+        return self.act_batch(np.asarray(observation)[None])[0]
