@@ -13,6 +13,7 @@ import click
 
 from tdcr import __version__
 from tdcr.agents.cli import clone_command, evaluate, robustness, train
+from tdcr.agents.mpc_cli import mpc
 from tdcr.experiments.cli import pipeline, study
 from tdcr.experts.cli import experts
 from tdcr.plant import ConfigError, InvalidCommandError, PlantError
@@ -52,6 +53,7 @@ cli.add_command(evaluate)
 cli.add_command(robustness)
 cli.add_command(study)
 cli.add_command(pipeline)
+cli.add_command(mpc)
 
 
 def main(argv: list[str] | None = None) -> int:

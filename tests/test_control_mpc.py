@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from itertools import count
 
@@ -10,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tdcr.cli import main
 from tdcr.control import MpcConfig, MpcController
 from tdcr.control.mpc import FRAME_SIZE, sequence_from_increments
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
@@ -172,3 +174,22 @@ def test_refuses_bad_configs_and_observations():
     controller = MpcController(random_relu_narx(0))
     with pytest.raises(ValueError, match="frames"):
         controller(np.zeros(2 * FRAME_SIZE, dtype=np.float32))
+
+
+@pytest.mark.slow
+def test_cli_evaluates_mpc_on_the_protocol(tmp_path, capsys):
+    model_path = tmp_path / "linear.npz"
+    linear_narx().save(model_path)
+    out = tmp_path / "mpc"
+    args = ["mpc", "evaluate", "--model", str(model_path), "--horizon", "4", "--reference", "skew"]
+    args += ["--out", str(out)]
+    assert main([*args, "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    # The linear model's grid points lie in the plane z = −180 mm and x, y are linear in the
+    # commands, so every evaluation goal (a blend of two points) is reachable: error → 0.
+    assert payload["skew"]["steady_state_error_mm"] < 1e-3
+    assert payload["skew"]["max_rate_mm"] <= 2.0 and payload["skew"]["max_command_mm"] <= 8.0
+    saved = json.loads((out / "mpc.json").read_text())
+    assert saved["config"]["horizon"] == 4 and (out / "mpc_model_skew.png").exists()
+    assert main(args) == 2  # results are not overwritten without --force
+    assert "--force" in capsys.readouterr().err

@@ -280,21 +280,25 @@ class MpcController:
         active, stalls = np.ones(batch, dtype=bool), np.zeros(batch, dtype=int)
         move = config.move_weight / self.limit_mm**2
         candidates = np.array([0.01, 1.0, 100.0])
+        moved, longest = True, 0.0
         for _ in range(config.iterations):
-            base, jacobian = self._jacobian(parsed, disturbance_mm, commands)
-            increments = np.diff(commands, axis=1, prepend=previous[:, None])
-            residuals = self._residuals(base, parsed["goal"])
-            cost = self._costs(residuals, increments)
-            if best is None:
-                best = (commands.copy(), base.copy(), cost.copy())
-                if self._late(started):
-                    return best[0], best[1], iterations, True
-            j_delta = jacobian @ cumulative  # (B, 3T, 2H)
-            normal = j_delta.transpose(0, 2, 1) @ j_delta + move * np.eye(N_INPUTS * horizon)
-            gradient = j_delta.transpose(0, 2, 1) @ residuals[..., None] + move * increments.reshape(
-                batch, -1, 1
-            )
-            normal, gradient = self._free_subproblem(normal, gradient, increments.reshape(batch, -1))
+            begun = self.clock()
+            if best is not None and self._late(started, longest):
+                break  # the next iteration would not end within the budget
+            if moved:  # linearise at the new point (after a round without gain: the same one)
+                base, jacobian = self._jacobian(parsed, disturbance_mm, commands)
+                increments = np.diff(commands, axis=1, prepend=previous[:, None])
+                residuals = self._residuals(base, parsed["goal"])
+                if best is None:
+                    best = (commands.copy(), base.copy(), self._costs(residuals, increments))
+                    if self._late(started):
+                        return best[0], best[1], iterations, True
+                j_delta = jacobian @ cumulative  # (B, 3T, 2H)
+                normal = j_delta.transpose(0, 2, 1) @ j_delta + move * np.eye(N_INPUTS * horizon)
+                gradient = j_delta.transpose(0, 2, 1) @ residuals[..., None] + move * increments.reshape(
+                    batch, -1, 1
+                )
+                normal, gradient = self._free_subproblem(normal, gradient, increments.reshape(batch, -1))
             scale = np.trace(normal, axis1=1, axis2=2) / normal.shape[1]
             trials = []
             for factor in candidates:
@@ -324,7 +328,8 @@ class MpcController:
             stalls = np.where(improved, 0, stalls + 1)
             # Converged: a step that gains almost nothing, or two rounds without any gain.
             active &= ~((improved & (gain < config.tolerance)) | (stalls >= 2))
-            commands = best[0].copy()
+            commands, moved = best[0].copy(), bool(np.any(improved))
+            longest = max(longest, self.clock() - begun)
             if not np.any(active):
                 break
         return best[0], best[1], iterations, False
@@ -342,9 +347,10 @@ class MpcController:
         )
         return normal, gradient * free[..., None]
 
-    def _late(self, started: float) -> bool:
+    def _late(self, started: float, ahead_s: float = 0.0) -> bool:
+        """Is the budget spent (or would it be ``ahead_s`` from now)?"""
         budget = self.config.budget_s
-        return budget is not None and self.clock() - started > budget
+        return budget is not None and self.clock() - started + ahead_s > budget
 
     # --- the policy -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -360,6 +366,15 @@ class MpcController:
         before = state["observation"].reshape(len(observations), -1, FRAME_SIZE)
         return np.all(frames[:, 1:] == before[:, :-1], axis=(1, 2))
 
+    def _one_step(self, state: dict, parsed: dict) -> np.ndarray:
+        """The last solve's prediction of the position now measured (B, 3) mm, for the command
+        that really produced it (the pending one, or the action applied, whoever chose it)."""
+        before = state["parsed"]
+        first = before["pending"][:, 0] if self.config.action_delay_steps else parsed["previous"]
+        simulator = self._simulator(len(first))
+        simulator.reset(before["commands"], before["positions"])
+        return simulator.step(first, state["disturbance"] / self._y_span)
+
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """Actions (B, 2) in [−1, 1] for observations (B, frames × 9) of B environments."""
         started = self.clock()
@@ -374,7 +389,7 @@ class MpcController:
             state = self._state
             shifted = np.concatenate([state["commands"][:, 1:], state["commands"][:, -1:]], axis=1)
             warm = np.where(continuing[:, None, None], shifted, hold)
-            innovation = parsed["measured"] - state["predicted"]
+            innovation = parsed["measured"] - self._one_step(state, parsed)
             disturbance = np.where(
                 continuing[:, None], state["disturbance"] + self.config.disturbance_gain * innovation, 0.0
             )
@@ -392,14 +407,13 @@ class MpcController:
                 failed = True
         if failed:
             commands, iterations, overrun = warm, np.zeros(batch, dtype=int), False
-            predicted = np.tile(parsed["measured"][:, None], (1, 1, 1))
             disturbance = np.zeros((batch, N_OUTPUTS))
         self.stats.failures += int(failed)
         self.stats.overruns += int(overrun)
         self._state = {
             "observation": observations.copy(),
+            "parsed": parsed,
             "commands": commands,
-            "predicted": predicted[:, 0],
             "disturbance": disturbance,
         }
         self.stats.iterations.extend(int(i) for i in iterations)

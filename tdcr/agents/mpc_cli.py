@@ -1,0 +1,94 @@
+"""``tdcr mpc``: model-predictive control on the identified NARX model (issue 14)."""
+
+from __future__ import annotations
+
+import click
+
+from tdcr.clitools import (
+    EXISTING_FILE,
+    config_option,
+    emit,
+    force_option,
+    json_option,
+    load_config,
+    out_option,
+    prepare_output,
+)
+
+
+@click.group("mpc")
+def mpc() -> None:
+    """Receding-horizon control on the NARX model: the baseline for the learned controllers."""
+
+
+@mpc.command("evaluate")
+@click.option("--model", "model_path", type=EXISTING_FILE, required=True, help="NARX model file (.npz).")
+@click.option(
+    "--backend",
+    type=click.Choice(["model", "plant"]),
+    default="model",
+    show_default=True,
+    help="Where MPC runs: the model itself or the plant (the twin, behind the safety layer).",
+)
+@config_option
+@click.option("--horizon", type=click.IntRange(min=1), default=20, show_default=True, help="Steps optimised.")
+@click.option(
+    "--max-step-mm",
+    type=click.FloatRange(min=0, min_open=True),
+    default=2.0,
+    show_default=True,
+    help="Rate limit per 25 ms step (mm); the safety layer enforces the same.",
+)
+@click.option(
+    "--move-weight",
+    type=click.FloatRange(min=0),
+    default=0.05,
+    show_default=True,
+    help="Weight of command changes against tracking error.",
+)
+@click.option(
+    "--budget-ms",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Wall-clock budget per solve; past it the warm start is applied (default: none).",
+)
+@click.option(
+    "--reference",
+    type=click.Choice(["step", "skew", "both"]),
+    default="both",
+    show_default=True,
+    help="The 12-goal step reference, its skew-sine version, or both.",
+)
+@click.option("--realtime", is_flag=True, help="Plant: pace at 40 Hz and count missed deadlines.")
+@out_option("runs/mpc")
+@force_option
+@json_option
+def evaluate(
+    model_path,
+    backend,
+    config_path,
+    horizon,
+    max_step_mm,
+    move_weight,
+    budget_ms,
+    reference,
+    realtime,
+    out,
+    force,
+    as_json,
+) -> None:
+    """MPC on the 12-goal step and skew-sine references: metrics, solve times, plots."""
+    from tdcr.agents.mpc import evaluate_mpc
+    from tdcr.control import MpcConfig
+
+    folder = prepare_output(out, force, "mpc.json")
+    config = MpcConfig(
+        horizon=horizon,
+        max_step_mm=max_step_mm,
+        move_weight=move_weight,
+        budget_s=None if budget_ms is None else budget_ms / 1e3,
+    )
+    twin = load_config(config_path, None).to_dict() if backend == "plant" else {}
+    references = ("step", "skew") if reference == "both" else (reference,)
+    result = evaluate_mpc(model_path, config, backend, twin, folder, realtime, references)
+    emit({name: result[name] for name in references}, as_json)
