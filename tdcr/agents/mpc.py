@@ -10,6 +10,8 @@ protocol's metrics with the compute per step.
 from __future__ import annotations
 
 import json
+import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -17,8 +19,8 @@ import numpy as np
 
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control import MpcConfig, MpcController
-from tdcr.envs import PlantBackend
-from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
+from tdcr.envs import Backend, PlantBackend
+from tdcr.envs.evaluation import Policy, plot_rollout, rollout, skew_sine_reference, step_reference
 from tdcr.io import write_bytes_atomic
 from tdcr.sysid.narx import NarxModel
 
@@ -29,6 +31,78 @@ def controller_for(model: NarxModel, backend, config: MpcConfig) -> MpcControlle
     """An MPC controller matched to ``backend``: its workspace, tendon limit and action delay."""
     config = replace(config, action_delay_steps=backend.action_delay_steps)
     return MpcController(model, config, workspace=backend.workspace, tendon_limit_mm=backend.tendon_limit_mm)
+
+
+class TimedPolicy:
+    """A policy that records its compute time per call (s)."""
+
+    def __init__(self, policy: Policy) -> None:
+        self.policy, self.seconds = policy, []
+
+    def __call__(self, observation):
+        started = time.perf_counter()
+        action = self.policy(observation)
+        self.seconds.append(time.perf_counter() - started)
+        return action
+
+    def summary(self) -> dict:
+        times = np.asarray(self.seconds) * 1e3
+        return {
+            "compute_median_ms": float(np.median(times)),
+            "compute_p99_ms": float(np.percentile(times, 99)),
+        }
+
+
+def protocol_rollouts(
+    make_policy: Callable[[Backend], Policy],
+    spec: RunSpec,
+    prefix: str,
+    title: str,
+    out: Path | None = None,
+    realtime: bool = False,
+    references: tuple[str, ...] = REFERENCES,
+) -> dict:
+    """Any policy (made per reference for the backend) on the evaluation protocol of ``spec``
+    (its global task's 12 goals): metrics, compute per step, and on the plant the deadline
+    misses (``realtime``: paced at 40 Hz) and the safety layer's interventions. Plots and
+    rollouts go to ``out/<prefix>_<backend>_<reference>.{png,npz}``."""
+    assembled = assemble(spec)
+    backend = assembled.backend
+    goals = np.array(assembled.description["evaluation_goals_mm"])
+    neutral = backend.reset(None).position_mm
+    results: dict = {}
+    for name in references:
+        if name not in REFERENCES:
+            raise ValueError(f"reference must be one of {REFERENCES}. Got {name!r}")
+        reference = step_reference(goals) if name == "step" else skew_sine_reference(goals, neutral)
+        policy = TimedPolicy(make_policy(backend))
+        if isinstance(backend, PlantBackend):
+            backend.realtime = realtime
+            backend.deadline_misses = 0
+            backend.plant.interventions.clear()
+        result = rollout(policy, backend, reference)
+        entry = {**result.metrics(), **policy.summary()}
+        if hasattr(policy.policy, "stats"):
+            entry.update(policy.policy.stats.summary())
+        entry["max_rate_mm"] = float(np.abs(np.diff(result.actions, axis=0)).max() * backend.tendon_limit_mm)
+        entry["max_command_mm"] = float(np.abs(result.actions).max() * backend.tendon_limit_mm)
+        if isinstance(backend, PlantBackend):
+            entry["deadline_misses"] = backend.deadline_misses if realtime else None
+            entry["safety_interventions"] = dict(backend.plant.interventions)
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            stem = f"{prefix}_{spec.backend}_{name}"
+            entry["plot"] = str(
+                plot_rollout(result, out / f"{stem}.png", f"{title} on the {spec.backend} ({name})")
+            )
+            np.savez(
+                out / f"{stem}.npz",
+                reference_mm=result.reference_mm,
+                positions_mm=result.positions_mm,
+                actions=result.actions,
+            )
+        results[name] = entry
+    return results
 
 
 def evaluate_mpc(
@@ -53,41 +127,12 @@ def evaluate_mpc(
         task="global",
         safety_max_step_mm=config.max_step_mm,
     )
-    assembled = assemble(spec)
-    env_backend = assembled.backend
-    goals = np.array(assembled.description["evaluation_goals_mm"])
-    neutral = env_backend.reset(None).position_mm
     model = NarxModel.load(Path(model_path))
     results: dict = {"config": config.to_dict(), "backend": backend, "run_spec": spec.to_dict()}
-    for name in references:
-        if name not in REFERENCES:
-            raise ValueError(f"reference must be one of {REFERENCES}. Got {name!r}")
-        reference = step_reference(goals) if name == "step" else skew_sine_reference(goals, neutral)
-        controller = controller_for(model, env_backend, config)
-        if isinstance(env_backend, PlantBackend):
-            env_backend.realtime = realtime
-            env_backend.deadline_misses = 0
-            env_backend.plant.interventions.clear()
-        result = rollout(controller, env_backend, reference)
-        entry = {**result.metrics(), **controller.stats.summary()}
-        entry["max_rate_mm"] = float(
-            np.abs(np.diff(result.actions, axis=0)).max() * env_backend.tendon_limit_mm
-        )
-        entry["max_command_mm"] = float(np.abs(result.actions).max() * env_backend.tendon_limit_mm)
-        if isinstance(env_backend, PlantBackend):
-            entry["deadline_misses"] = env_backend.deadline_misses if realtime else None
-            entry["safety_interventions"] = dict(env_backend.plant.interventions)
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            title = f"MPC (H = {config.horizon}) on the {backend}, {name} reference"
-            entry["plot"] = str(plot_rollout(result, out / f"mpc_{backend}_{name}.png", title))
-            np.savez(
-                out / f"mpc_{backend}_{name}.npz",
-                reference_mm=result.reference_mm,
-                positions_mm=result.positions_mm,
-                actions=result.actions,
-            )
-        results[name] = entry
+    make = lambda b: controller_for(model, b, config)  # noqa: E731
+    results.update(
+        protocol_rollouts(make, spec, "mpc", f"MPC (H = {config.horizon})", out, realtime, references)
+    )
     if out is not None:
         write_bytes_atomic(out / "mpc.json", json.dumps(results, indent=2).encode())
     return results

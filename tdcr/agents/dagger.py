@@ -1,0 +1,197 @@
+"""DAgger from MPC (Ross et al. 2011): the SAC actor trained on MPC's actions at the states
+the student itself visits on the model (issue 14).
+
+Round 0 rolls out MPC on the model env (global task: start and goal from the 3 × 3 grid of
+settled points, as the sim expert trains on); every later round rolls out a mixture: each
+step executes MPC's action with probability β_i = ``beta_decay``^i, else the current
+student's. MPC labels *every* visited state (it shadows the rollout: its warm start and its
+disturbance estimate follow the commands that were really applied), all labelled states are
+aggregated, and the student is re-fitted on the aggregate after each round by
+:func:`tdcr.agents.clone.clone` (the behaviour-cloning fit: same network, tanh squashing,
+MSE of the mean action, held-out episodes, early stopping). The result is a policy file like
+the behaviour-cloned student's: ``tdcr train --init`` and the residual guide accept it.
+
+``parallel_envs`` environments are stepped in lockstep so that MPC labels them in one
+batched solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from tdcr.agents.clone import CloneConfig, Demonstrations, TransitionRecorder, clone, save_student
+from tdcr.agents.config import SacConfig
+from tdcr.agents.mpc import controller_for, protocol_rollouts
+from tdcr.agents.policy_file import PolicyFile
+from tdcr.agents.setup import RunSpec, assemble
+from tdcr.control import MpcConfig
+from tdcr.envs import GlobalTask, NarxBackend, ReachEnv
+from tdcr.io import write_bytes_atomic, write_json_atomic
+from tdcr.sysid.narx import NarxModel
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    """Knobs of DAgger from MPC (defaults: a few minutes of one core)."""
+
+    rounds: int = 4
+    """Aggregation rounds after round 0 (MPC alone)."""
+    episodes_per_round: int = 8
+    episode_steps: int = 100
+    """Steps per episode (100 = 2.5 s: MPC settles within about 1 s)."""
+    parallel_envs: int = 8
+    """Environments stepped together (one batched MPC solve per step)."""
+    beta_decay: float = 0.5
+    """Round i executes MPC's action with probability beta_decay**i (round 0: always)."""
+    max_epochs: int = 200
+    """Epoch cap of each re-fit (early stopping on held-out episodes as in cloning)."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if min(self.rounds + 1, self.episodes_per_round, self.episode_steps, self.parallel_envs) < 1:
+            raise ValueError("rounds must be >= 0; episodes_per_round, episode_steps, parallel_envs >= 1")
+        if not 0 <= self.beta_decay <= 1 or self.max_epochs < 1:
+            raise ValueError("beta_decay must lie in [0, 1] and max_epochs be >= 1")
+
+
+@dataclass
+class DaggerRun:
+    """What :func:`train_dagger` produced."""
+
+    policy: Path
+    rounds: list[dict]
+    """Per round: β, transitions aggregated, the fit's summary, MPC's label cost."""
+
+
+def collect_round(
+    envs: list[ReachEnv],
+    mpc,
+    student: PolicyFile | None,
+    beta: float,
+    episodes: int,
+    first_episode: int,
+    rng: np.random.Generator,
+    recorder: TransitionRecorder,
+) -> None:
+    """``episodes`` episodes in lockstep batches; MPC's action is the label of every state."""
+    for start in range(0, episodes, len(envs)):
+        batch = envs[: min(len(envs), episodes - start)]
+        observations = np.stack([env.reset(seed=int(rng.integers(2**31)))[0] for env in batch])
+        mpc.reset()
+        for step in range(batch[0].task.episode_steps):
+            labels = mpc.act_batch(observations)
+            executed = labels
+            if student is not None:
+                own = student.mean_actions(torch.as_tensor(observations)).numpy()
+                executed = np.where(rng.random(len(batch))[:, None] < beta, labels, own)
+            last = step == batch[0].task.episode_steps - 1
+            following = []
+            for i, env in enumerate(batch):
+                next_observation, reward, _, _, info = env.step(executed[i])
+                recorder.add(
+                    first_episode + start + i,
+                    step,
+                    observations[i],
+                    labels[i],
+                    reward,
+                    next_observation,
+                    info,
+                    last,
+                )
+                following.append(next_observation)
+            observations = np.stack(following)
+
+
+def train_dagger(
+    model_path: Path,
+    folder: Path,
+    config: DaggerConfig,
+    mpc_config: MpcConfig,
+    progress: bool = True,
+) -> DaggerRun:
+    """DAgger rounds on the model; writes ``dagger.pt`` (and one file per round) and ``dagger.json``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    model = NarxModel.load(Path(model_path))
+    assembled = assemble(RunSpec(backend="model", model_path=str(model_path), task="global"))
+    description = assembled.description
+    commands, points = np.array(description["points_commands_mm"]), np.array(description["points_mm"])
+    envs = [
+        ReachEnv(NarxBackend(model), GlobalTask(commands, points, episode_steps=config.episode_steps))
+        for _ in range(config.parallel_envs)
+    ]
+    mpc = controller_for(model, envs[0].backend, mpc_config)
+    rng = np.random.default_rng(config.seed)
+    recorder = TransitionRecorder()
+    student: PolicyFile | None = None
+    rounds: list[dict] = []
+    for index in tqdm(range(config.rounds + 1), desc="DAgger rounds", disable=not progress):
+        beta = config.beta_decay**index
+        collect_round(
+            envs,
+            mpc,
+            student,
+            beta,
+            config.episodes_per_round,
+            index * config.episodes_per_round,
+            rng,
+            recorder,
+        )
+        demos: Demonstrations = recorder.demonstrations()
+        fit = clone(
+            demos,
+            envs[0],
+            SacConfig(seed=config.seed),
+            CloneConfig(seed=config.seed + index, max_epochs=config.max_epochs),
+        )
+        path = folder / f"dagger-round{index}.pt"
+        metadata = {
+            "made_by": "DAgger on MPC labels",
+            "round": index,
+            "model": str(model_path),
+            "mpc": mpc_config.to_dict(),
+            "dagger": asdict(config),
+        }
+        save_student(fit, path, metadata)
+        student = PolicyFile(path)
+        rounds.append({"round": index, "beta": beta, "transitions": len(demos.step), **fit.summary()})
+    final = folder / "dagger.pt"
+    write_bytes_atomic(final, path.read_bytes())
+    write_json_atomic(
+        folder / "dagger.json",
+        {
+            "policy": str(final),
+            "config": asdict(config),
+            "mpc": mpc.config.to_dict(),
+            "model": str(model_path),
+            "rounds": rounds,
+            "mpc_solves": mpc.stats.summary(),
+        },
+    )
+    return DaggerRun(final, rounds)
+
+
+def compare_students(
+    model_path: Path,
+    policies: dict[str, Path],
+    folder: Path,
+    twin_config: dict | None = None,
+    backends: tuple[str, ...] = ("model", "plant"),
+) -> dict:
+    """Policy files (e.g. the DAgger and the behaviour-cloned student) on the evaluation
+    protocol, on the model and on the plant: metrics and compute per step, per policy."""
+    results: dict = {}
+    for backend in backends:
+        spec = RunSpec(
+            backend=backend, model_path=str(model_path), twin_config=twin_config or {}, task="global"
+        )
+        for name, path in policies.items():
+            rollouts = protocol_rollouts(lambda _b, p=path: PolicyFile(p), spec, name, name, Path(folder))
+            results.setdefault(name, {})[backend] = rollouts
+    write_json_atomic(Path(folder) / "comparison.json", results)
+    return results
