@@ -15,6 +15,7 @@ from tdcr.agents.guides import ResidualAction
 from tdcr.agents.mpc import controller_for
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.sac import build_model, deployed_policy, initialise
+from tdcr.cli import main
 from tdcr.control import MpcConfig
 from tdcr.envs import GlobalTask, LocalTask, NarxBackend, ReachEnv
 from tdcr.sysid.synthetic import linear_narx
@@ -97,3 +98,21 @@ def test_refuses_bad_configs():
         DaggerConfig(beta_decay=1.5)
     with pytest.raises(ValueError, match="rounds"):
         DaggerConfig(parallel_envs=0)
+
+
+@pytest.mark.slow
+def test_cli_trains_and_compares_the_dagger_student(tmp_path, capsys, dagger_run):
+    model_path = tmp_path / "linear.npz"
+    linear_narx().save(model_path)
+    other = tmp_path / "student.pt"  # any policy file to compare with
+    other.write_bytes(dagger_run[0].policy.read_bytes())
+    out = tmp_path / "run"
+    args = ["mpc", "dagger", "--model", str(model_path), "--rounds", "0", "--episodes", "1", "--steps", "5"]
+    args += ["--horizon", "3", "--max-epochs", "1", "--no-plant", "--compare", str(other), "--out", str(out)]
+    assert main([*args, "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert set(payload["comparison"]) == {"dagger", other.stem}
+    step = payload["comparison"]["dagger"]["model"]["step"]
+    assert step["compute_median_ms"] > 0 and np.isfinite(step["steady_state_error_mm"])
+    assert (out / "dagger.pt").exists() and (out / "comparison.json").exists()
+    PolicyFile(out / "dagger.pt")  # loads

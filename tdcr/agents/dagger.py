@@ -195,3 +195,23 @@ def compare_students(
             results.setdefault(name, {})[backend] = rollouts
     write_json_atomic(Path(folder) / "comparison.json", results)
     return results
+
+
+def dagger_study(
+    model_path: Path,
+    folder: Path,
+    config: DaggerConfig,
+    mpc_config: MpcConfig,
+    others: dict[str, Path] | None = None,
+    twin_config: dict | None = None,
+    plant: bool = True,
+) -> dict:
+    """Train the DAgger student, then evaluate it beside ``others`` (e.g. the behaviour-cloned
+    student) on the protocol, on the model and (``plant``) on the twin."""
+    if "dagger" in (others or {}):
+        raise ValueError("a policy to compare is named 'dagger', like the DAgger student; rename its file")
+    run = train_dagger(model_path, folder, config, mpc_config)
+    backends = ("model", "plant") if plant else ("model",)
+    policies = {"dagger": run.policy, **(others or {})}
+    comparison = compare_students(model_path, policies, folder, twin_config, backends)
+    return {"policy": str(run.policy), "rounds": run.rounds, "comparison": comparison}

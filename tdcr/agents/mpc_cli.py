@@ -92,3 +92,58 @@ def evaluate(
     references = ("step", "skew") if reference == "both" else (reference,)
     result = evaluate_mpc(model_path, config, backend, twin, folder, realtime, references)
     emit({name: result[name] for name in references}, as_json)
+
+
+@mpc.command("dagger")
+@click.option("--model", "model_path", type=EXISTING_FILE, required=True, help="NARX model file (.npz).")
+@click.option(
+    "--rounds", type=click.IntRange(min=0), default=4, show_default=True, help="Rounds after MPC's own."
+)
+@click.option(
+    "--episodes", type=click.IntRange(min=1), default=8, show_default=True, help="Episodes per round."
+)
+@click.option(
+    "--steps", type=click.IntRange(min=1), default=100, show_default=True, help="Steps per episode."
+)
+@click.option("--horizon", type=click.IntRange(min=1), default=20, show_default=True, help="MPC's horizon.")
+@click.option("--max-epochs", type=click.IntRange(min=1), default=200, show_default=True)
+@click.option(
+    "--compare",
+    "others",
+    multiple=True,
+    type=EXISTING_FILE,
+    help="Policy files to evaluate beside the DAgger student (e.g. the cloned student.pt); repeatable.",
+)
+@click.option("--plant/--no-plant", default=True, show_default=True, help="Also evaluate on the twin.")
+@config_option
+@click.option("--seed", type=int, default=0, show_default=True)
+@out_option("runs/dagger")
+@force_option
+@json_option
+def dagger(
+    model_path,
+    rounds,
+    episodes,
+    steps,
+    horizon,
+    max_epochs,
+    others,
+    plant,
+    config_path,
+    seed,
+    out,
+    force,
+    as_json,
+) -> None:
+    """DAgger student from MPC labels on the model, compared on the protocol (model, twin)."""
+    from tdcr.agents.dagger import DaggerConfig, dagger_study
+    from tdcr.control import MpcConfig
+
+    folder = prepare_output(out, force, "dagger.pt")
+    config = DaggerConfig(
+        rounds=rounds, episodes_per_round=episodes, episode_steps=steps, max_epochs=max_epochs, seed=seed
+    )
+    twin = load_config(config_path, None).to_dict() if plant else {}
+    named = {path.stem: path for path in others}
+    result = dagger_study(model_path, folder, config, MpcConfig(horizon=horizon), named, twin, plant)
+    emit(result, as_json)
