@@ -67,8 +67,11 @@ class MpcConfig:
     move_weight: float = 0.05
     """Weight of the squared command change (normalised by the tendon limit) against the
     squared tracking error (normalised coordinates): damps ringing."""
-    tracking_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    """Per-axis weights of the tracking error (as the reward's)."""
+    tracking_weights: tuple[float, float, float] = (1.0, 1.0, 0.2)
+    """Per-axis weights of the tracking error. Two tendon pairs cannot place three coordinates:
+    on the plant z follows from x and y, so x and y lead (z at 0.2). With equal weights the
+    model's z gain, wrong on the plant, sets the x–y trade-off (twin: steady-state error 5.3
+    instead of 2.7 mm on the step reference)."""
     iterations: int = 6
     """Levenberg–Marquardt iterations per solve at most."""
     tolerance: float = 1e-9
