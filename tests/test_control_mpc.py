@@ -97,7 +97,7 @@ def random_observation(rng: np.random.Generator, frames: int = 10) -> np.ndarray
 
 
 def assert_feasible(controller: MpcController, previous: np.ndarray, action: np.ndarray) -> None:
-    plan = controller._state["commands"][0]
+    plan = controller.plan_mm[0]
     steps = np.abs(np.diff(np.vstack([previous * LIMIT, plan]), axis=0))
     assert np.all(np.abs(plan) <= LIMIT) and np.all(np.abs(action) <= 1.0)
     assert np.all(steps <= controller.config.max_step_mm)
@@ -135,7 +135,7 @@ def test_an_over_budget_solve_applies_the_shifted_warm_start_and_is_counted():
     env = ReachEnv(NarxBackend(model), LocalTask(np.array([40.0, 30.0, -180.0])))
     observation, _ = env.reset(seed=0)
     observation, *_ = env.step(controller(observation))
-    plan = controller._state["commands"][0].copy()
+    plan = controller.plan_mm[0].copy()
     ticks = count()
     late = replace(controller.config, budget_s=0.5)
     controller.config, controller.clock = late, lambda: float(next(ticks))  # every reading 1 s later

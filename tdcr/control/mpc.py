@@ -356,6 +356,11 @@ class MpcController:
         return budget is not None and self.clock() - started + ahead_s > budget
 
     # --- the policy -----------------------------------------------------------------------------
+    @property
+    def plan_mm(self) -> np.ndarray | None:
+        """The last solve's commands (B, H, 2) mm, the first of which was applied (None before)."""
+        return None if self._state is None else self._state["commands"].copy()
+
     def reset(self) -> None:
         """Forget the warm start and the disturbance (also done when the observation history breaks)."""
         self._state = None
