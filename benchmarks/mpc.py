@@ -8,6 +8,11 @@ object with the targets of the issue beside the figures, and the machine's load.
 
     python benchmarks/mpc.py --model runs/sysid/model.npz [--horizon 20] [--budget-ms 15]
         [--out runs/mpc-bench] [--no-realtime]
+
+``--floor SWEEP_CSV`` prints instead what no controller can beat: for each of the protocol's
+12 goals, its distance to the set of settled positions (the steady-state error floor), on the
+model (a 41 × 41 grid of held commands) and on the twin (the ``tdcr plant sweep`` CSV,
+interpolated cubically onto a 321 × 321 grid of commands).
 """
 
 from __future__ import annotations
@@ -25,8 +30,13 @@ import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import numpy as np  # noqa: E402
+from scipy.interpolate import RegularGridInterpolator  # noqa: E402
+
 from tdcr.agents.mpc import evaluate_mpc  # noqa: E402
+from tdcr.agents.setup import RunSpec, assemble  # noqa: E402
 from tdcr.control import MpcConfig  # noqa: E402
+from tdcr.sysid.narx import BatchNarxSimulator, NarxModel, settled_history  # noqa: E402
 
 TARGETS = {
     "plant_step_steady_state_error_mm": 2.0,
@@ -49,6 +59,39 @@ def machine() -> dict:
     return {"cpu": model, "nproc": os.cpu_count(), "load_average": list(os.getloadavg())}
 
 
+def distances_to(settled_mm: np.ndarray, goals_mm: np.ndarray) -> list[float]:
+    """Per goal, the distance (mm) to the nearest settled position."""
+    return np.linalg.norm(settled_mm[None] - goals_mm[:, None], axis=2).min(axis=1).tolist()
+
+
+def floors(model_path: Path, sweep_csv: Path) -> dict:
+    """Steady-state error floors of the 12 protocol goals on the model and on the twin."""
+    model = NarxModel.load(model_path)
+    spec = RunSpec(backend="model", model_path=str(model_path), task="global")
+    model_goals = np.array(assemble(spec).description["evaluation_goals_mm"])
+    levels = np.linspace(-1, 1, 41) * 7.995
+    commands = np.array([(a, b) for a in levels for b in levels])
+    seed_commands, seed_positions = settled_history(model, np.zeros(2), 120)
+    simulator = BatchNarxSimulator(model, len(commands))
+    simulator.reset(
+        np.broadcast_to(seed_commands, (len(commands), *seed_commands.shape)),
+        np.broadcast_to(seed_positions, (len(commands), *seed_positions.shape)),
+    )
+    for _ in range(200):
+        settled = simulator.step(commands)
+    table = np.genfromtxt(sweep_csv, delimiter=",", names=True)
+    a, b = np.unique(table["a_mm"]), np.unique(table["b_mm"])
+    positions = np.column_stack([table["x_mm"], table["y_mm"], table["z_mm"]]).reshape(len(a), len(b), 3)
+    fine = np.linspace(a[0], a[-1], 321)
+    grid = np.stack(np.meshgrid(fine, fine, indexing="ij"), axis=-1).reshape(-1, 2)
+    twin_settled = RegularGridInterpolator((a, b), positions, method="cubic")(grid)
+    twin_goals = np.array(
+        assemble(RunSpec(backend="plant", task="global")).description["evaluation_goals_mm"]
+    )
+    result = {"model": distances_to(settled, model_goals), "twin": distances_to(twin_settled, twin_goals)}
+    return {name: {"per_goal_mm": d, "mean_mm": float(np.mean(d))} for name, d in result.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("runs/sysid/model.npz"))
@@ -56,7 +99,13 @@ def main() -> None:
     parser.add_argument("--budget-ms", type=float, default=15.0)
     parser.add_argument("--out", type=Path, default=Path("runs/mpc-bench"))
     parser.add_argument("--no-realtime", action="store_true", help="Skip the 40 Hz real-time run.")
+    parser.add_argument(
+        "--floor", type=Path, default=None, metavar="SWEEP_CSV", help="Print the floors only."
+    )
     args = parser.parse_args()
+    if args.floor is not None:
+        print(json.dumps(floors(args.model, args.floor), indent=1))
+        return
     config = MpcConfig(horizon=args.horizon)
     started = time.perf_counter()
     payload: dict = {"machine_before": machine(), "config": config.to_dict()}
