@@ -11,7 +11,7 @@ object with the targets of the issue beside the figures, and the machine's load.
 
 ``--floor SWEEP_CSV`` prints instead what no controller can beat: for each of the protocol's
 12 goals, its distance to the set of settled positions (the steady-state error floor), on the
-model (a 41 × 41 grid of held commands) and on the twin (the ``tdcr plant sweep`` CSV,
+model (a 201 × 201 grid of held commands) and on the twin (the ``tdcr plant sweep`` CSV,
 interpolated cubically onto a 321 × 321 grid of commands).
 """
 
@@ -64,12 +64,18 @@ def distances_to(settled_mm: np.ndarray, goals_mm: np.ndarray) -> list[float]:
     return np.linalg.norm(settled_mm[None] - goals_mm[:, None], axis=2).min(axis=1).tolist()
 
 
+def model_limit(model: NarxModel) -> float:
+    """The model's tendon limit (its input range, as the model env takes it)."""
+    norm = model.normaliser
+    return float(np.max(np.abs(np.concatenate([norm.u_min, norm.u_max]))))
+
+
 def floors(model_path: Path, sweep_csv: Path) -> dict:
     """Steady-state error floors of the 12 protocol goals on the model and on the twin."""
     model = NarxModel.load(model_path)
     spec = RunSpec(backend="model", model_path=str(model_path), task="global")
     model_goals = np.array(assemble(spec).description["evaluation_goals_mm"])
-    levels = np.linspace(-1, 1, 41) * 7.995
+    levels = np.linspace(-1, 1, 201) * model_limit(model)
     commands = np.array([(a, b) for a in levels for b in levels])
     seed_commands, seed_positions = settled_history(model, np.zeros(2), 120)
     simulator = BatchNarxSimulator(model, len(commands))
