@@ -114,6 +114,9 @@ class MpcStats:
 
     solve_s: list[float] = field(default_factory=list)
     """Wall-clock time per call of :meth:`MpcController.act_batch` (s)."""
+    cpu_s: list[float] = field(default_factory=list)
+    """CPU time of the calling thread per call (s): the solve's cost, whatever else the
+    machine runs (on a loaded machine the wall-clock time also holds the waits)."""
     iterations: list[int] = field(default_factory=list)
     """Accepted iterations per environment and solve."""
     overruns: int = 0
@@ -128,6 +131,8 @@ class MpcStats:
             "solve_median_ms": float(np.median(times)) if len(times) else 0.0,
             "solve_p99_ms": float(np.percentile(times, 99)) if len(times) else 0.0,
             "solve_max_ms": float(times.max()) if len(times) else 0.0,
+            "solve_cpu_median_ms": float(np.median(self.cpu_s) * 1e3) if self.cpu_s else 0.0,
+            "solve_cpu_p99_ms": float(np.percentile(self.cpu_s, 99) * 1e3) if self.cpu_s else 0.0,
             "mean_iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
             "overruns": self.overruns,
             "failures": self.failures,
@@ -385,7 +390,7 @@ class MpcController:
 
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """Actions (B, 2) in [−1, 1] for observations (B, frames × 9) of B environments."""
-        started = self.clock()
+        started, cpu_started = self.clock(), time.thread_time()
         observations = np.asarray(observations, dtype=np.float32)
         parsed = self.parse(observations)
         batch, horizon = len(observations), self.config.horizon
@@ -426,6 +431,7 @@ class MpcController:
         }
         self.stats.iterations.extend(int(i) for i in iterations)
         self.stats.solve_s.append(self.clock() - started)
+        self.stats.cpu_s.append(time.thread_time() - cpu_started)
         return (commands[:, 0] / self.limit_mm).astype(np.float32)
 
     def __call__(self, observation: np.ndarray) -> np.ndarray:
