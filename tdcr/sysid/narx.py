@@ -392,8 +392,12 @@ class DelayLine:
         column[..., self.n_u :] = positions.reshape(*positions.shape[:-2], -1)
         self.line[:, index] = column.T
 
-    def advance(self, commands_mm: np.ndarray) -> np.ndarray:
-        """Shift the commands (n, n_u) in, predict, shift the predictions in; positions (n, n_y) mm."""
+    def advance(self, commands_mm: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+        """Shift the commands (n, n_u) in, predict, shift the predictions in; positions (n, n_y) mm.
+
+        ``offset`` (n, n_y), normalised, is added to the predictions before they are fed back:
+        a constant state disturbance (offset-free MPC's model of the plant–model mismatch).
+        """
         line, n_u, inputs, outputs = self.line, self.n_u, self.inputs, self.outputs
         line[inputs:n_u] = line[: n_u - inputs]
         np.multiply(np.subtract(commands_mm.T, self._u_offset), self._u_scale, out=line[:inputs])
@@ -402,6 +406,8 @@ class DelayLine:
         np.maximum(self._hidden, 0.0, out=self._hidden)
         np.dot(self._w2, self._hidden, out=self._output)
         self._output += self._b2
+        if offset is not None:
+            self._output += offset.T
         line[n_u + outputs :] = line[n_u:-outputs]
         line[n_u : n_u + outputs] = self._output
         return self._y_offset + self._output.T * self._y_scale
@@ -449,9 +455,9 @@ class BatchNarxSimulator:
         """Seed environments ``index``: commands (..., D - 1, n_u) and positions (..., D, n_y)."""
         self._line.seed(commands_mm, positions_mm, index)
 
-    def step(self, commands_mm: np.ndarray) -> np.ndarray:
-        """Commands (n, n_u) mm → next outputs (n, n_y) mm."""
-        return self._line.advance(np.asarray(commands_mm, dtype=float))
+    def step(self, commands_mm: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+        """Commands (n, n_u) mm → next outputs (n, n_y) mm; ``offset`` as in :meth:`DelayLine.advance`."""
+        return self._line.advance(np.asarray(commands_mm, dtype=float), offset)
 
 
 def rest_position_mm(model: NarxModel) -> np.ndarray:
