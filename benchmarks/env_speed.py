@@ -1,7 +1,9 @@
 """Environment steps/s: model backend (single and vectorised) and plant backend (the twin).
 
 Random actions; ``ReachEnv`` with a local task. The vectorised case is Gymnasium's
-``SyncVectorEnv`` over 16 model envs (what SB3's DummyVecEnv does too).
+``SyncVectorEnv`` over 16 model envs (what SB3's DummyVecEnv does too). The batched env
+(``BatchReachEnv``, issue 13) steps N envs in one NumPy call, global task (auto-reset every
+200 steps included), plain and randomised over a 3-model ensemble with delay and gain.
 
     python benchmarks/env_speed.py [--json] [--steps 4000]
 """
@@ -15,7 +17,8 @@ import gymnasium as gym
 import numpy as np
 
 from tdcr.clitools import emit
-from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
+from tdcr.envs import GlobalTask, LocalTask, NarxBackend, PlantBackend, ReachEnv
+from tdcr.envs.batched import BatchReachEnv
 from tdcr.plant import MujocoTwin
 from tdcr.sysid.narx import NarxModel, NarxStructure
 from tdcr.sysid.synthetic import linear_narx
@@ -54,6 +57,23 @@ def vector_rate(n_envs: int, steps: int, model: NarxModel) -> float:
     return steps * n_envs / (time.perf_counter() - started)
 
 
+def batched_rate(n_envs: int, steps: int, members: list[NarxModel], randomised: bool) -> tuple[float, float]:
+    """Env-steps per wall-clock second and per CPU second of this process (the machine is
+    shared: the second is what one free core would give) of the batched env alone (random
+    actions drawn beforehand)."""
+    commands = np.array([(a, b) for a in (-6.0, 0.0, 6.0) for b in (-6.0, 0.0, 6.0)])
+    task = GlobalTask(commands, np.column_stack([commands * 8, np.full(9, -185.0)]))
+    extra = {"max_delay_steps": 2, "gain_spread": 0.1} if randomised else {}
+    env = BatchReachEnv(members, task, n_envs, **extra)
+    env.reset()
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, n_envs, 2))
+    started, cpu = time.perf_counter(), time.process_time()
+    for action in actions:
+        env.step(action)
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu
+    return steps * n_envs / wall, steps * n_envs / cpu
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
@@ -67,6 +87,13 @@ def main() -> None:
             ReachEnv(PlantBackend(MujocoTwin()), LocalTask(GOAL)), args.steps // 4
         ),
     }
+    ensemble = [thesis_sized(linear_narx(pole)) for pole in (0.7, 0.6, 0.5)]
+    for n_envs in (1, 64, 1024):
+        steps = max(400, args.steps * 4 // n_envs)  # at least two episodes (resets included)
+        for name, members, randomised in (("", [model], False), ("_randomised", ensemble, True)):
+            wall, cpu = batched_rate(n_envs, steps, members, randomised)
+            results[f"batched{n_envs}{name}_env_steps_per_s"] = wall
+            results[f"batched{n_envs}{name}_env_steps_per_cpu_s"] = cpu
     emit(results, args.json)
 
 

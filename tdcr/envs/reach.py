@@ -10,9 +10,48 @@ from gymnasium import spaces
 
 from tdcr.envs.backends import Backend, BackendStep
 from tdcr.envs.tasks import Task
+from tdcr.plant.coordinates import Workspace
 
 FRAME = 9
 """Values per observation frame: position (3), previous action (2), unit vector (3), distance (1)."""
+FRAME_LOW = np.array([-2, -2, -2, -1, -1, -1, -1, -1, 0], dtype=np.float32)
+FRAME_HIGH = np.array([3, 3, 3, 1, 1, 1, 1, 1, 5], dtype=np.float32)
+"""Bounds of one frame (the observation space's, per frame)."""
+
+
+def observation_frames(
+    workspace: Workspace, position_mm: np.ndarray, previous_action: np.ndarray, goal_mm: np.ndarray
+) -> np.ndarray:
+    """Frames (..., 9) of thesis eq. 3.5 for positions (..., 3) mm, previous actions (..., 2)
+    and goals (..., 3) mm: the one definition :class:`ReachEnv` and the batched env share."""
+    position = workspace.normalise(position_mm)
+    offset = workspace.normalise(goal_mm) - position
+    distance = np.sqrt(np.sum(offset * offset, axis=-1, keepdims=True))
+    direction = np.divide(offset, distance, out=np.zeros_like(offset), where=distance > 1e-12)
+    frame = np.concatenate([position, np.asarray(previous_action, dtype=float), direction, distance], axis=-1)
+    return np.clip(frame, FRAME_LOW, FRAME_HIGH).astype(np.float32)
+
+
+def rewards(
+    workspace: Workspace,
+    position_mm: np.ndarray,
+    goal_mm: np.ndarray,
+    weights: np.ndarray,
+    previous_position_mm: np.ndarray | None = None,
+    action: np.ndarray | None = None,
+    previous_action: np.ndarray | None = None,
+    motion_penalty: float = 0.0,
+    action_penalty: float = 0.0,
+) -> np.ndarray:
+    """Rewards (...) for positions (..., 3): −‖w ∘ (x − x_d)‖ in normalised units, minus the
+    optional shaping ``motion_penalty·‖x_k − x_{k−1}‖ + action_penalty·‖a_k − a_{k−1}‖``."""
+    difference = workspace.normalise(position_mm) - workspace.normalise(goal_mm)
+    reward = -np.linalg.norm(weights * difference, axis=-1)
+    if motion_penalty or action_penalty:
+        motion = workspace.normalise(position_mm) - workspace.normalise(previous_position_mm)
+        reward = reward - motion_penalty * np.linalg.norm(motion, axis=-1)
+        reward = reward - action_penalty * np.linalg.norm(np.asarray(action) - previous_action, axis=-1)
+    return reward
 
 
 class ReachEnv(gym.Env):
@@ -94,11 +133,8 @@ class ReachEnv(gym.Env):
         self.backend, self.task, self.history = backend, task, history
         self.motion_penalty, self.action_penalty = motion_penalty, action_penalty
         self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        frame_low = np.array([-2, -2, -2, -1, -1, -1, -1, -1, 0], dtype=np.float32)
-        frame_high = np.array([3, 3, 3, 1, 1, 1, 1, 1, 5], dtype=np.float32)
-        self._frame_low, self._frame_high = frame_low, frame_high
         self.observation_space = spaces.Box(
-            np.tile(frame_low, history), np.tile(frame_high, history), dtype=np.float32
+            np.tile(FRAME_LOW, history), np.tile(FRAME_HIGH, history), dtype=np.float32
         )
         self._frames = np.zeros((history, FRAME), dtype=np.float32)
         self._step = 0
@@ -107,13 +143,7 @@ class ReachEnv(gym.Env):
 
     # --- observation and reward -----------------------------------------------------------
     def _frame(self, position_mm: np.ndarray, previous_action: np.ndarray, goal_mm: np.ndarray) -> np.ndarray:
-        workspace = self.backend.workspace
-        position = workspace.normalise(position_mm)
-        offset = workspace.normalise(goal_mm) - position
-        distance = float(np.linalg.norm(offset))
-        direction = offset / distance if distance > 1e-12 else np.zeros(3)
-        frame = np.concatenate([position, previous_action, direction, [distance]])
-        return np.clip(frame, self._frame_low, self._frame_high).astype(np.float32)
+        return observation_frames(self.backend.workspace, position_mm, previous_action, goal_mm)
 
     def _push(self, frame: np.ndarray) -> np.ndarray:
         self._frames[1:] = self._frames[:-1]
@@ -122,9 +152,7 @@ class ReachEnv(gym.Env):
 
     def reward_of(self, position_mm: np.ndarray, goal_mm: np.ndarray) -> float:
         """−‖w ∘ (x − x_d)‖ in normalised units."""
-        workspace = self.backend.workspace
-        difference = workspace.normalise(position_mm) - workspace.normalise(goal_mm)
-        return -float(np.linalg.norm(self.task.reward_weights * difference))
+        return float(rewards(self.backend.workspace, position_mm, goal_mm, self.task.reward_weights))
 
     def _info(self, result: BackendStep, goal_mm: np.ndarray) -> dict[str, Any]:
         return {

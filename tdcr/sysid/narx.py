@@ -431,15 +431,23 @@ def settled_history(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Commands (D-1, 2) and positions (D, 3) after holding ``command_mm`` for ``settle_steps``
     from the rest position: the seed of a simulator started "settled at" that command."""
+    commands, positions = settled_histories(model, np.asarray(command_mm, dtype=float)[None], settle_steps)
+    return commands[0], positions[0]
+
+
+def settled_histories(
+    model: NarxModel, commands_mm: np.ndarray, settle_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`settled_history` for ``k`` commands (k, 2) at once: (k, D-1, 2), (k, D, 3)."""
     depth = model.structure.max_delay
-    command = np.asarray(command_mm, dtype=float)
+    commands = np.asarray(commands_mm, dtype=float).reshape(-1, 2)
     rest = rest_position_mm(model)
-    simulator = NarxSimulator(model)
-    simulator.reset(np.zeros((depth - 1, 2)), np.tile(rest, (depth, 1)))
-    positions = [rest] * depth
+    simulator = BatchNarxSimulator(model, len(commands))
+    simulator.reset(np.zeros((len(commands), depth - 1, 2)), np.tile(rest, (len(commands), depth, 1)))
+    positions = [np.tile(rest, (len(commands), 1))] * depth
     for _ in range(settle_steps):
-        positions.append(simulator.step(command))
-    return np.tile(command, (depth - 1, 1)), np.array(positions[-depth:])
+        positions.append(simulator.step(commands))
+    return np.repeat(commands[:, None], depth - 1, axis=1), np.stack(positions[-depth:], axis=1)
 
 
 def model_workspace(model: NarxModel) -> Workspace:
