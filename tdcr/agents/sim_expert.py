@@ -1,10 +1,13 @@
-"""The sim expert: SAC trained on the identified model (thesis §3.4.3), plain or robust.
+"""The sim expert: a policy trained on the identified model (thesis §3.4.3), plain or robust.
 
 The plain sim expert trains on the one NARX model; the robust one on a randomised model
-backend (:class:`tdcr.envs.RandomisedNarxBackend`: an ensemble of NARX models, random action
-delay and tendon gain per episode) so that it does not rely on one model's damping. Both are
-then run zero-shot on the plant (fig. 4.9): that error is how good the model-based policy is
-before a single plant sample was spent on learning.
+(an ensemble of NARX models, random action delay and tendon gain per episode) so that it
+does not rely on one model's damping. Two learners: SAC one env at a time as the thesis did
+(:func:`train_sim_expert`), or analytic policy gradients through the model
+(:func:`train_apg_sim_expert`, :mod:`tdcr.agents.apg`; the pipeline's, chosen by the
+comparison in ``benchmarks/RESULTS.md``). Both are then run zero-shot on the plant (fig. 4.9):
+that error is how good the model-based policy is before a single plant sample was spent on
+learning.
 """
 
 from __future__ import annotations
@@ -14,20 +17,25 @@ from pathlib import Path
 
 import numpy as np
 
+from tdcr.agents.apg import ApgConfig, train_apg
 from tdcr.agents.config import SacConfig
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.replay import policy_transitions
 from tdcr.agents.sac import evaluation_schedule, train_sac
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs import PlantBackend
-from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
+from tdcr.envs.evaluation import Rollout, plot_rollout, rollout, skew_sine_reference, step_reference
 from tdcr.io import write_json_atomic
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.plant.safety import SafePlant
 from tdcr.plotting import new_figure, save_figure
+from tdcr.sysid.narx import NarxModel
 
 PRIOR_EPISODES = 50
 """Episodes of the trained sim expert on the (first) model kept as prior data."""
+PLANT_LAG_STEPS = 11
+"""The plant's lag from command to tip (samples, issue 13): what bounds a policy that sees
+only the current goal on a moving reference."""
 
 
 def train_sim_expert(
@@ -52,30 +60,93 @@ def train_sim_expert(
         progress=True,
         run_metadata={"spec": spec.to_dict(), "role": title},
     )
+    return finish_sim_expert(spec, folder, seed, twin, title, result.state.evaluations, {"learner": "sac"})
+
+
+def train_apg_sim_expert(
+    spec: RunSpec, config: ApgConfig, folder: Path, seed: int, twin: TwinConfig, title: str
+) -> dict:
+    """The sim expert by analytic policy gradients through the model(s) of ``spec`` (its
+    ensemble, delay and gain randomisation included; global task's points), validated on the
+    nominal model's step reference; then the same rollouts and files as :func:`train_sim_expert`."""
+    folder = Path(folder)
+    plain = assemble(nominal_spec(spec))
+    members = [NarxModel.load(Path(path)) for path in (spec.model_path, *spec.ensemble_paths)]
+    config = replace(
+        config,
+        seed=seed,
+        max_delay_steps=spec.randomise_delay_steps,
+        gain_spread=spec.randomise_gain,
+        action_delay_steps=spec.action_delay_steps or 0,
+    )
+    result = train_apg(
+        members,
+        np.array(plain.description["points_commands_mm"]),
+        np.array(plain.description["points_mm"]),
+        spec.reward_weights,
+        config,
+        folder,
+        plain.evaluator,
+        metadata={"spec": spec.to_dict(), "role": title},
+    )
+    learner = {"learner": "apg", "config": config.to_dict(), "seconds": result.seconds}
+    return finish_sim_expert(spec, folder, seed, twin, title, result.evaluations, learner)
+
+
+def nominal_spec(spec: RunSpec) -> RunSpec:
+    """``spec`` on its first model alone, without randomisation (targets and evaluation)."""
+    return replace(spec, ensemble_paths=(), randomise_delay_steps=0, randomise_gain=0.0)
+
+
+def lag_bound(reference_mm: np.ndarray, lag_steps: int = PLANT_LAG_STEPS) -> dict:
+    """The metrics of a tip that follows ``reference_mm`` exactly, ``lag_steps`` late (holding
+    the start before): what a policy seeing only the current goal cannot beat on a moving
+    reference with a plant of that lag."""
+    reference = np.asarray(reference_mm, dtype=float)
+    delayed = np.concatenate(
+        [np.repeat(reference[:1], lag_steps, axis=0), reference[: len(reference) - lag_steps]]
+    )
+    return Rollout(reference, delayed, np.zeros((len(reference), 2)), np.zeros(len(reference)), 200).metrics()
+
+
+def finish_sim_expert(
+    spec: RunSpec,
+    folder: Path,
+    seed: int,
+    twin: TwinConfig,
+    title: str,
+    evaluations: list[dict],
+    learner: dict,
+) -> dict:
+    """Roll the trained ``folder/policy.pt`` out on the nominal model (step and skew-sine
+    references) and zero-shot on the plant (both references), beside the lag bound; record
+    ``PRIOR_EPISODES`` episodes on the model as prior data (``rollouts.parquet``); plot the
+    validation curve; write ``sim_expert.json``."""
     policy = PolicyFile(folder / "policy.pt")
-    plain_model = assemble(replace(spec, ensemble_paths=(), randomise_delay_steps=0, randomise_gain=0.0))
+    plain_model = assemble(nominal_spec(spec))
     goals = np.array(plain_model.description["evaluation_goals_mm"])
     neutral = plain_model.backend.reset(None).position_mm
+    references = {"step": step_reference(goals), "skew": skew_sine_reference(goals, neutral)}
     rollouts = {}
-    for name, reference in (("step", step_reference(goals)), ("skew", skew_sine_reference(goals, neutral))):
+    for name, reference in references.items():
         run = rollout(policy, plain_model.backend, reference)
         plot = plot_rollout(run, folder / f"rollout_{name}.png", f"{title} on the model ({name})")
         rollouts[name] = {**run.metrics(), "plot": str(plot)}
-    on_plant = rollout(policy, PlantBackend(SafePlant(MujocoTwin(twin))), step_reference(goals))  # fig. 4.9
-    rollouts["plant"] = {
-        **on_plant.metrics(),
-        "plot": str(plot_rollout(on_plant, folder / "rollout_plant.png", f"{title} on the plant (step)")),
-    }
+    for name, reference in references.items():  # fig. 4.9: zero-shot on the plant
+        on_plant = rollout(policy, PlantBackend(SafePlant(MujocoTwin(twin))), reference)
+        key = "plant" if name == "step" else f"plant_{name}"
+        plot = plot_rollout(on_plant, folder / f"rollout_{key}.png", f"{title} on the plant ({name})")
+        rollouts[key] = {**on_plant.metrics(), "plot": str(plot)}
     prior = policy_transitions(policy, plain_model.env, PRIOR_EPISODES, seed)
     prior.to_parquet(
         folder / "rollouts.parquet", {"env_id": "tdcr/Reach-v0", "policy": str(folder / "policy.pt")}
     )
-    plot_training(
-        result.state.evaluations, folder / "training.png", f"{title}: evaluation over training (fig. 4.10)"
-    )
+    plot_training(evaluations, folder / "training.png", f"{title}: evaluation over training (fig. 4.10)")
     payload = {
-        "evaluations": result.state.evaluations,
+        "evaluations": evaluations,
         "rollouts": rollouts,
+        "lag_bound": {"lag_steps": PLANT_LAG_STEPS, **lag_bound(references["skew"])},
+        "learner": learner,
         "policy": str(folder / "policy.pt"),
         "prior_data": str(folder / "rollouts.parquet"),
     }
@@ -87,6 +158,6 @@ def plot_training(evaluations: list[dict], path: Path, title: str) -> Path:
     """Evaluation error against training steps."""
     figure, ax = new_figure()
     ax.plot([e["step"] for e in evaluations], [e["score_mm"] for e in evaluations], marker="o")
-    ax.set(xlabel="steps", ylabel="evaluation error (mm)", title=title, yscale="log")
+    ax.set(xlabel="model steps", ylabel="evaluation error (mm)", title=title, yscale="log")
     ax.grid(alpha=0.3, which="both")
     return save_figure(figure, path)

@@ -165,14 +165,15 @@ def _clone(ctx: Context) -> dict:
 
 
 def _sim_expert(ctx: Context) -> dict:
+    """The sim expert by analytic policy gradients through the model (issue 13)."""
+    from tdcr.agents.apg import ApgConfig
     from tdcr.agents.setup import RunSpec
-    from tdcr.agents.sim_expert import train_sim_expert
+    from tdcr.agents.sim_expert import train_apg_sim_expert
 
     spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
-    return train_sim_expert(
+    return train_apg_sim_expert(
         spec,
-        ctx.profile.sim_expert_steps,
-        ctx.profile.sim_expert_evaluations,
+        ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations),
         ctx.path("sim_expert"),
         ctx.seed,
         ctx.twin,
@@ -212,8 +213,10 @@ def _ensemble(ctx: Context) -> dict:
 
 
 def _robust_sim_expert(ctx: Context) -> dict:
+    """The robust sim expert: analytic policy gradients on the randomised ensemble (issue 13)."""
+    from tdcr.agents.apg import ApgConfig
     from tdcr.agents.setup import RunSpec
-    from tdcr.agents.sim_expert import train_sim_expert
+    from tdcr.agents.sim_expert import train_apg_sim_expert
 
     spec = RunSpec(
         backend="model",
@@ -227,10 +230,9 @@ def _robust_sim_expert(ctx: Context) -> dict:
         randomisation_seed=ctx.seed,
         task="global",
     )
-    return train_sim_expert(
+    return train_apg_sim_expert(
         spec,
-        ctx.profile.sim_expert_steps,
-        ctx.profile.sim_expert_evaluations,
+        ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations),
         ctx.path("robust_sim_expert"),
         ctx.seed,
         ctx.twin,

@@ -107,17 +107,22 @@ class TorchNarx:
         line.seed(np.array([h[0] for h in histories]), np.array([h[1] for h in histories]), slice(None))
         return torch.as_tensor(line.line.T.copy())
 
+    def step(self, lines: torch.Tensor, input_mm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step: delay lines (B, 5·D) and inputs (B, 2) mm → the next lines and positions (B, 3) mm."""
+        n_u = self.n_u
+        u = (input_mm - self.u_min) / self.u_span
+        u_line = torch.cat([u, lines[:, : n_u - N_INPUTS]], dim=1)
+        hidden = torch.relu(torch.cat([u_line, lines[:, n_u:]], dim=1) @ self.w1.T + self.b1)
+        y = hidden @ self.w2.T + self.b2
+        lines = torch.cat([u_line, y, lines[:, n_u:-N_OUTPUTS]], dim=1)
+        return lines, self.y_min + y * self.y_span
+
     def run(self, lines: torch.Tensor, inputs_mm: torch.Tensor) -> torch.Tensor:
         """Positions (B, H, 3) mm for inputs (B, H, 2) mm from delay lines (B, 5·D)."""
-        n_u, positions = self.n_u, []
-        u_line, y_line = lines[:, :n_u], lines[:, n_u:]
+        positions = []
         for t in range(inputs_mm.shape[1]):
-            u = (inputs_mm[:, t] - self.u_min) / self.u_span
-            u_line = torch.cat([u, u_line[:, : n_u - N_INPUTS]], dim=1)
-            hidden = torch.relu(torch.cat([u_line, y_line], dim=1) @ self.w1.T + self.b1)
-            y = hidden @ self.w2.T + self.b2
-            y_line = torch.cat([y, y_line[:, :-N_OUTPUTS]], dim=1)
-            positions.append(self.y_min + y * self.y_span)
+            lines, position = self.step(lines, inputs_mm[:, t])
+            positions.append(position)
         return torch.stack(positions, dim=1)
 
 

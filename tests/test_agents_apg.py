@@ -1,0 +1,166 @@
+"""Analytic policy gradients through the NARX model (issue 13): the same MDP as the env,
+correct gradients, learning on a known linear system, reproducibility, policy-file use."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import SAC
+
+from tdcr.agents.apg import (
+    ApgConfig,
+    Bank,
+    ModelRollout,
+    make_actor,
+    mean_action,
+    torch_frames,
+    torch_rewards,
+    train_apg,
+)
+from tdcr.agents.policy_file import PolicyFile, warm_start
+from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.envs.evaluation import goal_evaluator
+from tdcr.envs.reach import observation_frames, rewards
+from tdcr.sysid.narx import model_workspace
+from tdcr.sysid.synthetic import linear_narx
+
+GOAL_MM = np.array([35.0, -17.5, -180.0])
+"""Where the linear model settles at command (4, -2) mm: x = 70·A/8, y = 70·B/8."""
+
+
+def test_torch_frames_and_rewards_equal_the_env_definitions():
+    workspace = model_workspace(linear_narx())
+    rng = np.random.default_rng(0)
+    positions = rng.uniform([-150, -150, -260], [150, 150, -100], (64, 3))  # beyond the bounds too
+    positions[0] = GOAL_MM  # distance 0
+    goals = np.tile(GOAL_MM, (64, 1))
+    actions = rng.uniform(-1, 1, (64, 2))
+    weights = np.array([1.0, 0.0, 1.0])
+    low, span = torch.as_tensor(workspace.low_mm), torch.as_tensor(workspace.span_mm)
+    goal_n = torch.as_tensor(workspace.normalise(goals))
+    ours = torch_frames(low, span, torch.as_tensor(positions), torch.as_tensor(actions), goal_n)
+    np.testing.assert_allclose(
+        ours.numpy(), observation_frames(workspace, positions, actions, goals), atol=1e-6
+    )
+    reward = torch_rewards(low, span, torch.as_tensor(positions), goal_n, torch.as_tensor(weights))
+    np.testing.assert_allclose(reward.numpy(), rewards(workspace, positions, goals, weights), atol=1e-6)
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_model_rollout_equals_the_env_step_by_step(delay):
+    """The differentiable episodes are ReachEnv's episodes: same rewards for the same policy
+    (the training loss's smoothing δ set to 1e-9: within δ of the reward)."""
+    model = linear_narx()
+    config = ApgConfig(batch=3, horizon=30, action_delay_steps=delay, goal_bank=0, smoothing=1e-9)
+    commands = np.array([[0.0, 0.0], [4.0, -2.0], [-6.0, 5.0]])
+    bank = Bank(commands, np.column_stack([commands * 70 / 8, np.full(3, -180.0)]))
+    rollout = ModelRollout([model], model_workspace(model), np.ones(3), config)
+    episodes = {
+        "start": np.array([0, 1, 2]),
+        "goal": np.array([1, 2, 0]),
+        "member": np.zeros(3, dtype=int),
+        "delay": np.full(3, delay),
+        "gain": np.ones(3),
+    }
+    actor = make_actor(config)
+    with torch.no_grad():
+        ours = rollout.run(actor, bank, episodes).numpy()
+    for i in range(3):
+        task = LocalTask(bank.positions_mm[episodes["goal"][i]], start_command=commands[episodes["start"][i]])
+        env = ReachEnv(NarxBackend(model, action_delay_steps=delay), task)
+        observation, _ = env.reset(seed=0)
+        for t in range(30):
+            with torch.no_grad():
+                action = mean_action(actor, torch.as_tensor(observation)[None])[0].numpy()
+            observation, reward, *_ = env.step(action)
+            assert ours[i, t] == pytest.approx(reward, abs=1e-5)
+
+
+def test_policy_gradient_matches_finite_differences():
+    """The gradient through the closed loop (policy → NARX → frames → policy ...) is right."""
+    model = linear_narx()
+    config = ApgConfig(batch=4, horizon=15, goal_bank=0, max_delay_steps=1, gain_spread=0.1)
+    bank = Bank(np.array([[0.0, 0.0], [4.0, -2.0]]), np.array([[0.0, 0.0, -180.0], GOAL_MM]))
+    rollout = ModelRollout([model, linear_narx(0.5)], model_workspace(model), np.ones(3), config)
+    episodes = rollout.draw(bank, np.random.default_rng(1))
+    actor = make_actor(config).double()
+
+    def loss() -> torch.Tensor:
+        return -rollout.run(actor, bank, episodes).mean()
+
+    actor.zero_grad()
+    loss().backward()
+    parameter = actor.mu.bias
+    analytic = parameter.grad.clone()
+    assert torch.all(torch.isfinite(analytic)) and analytic.abs().max() > 1e-6
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in actor.latent_pi.parameters())
+    for k in range(2):
+        with torch.no_grad():
+            parameter[k] += 1e-6
+            up = float(loss())
+            parameter[k] -= 2e-6
+            down = float(loss())
+            parameter[k] += 1e-6
+        assert analytic[k].item() == pytest.approx((up - down) / 2e-6, rel=1e-4, abs=1e-9)
+
+
+def small_config(seed: int, iterations: int) -> ApgConfig:
+    return ApgConfig(
+        iterations=iterations, batch=16, horizon=80, goal_bank=0, evaluations=5, learning_rate=3e-3, seed=seed
+    )
+
+
+def train_small(tmp_path, seed: int = 0, iterations: int = 100):
+    model = linear_narx()
+    evaluator = goal_evaluator(NarxBackend(model), GOAL_MM, steps=80)
+    commands = np.array([[0.0, 0.0], [4.0, -2.0]])
+    positions = np.column_stack([commands * 70 / 8, np.full(2, -180.0)])
+    return train_apg(
+        [model],
+        commands,
+        positions,
+        np.ones(3),
+        small_config(seed, iterations),
+        tmp_path,
+        evaluator,
+        progress=False,
+    )
+
+
+def test_learner_reaches_a_reachable_goal_on_the_linear_system(tmp_path):
+    """From neutral to (35, −17.5, −180) mm, reachable with the constant command (4, −2) mm.
+
+    The linear model's pole is 0.7: the constant command leaves 0.7^t of the distance (39 mm)
+    after t steps, 0.7^40 · 39 mm < 1e-4 mm over the last 1 s of the 2 s episode, so a policy
+    can settle there exactly; the learned one must be within 1.5 mm (what 100 steps of batch
+    16 give: ~0.6 mm, the rest is the policy's chatter near the goal, where the observation's
+    unit vector turns fast) and far better than at the start (> 10 mm)."""
+    result = train_small(tmp_path)
+    first, best = result.evaluations[0], result.best
+    assert first["score_mm"] > 10.0
+    assert best["score_mm"] < 1.5
+    policy = PolicyFile(result.policy_path)
+    final = goal_evaluator(NarxBackend(linear_narx()), GOAL_MM, steps=80)(policy)
+    assert final["score_mm"] == pytest.approx(best["score_mm"], abs=1e-4)  # the best was kept
+
+
+def test_learner_is_reproducible_from_its_seed(tmp_path):
+    same = [train_small(tmp_path / f"run{k}", seed=3, iterations=4) for k in range(2)]
+    other = train_small(tmp_path / "other", seed=4, iterations=4)
+    load = lambda r: torch.load(r.policy_path, weights_only=True)["state_dict"]  # noqa: E731
+    a, b, c = load(same[0]), load(same[1]), load(other)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+def test_policy_file_warm_starts_sac_and_runs_as_a_policy(tmp_path):
+    result = train_small(tmp_path, iterations=2)
+    env = ReachEnv(NarxBackend(linear_narx()), LocalTask(GOAL_MM))
+    sac = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [64, 64]}, seed=0)
+    metadata = warm_start(sac, result.policy_path)
+    assert metadata["learner"] == "apg"
+    observation, _ = env.reset(seed=0)
+    policy = PolicyFile(result.policy_path)
+    sac_action = sac.predict(observation, deterministic=True)[0]
+    np.testing.assert_allclose(sac_action, policy(observation), atol=1e-6)
