@@ -55,10 +55,10 @@ def train_batched_sac(spec: RunSpec, folder: Path, n_envs: int, vector_steps: in
         gradient_steps=2,
         learning_rate=1e-3,
         seed=seed,
-        verbose=0,
+        verbose=1,
     )
     started = time.perf_counter()
-    model.learn(vector_steps * n_envs, progress_bar=True)
+    model.learn(vector_steps * n_envs, log_interval=20)
     seconds = time.perf_counter() - started
     folder.mkdir(parents=True, exist_ok=True)
     save_actor_of(model, folder / "policy.pt", {"learner": "sac-batched", "n_envs": n_envs})

@@ -19,9 +19,12 @@ from tdcr.agents.apg import (
     train_apg,
 )
 from tdcr.agents.policy_file import PolicyFile, warm_start
+from tdcr.agents.setup import RunSpec
+from tdcr.agents.sim_expert import lag_bound, train_apg_sim_expert
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.envs.reach import observation_frames, rewards
+from tdcr.plant import TwinConfig
 from tdcr.sysid.narx import model_workspace
 from tdcr.sysid.synthetic import linear_narx
 
@@ -47,12 +50,20 @@ def test_torch_frames_and_rewards_equal_the_env_definitions():
     np.testing.assert_allclose(reward.numpy(), rewards(workspace, positions, goals, weights), atol=1e-6)
 
 
-@pytest.mark.parametrize("delay", [0, 2])
-def test_model_rollout_equals_the_env_step_by_step(delay):
+@pytest.mark.parametrize(("delay", "motion", "actuation"), [(0, 0.0, 0.0), (2, 0.0, 0.0), (1, 0.5, 0.2)])
+def test_model_rollout_equals_the_env_step_by_step(delay, motion, actuation):
     """The differentiable episodes are ReachEnv's episodes: same rewards for the same policy
     (the training loss's smoothing δ set to 1e-9: within δ of the reward)."""
     model = linear_narx()
-    config = ApgConfig(batch=3, horizon=30, action_delay_steps=delay, goal_bank=0, smoothing=1e-9)
+    config = ApgConfig(
+        batch=3,
+        horizon=30,
+        action_delay_steps=delay,
+        goal_bank=0,
+        smoothing=1e-9,
+        motion_penalty=motion,
+        action_penalty=actuation,
+    )
     commands = np.array([[0.0, 0.0], [4.0, -2.0], [-6.0, 5.0]])
     bank = Bank(commands, np.column_stack([commands * 70 / 8, np.full(3, -180.0)]))
     rollout = ModelRollout([model], model_workspace(model), np.ones(3), config)
@@ -68,7 +79,12 @@ def test_model_rollout_equals_the_env_step_by_step(delay):
         ours = rollout.run(actor, bank, episodes).numpy()
     for i in range(3):
         task = LocalTask(bank.positions_mm[episodes["goal"][i]], start_command=commands[episodes["start"][i]])
-        env = ReachEnv(NarxBackend(model, action_delay_steps=delay), task)
+        env = ReachEnv(
+            NarxBackend(model, action_delay_steps=delay),
+            task,
+            motion_penalty=motion,
+            action_penalty=actuation,
+        )
         observation, _ = env.reset(seed=0)
         for t in range(30):
             with torch.no_grad():
@@ -164,3 +180,26 @@ def test_policy_file_warm_starts_sac_and_runs_as_a_policy(tmp_path):
     policy = PolicyFile(result.policy_path)
     sac_action = sac.predict(observation, deterministic=True)[0]
     np.testing.assert_allclose(sac_action, policy(observation), atol=1e-6)
+
+
+def test_lag_bound_is_the_distance_a_lagging_tip_trails_by():
+    """A reference moving 0.5 mm per step, followed 11 steps late: 5.5 mm behind once moving."""
+    reference = np.column_stack([0.5 * np.arange(400), np.zeros(400), np.full(400, -180.0)])
+    bound = lag_bound(reference, 11)
+    assert bound["steady_state_error_mm"] == pytest.approx(5.5)
+    assert lag_bound(reference, 0)["rms_error_mm"] == 0.0
+
+
+def test_apg_sim_expert_writes_a_policy_that_loads_and_its_rollouts(tmp_path):
+    """The pipeline's sim expert stage on the linear model: a policy file for SAC warm starts,
+    rollouts on the model and zero-shot on the twin (both references), the lag bound."""
+    model_path = tmp_path / "model.npz"
+    linear_narx().save(model_path)
+    spec = RunSpec(backend="model", model_path=str(model_path), task="global")
+    config = ApgConfig(iterations=2, batch=4, horizon=20, goal_bank=4, evaluations=2)
+    result = train_apg_sim_expert(spec, config, tmp_path / "expert", 0, TwinConfig(), "test")
+    assert set(result["rollouts"]) == {"step", "skew", "plant", "plant_skew"}
+    assert result["lag_bound"]["lag_steps"] == 11 and result["lag_bound"]["rms_error_mm"] > 0
+    assert result["learner"]["learner"] == "apg"
+    assert PolicyFile(tmp_path / "expert" / "policy.pt").observation_size == 90
+    assert (tmp_path / "expert" / "rollouts.parquet").exists()

@@ -19,7 +19,9 @@ evaluator's ``score_mm``, as the thesis kept its best evaluation) is written as 
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,7 @@ from tqdm import tqdm
 from tdcr.agents.policy_file import save_policy
 from tdcr.envs.batched import tendon_limit_mm
 from tdcr.envs.reach import FRAME_HIGH, FRAME_LOW
-from tdcr.experts.trajectories import TorchNarx
+from tdcr.experts.trajectories import TorchNarx, smooth_norm
 from tdcr.io import write_json_atomic
 from tdcr.plant.coordinates import Workspace
 from tdcr.sysid.narx import NarxModel, model_workspace, settled_histories
@@ -45,15 +47,16 @@ Evaluator = Any
 
 @dataclass(frozen=True)
 class ApgConfig:
-    """Knobs of analytic-policy-gradient training (defaults: the quick pipeline's sim expert)."""
+    """Knobs of analytic-policy-gradient training (defaults: chosen by the runs in
+    ``benchmarks/RESULTS.md``, issue 13)."""
 
-    iterations: int = 200
+    iterations: int = 100
     """Gradient steps (one per batch of episodes)."""
-    batch: int = 128
+    batch: int = 256
     """Episodes (start/goal pairs) per gradient step."""
-    horizon: int = 200
-    """Steps per episode (200 = the env's 5 s)."""
-    learning_rate: float = 1e-3
+    horizon: int = 120
+    """Steps per episode (3 s: time to settle after the move; the env's episode is 200)."""
+    learning_rate: float = 3e-3
     """Adam step size, decayed by cosine to 10 % over the run."""
     max_grad_norm: float = 1.0
     """Gradient norm clip (backpropagation through 200 closed-loop steps can spike)."""
@@ -74,6 +77,12 @@ class ApgConfig:
     """Validations (from iteration 0 to the last, evenly); the best is kept."""
     settle_s: float = 3.0
     """How long a start command is held before an episode (the env's)."""
+    motion_penalty: float = 1.0
+    """Training loss only: the env's shaping ``motion_penalty·‖x_k − x_{k−1}‖`` (normalised)
+    against ringing; the validation and the saved policy's evaluation are unshaped."""
+    action_penalty: float = 0.1
+    """Training loss only: the env's shaping ``action_penalty·‖a_k − a_{k−1}‖`` (1.0 and 0.1:
+    the global study's shaped arm; measured: oscillation 16 instead of 26 mm/s)."""
     smoothing: float = 0.01
     """δ of the training loss (normalised units; 0.01 ≈ 1.4 mm here): the reward −‖d‖ is
     replaced by −(√(‖d‖² + δ²) − δ), equal to within δ and quadratic near the goal."""
@@ -234,7 +243,7 @@ class ModelRollout:
         limits = torch.as_tensor(self.member_limits)[torch.as_tensor(episodes["member"])][:, None]
         frame = torch_frames(self.low, self.span, position, action, goal_n)
         frames = frame[:, None, :].repeat(1, config.history, 1)
-        rewards = []
+        rewards, previous_position, previous_action = [], position, action
         for _ in range(config.horizon):
             action = mean_action(actor, frames.reshape(n, -1)).double()
             pending = torch.cat([(action * self.limit * gain)[None], pending[:-1]])
@@ -243,9 +252,13 @@ class ModelRollout:
             for m, narx in enumerate(self.narx):
                 lines[m], position_m = narx.step(lines[m], sent[groups[m]])
                 position = position.index_put((torch.as_tensor(groups[m]),), position_m)
-            rewards.append(
-                torch_rewards(self.low, self.span, position, goal_n, self.weights, config.smoothing)
-            )
+            reward = torch_rewards(self.low, self.span, position, goal_n, self.weights, config.smoothing)
+            if config.motion_penalty or config.action_penalty:
+                motion = smooth_norm((position - previous_position) / self.span)
+                reward = reward - config.motion_penalty * motion
+                reward = reward - config.action_penalty * smooth_norm(action - previous_action)
+            rewards.append(reward)
+            previous_position, previous_action = position, action
             frame = torch_frames(self.low, self.span, position, action, goal_n)
             frames = torch.cat([frame[:, None, :], frames[:, :-1]], dim=1)
         return torch.stack(rewards, dim=1)
@@ -260,6 +273,17 @@ class ApgResult:
     best: dict
     seconds: float
     final_loss: float
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """PyTorch's CPU thread count set to ``n`` inside the block, restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def validation_points(config: ApgConfig) -> list[int]:
@@ -285,84 +309,69 @@ def train_apg(
     ``positions_mm`` (the global task's points; plus the random bank); validate with
     ``evaluator`` and write the best policy to ``folder/policy.pt`` with its config in
     ``folder/run.json``."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(config.threads)
-    try:
-        return _train(
-            members, commands_mm, positions_mm, weights, config, Path(folder), evaluator, metadata, progress
+    folder = Path(folder)
+    with torch_threads(config.threads):
+        folder.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(config.seed)
+        rng = np.random.default_rng(config.seed)
+        write_json_atomic(
+            folder / "run.json", {"learner": "apg", "config": config.to_dict(), **(metadata or {})}
         )
-    finally:
-        torch.set_num_threads(threads)
+        workspace = model_workspace(members[0])
+        bank = goal_bank(
+            members[0], np.asarray(commands_mm, float), np.asarray(positions_mm, float), config, rng
+        )
+        rollout = ModelRollout(members, workspace, weights, config)
+        actor = make_actor(config)
+        optimiser = torch.optim.Adam(actor.parameters(), lr=config.learning_rate)
+        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(
+            optimiser, config.iterations, config.learning_rate / 10
+        )
+        points = set(validation_points(config))
+        evaluations: list[dict] = []
+        best: dict = {"score_mm": float("inf")}
+        best_state = None
+        started = time.perf_counter()
+        loss = torch.tensor(0.0)
 
+        def validate(iteration: int) -> None:
+            nonlocal best, best_state
 
-def _train(
-    members: list[NarxModel],
-    commands_mm: np.ndarray,
-    positions_mm: np.ndarray,
-    weights: np.ndarray,
-    config: ApgConfig,
-    folder: Path,
-    evaluator: Evaluator,
-    metadata: dict | None,
-    progress: bool,
-) -> ApgResult:
-    folder.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
-    write_json_atomic(folder / "run.json", {"learner": "apg", "config": config.to_dict(), **(metadata or {})})
-    workspace = model_workspace(members[0])
-    bank = goal_bank(members[0], np.asarray(commands_mm, float), np.asarray(positions_mm, float), config, rng)
-    rollout = ModelRollout(members, workspace, weights, config)
-    actor = make_actor(config)
-    optimiser = torch.optim.Adam(actor.parameters(), lr=config.learning_rate)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(
-        optimiser, config.iterations, config.learning_rate / 10
-    )
-    points = set(validation_points(config))
-    evaluations: list[dict] = []
-    best: dict = {"score_mm": float("inf")}
-    best_state = None
-    started = time.perf_counter()
-    loss = torch.tensor(0.0)
+            def policy(observation: np.ndarray) -> np.ndarray:
+                return mean_action(actor, torch.as_tensor(observation)[None])[0].numpy()
 
-    def validate(iteration: int) -> None:
-        nonlocal best, best_state
+            with torch.no_grad():
+                result = {
+                    "step": iteration * config.batch * config.horizon,
+                    "iteration": iteration,
+                    **evaluator(policy),
+                }
+            result["seconds"] = time.perf_counter() - started
+            evaluations.append(result)
+            if result["score_mm"] < best["score_mm"]:
+                best, best_state = result, {k: v.clone() for k, v in actor.state_dict().items()}
 
-        def policy(observation: np.ndarray) -> np.ndarray:
-            return mean_action(actor, torch.as_tensor(observation)[None])[0].numpy()
-
-        with torch.no_grad():
-            result = {
-                "step": iteration * config.batch * config.horizon,
-                "iteration": iteration,
-                **evaluator(policy),
-            }
-        result["seconds"] = time.perf_counter() - started
-        evaluations.append(result)
-        if result["score_mm"] < best["score_mm"]:
-            best, best_state = result, {k: v.clone() for k, v in actor.state_dict().items()}
-
-    bar = tqdm(range(config.iterations), desc="apg", disable=not progress, unit="it")
-    validate(0)
-    for iteration in bar:
-        rewards = rollout.run(actor, bank, rollout.draw(bank, rng))
-        loss = -rewards.mean()
-        optimiser.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(actor.parameters(), config.max_grad_norm)
-        optimiser.step()
-        schedule.step()
-        if iteration + 1 in points:
-            validate(iteration + 1)
-        bar.set_postfix(loss=f"{loss.item():.4f}", best=f"{best['score_mm']:.2f} mm")
-    actor.load_state_dict(best_state)
-    path = save_policy(
-        folder / "policy.pt",
-        actor,
-        int(actor.observation_space.shape[0]),
-        2,
-        list(config.net_arch),
-        {"learner": "apg", "config": config.to_dict(), "best": best, **(metadata or {})},
-    )
-    seconds = time.perf_counter() - started
-    return ApgResult(path, evaluations, best, seconds, loss.item())
+        bar = tqdm(range(config.iterations), desc="apg", disable=not progress, unit="it")
+        validate(0)
+        for iteration in bar:
+            rewards = rollout.run(actor, bank, rollout.draw(bank, rng))
+            loss = -rewards.mean()
+            optimiser.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(actor.parameters(), config.max_grad_norm)
+            optimiser.step()
+            schedule.step()
+            if iteration + 1 in points:
+                validate(iteration + 1)
+            bar.set_postfix(loss=f"{loss.item():.4f}", best=f"{best['score_mm']:.2f} mm")
+        actor.load_state_dict(best_state)
+        path = save_policy(
+            folder / "policy.pt",
+            actor,
+            int(actor.observation_space.shape[0]),
+            2,
+            list(config.net_arch),
+            {"learner": "apg", "config": config.to_dict(), "best": best, **(metadata or {})},
+        )
+        seconds = time.perf_counter() - started
+        return ApgResult(path, evaluations, best, seconds, loss.item())

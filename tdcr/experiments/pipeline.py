@@ -44,10 +44,14 @@ class Profile:
 
 
 PROFILES = {
-    "quick": Profile("quick", 6_000, 1_200, 15, 5, 30, 60, 6_000, 6, 2, 15, 5, 20, 20, 4, 5),
-    "thesis": Profile("thesis", 36_000, 4_800, 60, 40, 60, 300, 100_000, 100, 5, 300, 13, 500, 500, 20, 40),
+    "quick": Profile("quick", 6_000, 1_200, 15, 5, 30, 60, 2_500_000, 6, 2, 15, 5, 20, 20, 4, 5),
+    "thesis": Profile(
+        "thesis", 36_000, 4_800, 60, 40, 60, 300, 30_000_000, 100, 5, 300, 13, 500, 500, 20, 40
+    ),
 }
-"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers."""
+"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers.
+``sim_expert_steps`` counts simulated model steps of the analytic-policy-gradient learner
+(iterations × 256 episodes × 120 steps: 81 iterations quick, 976 thesis; issue 13)."""
 
 
 @dataclass
