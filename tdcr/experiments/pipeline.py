@@ -44,10 +44,14 @@ class Profile:
 
 
 PROFILES = {
-    "quick": Profile("quick", 6_000, 1_200, 15, 5, 30, 60, 6_000, 6, 2, 15, 5, 20, 20, 4, 5),
-    "thesis": Profile("thesis", 36_000, 4_800, 60, 40, 60, 300, 100_000, 100, 5, 300, 13, 500, 500, 20, 40),
+    "quick": Profile("quick", 6_000, 1_200, 15, 5, 30, 60, 2_500_000, 6, 2, 15, 5, 20, 20, 4, 5),
+    "thesis": Profile(
+        "thesis", 36_000, 4_800, 60, 40, 60, 300, 30_000_000, 100, 5, 300, 13, 500, 500, 20, 40
+    ),
 }
-"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers."""
+"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers.
+``sim_expert_steps`` counts simulated model steps of the analytic-policy-gradient learner
+(iterations × 256 episodes × 120 steps: 81 iterations quick, 976 thesis; issue 13)."""
 
 
 @dataclass
@@ -165,14 +169,15 @@ def _clone(ctx: Context) -> dict:
 
 
 def _sim_expert(ctx: Context) -> dict:
+    """The sim expert by analytic policy gradients through the model (issue 13)."""
+    from tdcr.agents.apg import ApgConfig
     from tdcr.agents.setup import RunSpec
-    from tdcr.agents.sim_expert import train_sim_expert
+    from tdcr.agents.sim_expert import train_apg_sim_expert
 
     spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
-    return train_sim_expert(
+    return train_apg_sim_expert(
         spec,
-        ctx.profile.sim_expert_steps,
-        ctx.profile.sim_expert_evaluations,
+        ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations),
         ctx.path("sim_expert"),
         ctx.seed,
         ctx.twin,
@@ -212,8 +217,10 @@ def _ensemble(ctx: Context) -> dict:
 
 
 def _robust_sim_expert(ctx: Context) -> dict:
+    """The robust sim expert: analytic policy gradients on the randomised ensemble (issue 13)."""
+    from tdcr.agents.apg import ApgConfig
     from tdcr.agents.setup import RunSpec
-    from tdcr.agents.sim_expert import train_sim_expert
+    from tdcr.agents.sim_expert import train_apg_sim_expert
 
     spec = RunSpec(
         backend="model",
@@ -227,10 +234,9 @@ def _robust_sim_expert(ctx: Context) -> dict:
         randomisation_seed=ctx.seed,
         task="global",
     )
-    return train_sim_expert(
+    return train_apg_sim_expert(
         spec,
-        ctx.profile.sim_expert_steps,
-        ctx.profile.sim_expert_evaluations,
+        ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations),
         ctx.path("robust_sim_expert"),
         ctx.seed,
         ctx.twin,
