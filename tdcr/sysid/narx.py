@@ -486,7 +486,8 @@ def settled_histories(
     rest = rest_position_mm(model)
     simulator = BatchNarxSimulator(model, len(commands))
     simulator.reset(
-        np.zeros((len(commands), depth - 1, model.structure.n_inputs)), np.tile(rest, (len(commands), depth, 1))
+        np.zeros((len(commands), depth - 1, model.structure.n_inputs)),
+        np.tile(rest, (len(commands), depth, 1)),
     )
     positions = [np.tile(rest, (len(commands), 1))] * depth
     for _ in range(settle_steps):
