@@ -16,6 +16,7 @@ from tdcr.agents.cli import clone_command, evaluate, robustness, train
 from tdcr.experiments.cli import pipeline, study
 from tdcr.experts.cli import experts
 from tdcr.plant import ConfigError, InvalidCommandError, PlantError
+from tdcr.plant.bench_cli import bench
 from tdcr.plant.cli import plant
 from tdcr.sysid.cli import sysid
 
@@ -44,6 +45,7 @@ def cli(context: click.Context, debug: bool) -> None:
 
 
 cli.add_command(plant)
+cli.add_command(bench)
 cli.add_command(sysid)
 cli.add_command(experts)
 cli.add_command(clone_command)

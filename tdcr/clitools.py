@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from tdcr.plant import TwinConfig
+from tdcr.plant.factory import PlantConfig, load_plant_config
 
 
 def flatten(payload: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
@@ -42,11 +43,14 @@ def emit(payload: dict[str, Any], as_json: bool) -> None:
         click.echo(f"{key:<{width}}  {format_value(value)}")
 
 
-def load_config(path: Path | None, seed: int | None) -> TwinConfig:
-    """The twin config from ``path`` (defaults if none), with ``seed`` overriding."""
-    config = TwinConfig.load(path) if path else TwinConfig()
+def load_config(path: Path | None, seed: int | None) -> PlantConfig:
+    """The plant config from ``path`` (the default twin if none), with ``seed`` overriding.
+
+    A JSON object with ``"kind": "bench"`` is the real bench (:class:`BenchConfig`).
+    """
+    config = load_plant_config(path) if path else TwinConfig()
     if seed is not None:
-        config = TwinConfig.from_dict({**config.to_dict(), "seed": seed})
+        config = type(config).from_dict({**config.to_dict(), "seed": seed})
     return config
 
 
@@ -85,7 +89,7 @@ config_option = click.option(
     "--config",
     "config_path",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="JSON file of TwinConfig fields (any subset); defaults otherwise.",
+    help='JSON of TwinConfig fields (any subset) or of a bench ({"kind": "bench", ...}); default: the twin.',
 )
 seed_option = click.option("--seed", type=int, default=None, help="Override the config's seed.")
 json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")

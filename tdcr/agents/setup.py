@@ -27,7 +27,7 @@ from tdcr.envs.evaluation import (
     skew_sine_reference,
     step_reference,
 )
-from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant.factory import build_plant, plant_config_from_dict
 from tdcr.plant.safety import SafePlant, SafetyConfig
 from tdcr.sysid.narx import NarxModel
 
@@ -53,7 +53,7 @@ class RunSpec:
     randomisation_seed: int = 0
     """Seed of the draws of the randomised model backend."""
     twin_config: dict = field(default_factory=dict)
-    """TwinConfig fields (plant backend: the built-in twin)."""
+    """Plant config fields (plant backend): TwinConfig's, or a bench's with ``"kind": "bench"``."""
     task: Literal["local", "global", "track"] = "local"
     goal_mm: tuple[float, float, float] | None = None
     """Local goal; default: the backend's settled position at ``DEFAULT_LOCAL_COMMAND_MM``."""
@@ -101,7 +101,7 @@ def make_backend(spec: RunSpec, plant=None) -> Backend:
             np.random.default_rng(spec.randomisation_seed),
         )
     if spec.backend == "plant":
-        plant = plant or MujocoTwin(TwinConfig.from_dict(spec.twin_config, source="twin config"))
+        plant = plant or build_plant(plant_config_from_dict(spec.twin_config, source="twin config"))
         delay = 1 if spec.action_delay_steps is None else spec.action_delay_steps
         safe = SafePlant(plant, SafetyConfig(max_step_mm=spec.safety_max_step_mm))
         return PlantBackend(safe, invalid_mode=spec.invalid_mode, action_delay_steps=delay)

@@ -20,7 +20,7 @@ from tdcr.clitools import (
     seed_option,
 )
 from tdcr.io import write_json_atomic
-from tdcr.plant import MujocoTwin
+from tdcr.plant.factory import build_plant
 
 
 @click.group()
@@ -48,11 +48,11 @@ def run_collect(
         "validation": (ExcitationConfig(kind=excitation, seed=seed + 1), validation_samples),
         "step": (ExcitationConfig(kind="step", amplitude_mm=4.0, seed=seed), step_samples),
     }
-    twin = MujocoTwin(config)
+    plant = build_plant(config)
     payload: dict[str, Any] = {}
     for kind, (signal, n) in runs.items():
         path = collect_run(
-            twin, signal, n, folder / f"{kind}.parquet", kind=kind, force=force, progress=True, resume=resume
+            plant, signal, n, folder / f"{kind}.parquet", kind=kind, force=force, progress=True, resume=resume
         )
         recording = read_recording(path)
         payload[kind] = {

@@ -1,0 +1,314 @@
+"""The real bench as a :class:`Plant`, over ROS 1 (rospy and a real master).
+
+Topics, service and message types: the table in :mod:`tdcr.plant.bench_config`.
+
+Synchronisation is the thesis's: the plant acts right after a tracker reading. ``step``
+publishes the command at once (it is in force during the next tracker period) and
+returns the first reading that arrives after it was sent: one step of delay, as on the
+twin. A command sent after the next reading had already arrived missed its slot: counted
+in :attr:`BenchPlant.deadline_misses`, the readings it missed in ``skipped_readings``.
+
+Faults stop the bench (a zero command, which the firmware holds) and raise a
+:class:`PlantError` with what happened: no tracker reading or tendon state for
+``watchdog_s`` (:class:`BenchTimeoutError`), a ROS master that stops answering (checked
+every ``master_check_s`` by a monitor thread; topics keep flowing peer to peer without
+it, so this is checked explicitly) or a failed reset (:class:`BenchConnectionError`).
+The safety layer (:class:`tdcr.plant.safety.SafePlant`) goes in front like for any plant.
+
+rospy allows one node per process: every BenchPlant of a process shares it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from tdcr.plant.bench_config import BenchConfig, BenchConnectionError, BenchTimeoutError
+from tdcr.plant.interface import Plant, PlantError, PlantLimits, PlantNotReadyError, Reading, check_command
+from tdcr.plant.twin import pair_to_tendons
+
+
+def start_ros_node(name: str, master_uri: str | None) -> str:
+    """Start this process's ROS node (once; later calls reuse it); returns the master URI."""
+    import rosgraph
+    import rospy
+
+    uri = master_uri or os.environ.get("ROS_MASTER_URI")
+    if not uri:
+        raise BenchConnectionError("no ROS master given: set the bench config's master_uri or ROS_MASTER_URI")
+    if not rosgraph.is_master_online(uri):
+        raise BenchConnectionError(f"no ROS master answers at {uri}: start roscore there, or fix the URI")
+    if rospy.core.is_initialized():
+        running = rosgraph.get_master_uri()
+        if running.rstrip("/") != uri.rstrip("/"):
+            raise BenchConnectionError(f"this process's ROS node uses the master {running}, not {uri}")
+        return uri
+    os.environ["ROS_MASTER_URI"] = uri
+    rospy.init_node(name, disable_signals=True)
+    return uri
+
+
+def command_message(command_mm: np.ndarray) -> Any:
+    """The ``command`` message for a pair command (A, B) in mm: [A, B, -B, -A]."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    message = Float64MultiArray()
+    message.layout.dim = [MultiArrayDimension(label="tendon_displacement_mm_ABCD", size=4, stride=4)]
+    message.data = [float(v) for v in pair_to_tendons(np.asarray(command_mm, dtype=float))]
+    return message
+
+
+def pose_position_mm(message: Any) -> np.ndarray | None:
+    """Tip position (mm) of a ``tip_pose`` message, or None for an invalid (non-finite) sample."""
+    point = message.pose.position
+    position = np.array([point.x, point.y, point.z], dtype=float) * 1000.0
+    return position if np.all(np.isfinite(position)) else None
+
+
+class BenchPlant(Plant):
+    """The thesis's bench behind the plant protocol (see the module docstring).
+
+    Args:
+        config: how to reach the bench; see :class:`BenchConfig`.
+        pose_source: an object with ``next_sample(timeout_s) -> (time_s, skipped, position)``
+            and ``close()`` to read the tracker directly (``pose_source="ndi"`` builds
+            :class:`tdcr.plant.ndi.NdiPoseSource`); None: the ``tip_pose`` topic.
+    """
+
+    def __init__(self, config: BenchConfig | None = None, pose_source: Any = None) -> None:
+        import rospy
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        from std_srvs.srv import Trigger
+
+        self.config = config or BenchConfig()
+        self.clip_count = 0
+        self.deadline_misses = 0
+        """Commands that were sent after their tracker period had already ended."""
+        self.skipped_readings = 0
+        """Tracker readings that came and went while no command answered them."""
+        self._ready = False
+        self._fault: str | None = None
+        self._closed = threading.Event()
+        self._arrived = threading.Condition()
+        self._pose_count = 0
+        self._pose: tuple[float, np.ndarray | None] | None = None
+        self._tendons: tuple[float, float, np.ndarray, np.ndarray] | None = None
+        self._limits: PlantLimits | None = None
+        self._uri = start_ros_node(self.config.node_name, self.config.master_uri)
+        topics = self.config.topics
+        self._publisher = rospy.Publisher(topics["command"], Float64MultiArray, queue_size=1)
+        self._subscribers = [rospy.Subscriber(topics["tendon_state"], JointState, self._on_tendons)]
+        if pose_source is None and self.config.pose_source == "ndi":
+            from tdcr.plant.ndi import NdiPoseSource, open_tracker
+
+            pose_source = NdiPoseSource(open_tracker(self.config), self.config)
+        self._pose_source = pose_source
+        if pose_source is None:
+            self._subscribers.append(rospy.Subscriber(topics["tip_pose"], PoseStamped, self._on_pose))
+        self._reset_service = rospy.ServiceProxy(topics["reset_tension"], Trigger)
+        self._connect()
+        self._origin_s = self._wait_pose(0, self.config.connect_timeout_s, "first tracker reading")[0]
+        self._monitor = threading.Thread(target=self._watch_master, name="tdcr-master-watch", daemon=True)
+        self._monitor.start()
+
+    # --- protocol -----------------------------------------------------------------------
+    @property
+    def limits(self) -> PlantLimits:
+        """The configured limits; the workspace is the default twin's unless configured."""
+        if self._limits is None:
+            workspace = self.config.workspace_mm
+            if workspace is None:
+                from tdcr.plant.config import TwinConfig
+                from tdcr.plant.twin import measure_workspace
+
+                workspace = measure_workspace(TwinConfig())
+            self._limits = PlantLimits(
+                self.config.rate_hz, self.config.tendon_limit_mm, self.config.tension_limit_n, dict(workspace)
+            )
+        return self._limits
+
+    def reset(self) -> Reading:
+        """Call the bench's tension reset; return the first reading after it finished."""
+        self._check_fault()
+        success, message = self._call_reset()
+        if not success:
+            self._stop()
+            raise PlantError(f"the bench's tension reset failed: {message or 'no reason given'}")
+        with self._arrived:
+            after = self._pose_count
+        self._publisher.publish(command_message(np.zeros(2)))
+        self._ready = True
+        return self._read(after, np.zeros(2), False)
+
+    def step(self, command: object) -> Reading:
+        """Publish the command now; return the next tracker reading (one period later)."""
+        if not self._ready:
+            raise PlantNotReadyError("call reset() before step(): the bench has no displacement zero")
+        sent, clipped = check_command(command, self.config.tendon_limit_mm, strict=False)
+        self.clip_count += int(clipped)
+        self._check_fault()
+        with self._arrived:
+            late = self._pose_count - self._answered
+            after = self._pose_count
+        if late > 0:
+            self.deadline_misses += 1
+            self.skipped_readings += late
+        self._publisher.publish(command_message(sent))
+        return self._read(after, sent, clipped)
+
+    def close(self) -> None:
+        """Send the zero command, stop the monitor, unregister from the master."""
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._stop()
+        for subscriber in self._subscribers:
+            subscriber.unregister()
+        self._publisher.unregister()
+        if self._pose_source is not None:
+            self._pose_source.close()
+
+    # --- internals ------------------------------------------------------------------------
+    _answered = 0
+    """Count of the tracker reading the last step or reset returned."""
+
+    def _connect(self) -> None:
+        """Wait for the bench: a subscriber of the command, the reset service, a tendon state."""
+        import rospy
+
+        topics, timeout = self.config.topics, self.config.connect_timeout_s
+        deadline = time.monotonic() + timeout
+        while self._publisher.get_num_connections() == 0:
+            if time.monotonic() > deadline:
+                raise BenchConnectionError(
+                    f"nothing subscribes to {topics['command']} after {timeout} s: is the bench node running?"
+                )
+            time.sleep(0.02)
+        try:
+            rospy.wait_for_service(topics["reset_tension"], timeout=max(0.1, deadline - time.monotonic()))
+        except rospy.ROSException as error:
+            service = topics["reset_tension"]
+            raise BenchConnectionError(f"the service {service} is not offered: {error}") from error
+        with self._arrived:
+            left = max(0.1, deadline - time.monotonic())
+            if not self._arrived.wait_for(lambda: self._tendons is not None, left):
+                raise BenchConnectionError(f"no message on {topics['tendon_state']} within {timeout} s")
+
+    def _on_pose(self, message: Any) -> None:
+        with self._arrived:
+            self._pose = (message.header.stamp.to_sec(), pose_position_mm(message))
+            self._pose_count += 1
+            self._arrived.notify_all()
+
+    def _on_tendons(self, message: Any) -> None:
+        displacement = np.asarray(message.position, dtype=float) * 1000.0
+        tension = np.asarray(message.effort, dtype=float)
+        with self._arrived:
+            if displacement.shape != (4,) or tension.shape != (4,):
+                self._fault = (
+                    f"{self.config.topics['tendon_state']} carried {displacement.size} displacements and "
+                    f"{tension.size} tensions, expected 4 of each (tendons A-D)"
+                )
+                self._arrived.notify_all()
+                return
+            self._tendons = (message.header.stamp.to_sec(), time.monotonic(), displacement, tension)
+            self._arrived.notify_all()
+
+    def _watch_master(self) -> None:
+        import rosgraph
+
+        while not self._closed.wait(self.config.master_check_s):
+            if not rosgraph.is_master_online(self._uri):
+                with self._arrived:
+                    self._fault = f"the ROS master at {self._uri} stopped answering"
+                    self._arrived.notify_all()
+                return
+
+    def _stop(self) -> None:
+        """Best-effort safe stop: the zero command (peer-to-peer links outlive the master)."""
+        self._ready = False
+        with contextlib.suppress(Exception):  # a failing publish must not hide the fault being raised
+            self._publisher.publish(command_message(np.zeros(2)))
+
+    def _check_fault(self) -> None:
+        if self._fault is not None:
+            self._stop()
+            raise BenchConnectionError(f"{self._fault}; the bench was sent the zero command and stopped")
+
+    def _call_reset(self) -> tuple[bool, str]:
+        """The reset service's answer, waited for at most ``reset_timeout_s`` (rospy has no timeout)."""
+        answer: list[Any] = []
+
+        def call() -> None:
+            try:
+                answer.append(self._reset_service())
+            except Exception as error:  # reported below, in the caller's thread
+                answer.append(error)
+
+        worker = threading.Thread(target=call, name="tdcr-reset", daemon=True)
+        worker.start()
+        worker.join(self.config.reset_timeout_s)
+        self._check_fault()
+        if not answer:
+            self._stop()
+            raise BenchTimeoutError(f"the tension reset took longer than {self.config.reset_timeout_s} s")
+        if isinstance(answer[0], Exception):
+            self._stop()
+            raise BenchConnectionError(f"the tension reset service failed: {answer[0]}") from answer[0]
+        return bool(answer[0].success), str(answer[0].message)
+
+    def _wait_pose(self, after: int, timeout_s: float, what: str) -> tuple[float, np.ndarray | None]:
+        """The newest tracker reading once one newer than number ``after`` has arrived."""
+        if self._pose_source is not None:
+            try:
+                stamp, skipped, position = self._pose_source.next_sample(timeout_s)
+            except BenchTimeoutError:
+                self._stop()
+                raise
+            self.skipped_readings += skipped
+            self.deadline_misses += int(skipped > 0)
+            return stamp, position
+        deadline = time.monotonic() + timeout_s
+        with self._arrived:
+            while self._pose_count <= after:
+                remaining = deadline - time.monotonic()
+                if self._fault is not None or remaining <= 0:
+                    break
+                self._arrived.wait(min(remaining, 0.05))
+            if self._fault is None and self._pose_count > after:
+                self.skipped_readings += self._pose_count - after - 1
+                self._answered = self._pose_count
+                return self._pose
+        self._check_fault()
+        self._stop()
+        raise BenchTimeoutError(
+            f"no {what} on {self.config.topics['tip_pose']} for {timeout_s} s: the tracker is silent; "
+            "the bench was sent the zero command and stopped"
+        )
+
+    def _read(self, after: int, sent: np.ndarray, clipped: bool) -> Reading:
+        stamp, position = self._wait_pose(after, self.config.watchdog_s, "tracker reading")
+        with self._arrived:
+            self._arrived.wait_for(lambda: self._tendons[0] >= stamp, 1.0 / self.config.rate_hz)
+            _, arrival, displacement, tension = self._tendons
+        if time.monotonic() - arrival > self.config.watchdog_s:
+            self._stop()
+            raise BenchTimeoutError(
+                f"no message on {self.config.topics['tendon_state']} for {self.config.watchdog_s} s: "
+                "the load cells are silent; the bench was sent the zero command and stopped"
+            )
+        return Reading(
+            time_s=stamp - self._origin_s,
+            position_mm=position,
+            tendon_displacement_mm=displacement,
+            tendon_tension_n=tension,
+            command_mm=np.asarray(sent, dtype=float).copy(),
+            clipped=clipped,
+        )

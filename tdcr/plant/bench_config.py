@@ -1,0 +1,154 @@
+"""Typed configuration of the real bench over ROS 1, and the one table of its topics.
+
+The bench of the thesis (§3.2): four DC motors with encoders and four load cells on a
+microcontroller that talks ROS to the laptop, and an NDI electromagnetic tracker (40 Hz).
+Every name below sits under :attr:`BenchConfig.namespace` (default ``/tdcr``):
+
+==================  ===========================  ==========  ==========================================
+name                type                         direction   content
+==================  ===========================  ==========  ==========================================
+``command``         std_msgs/Float64MultiArray   tdcr → MCU  tendon displacements A, B, C, D (mm),
+                                                             C = -B, D = -A; one per tracker reading
+``tendon_state``    sensor_msgs/JointState       MCU → tdcr  name A..D; position = encoder displacement
+                                                             (m, + = pulled); effort = load cell (N)
+``tip_pose``        geometry_msgs/PoseStamped    tracker →   tip position in the plant frame (m); an
+                                                 tdcr        invalid sample has NaN coordinates
+``reset_tension``   std_srvs/Trigger             tdcr → MCU  tension-controlled reset to neutral; answers
+                    (service)                                when done (success false: the reset failed)
+==================  ===========================  ==========  ==========================================
+
+``tip_pose`` is not used when ``pose_source="ndi"``: tdcr then reads the tracker itself
+through scikit-surgerynditracker (:mod:`tdcr.plant.ndi`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from tdcr.plant.config import ConfigError
+from tdcr.plant.interface import PlantError
+
+
+class BenchTimeoutError(PlantError):
+    """The tracker, the load cells or the bench went silent (the watchdog fired)."""
+
+
+class BenchConnectionError(PlantError):
+    """The ROS master or the bench cannot be reached, or stopped answering."""
+
+
+TOPICS = {
+    "command": "command",
+    "tendon_state": "tendon_state",
+    "tip_pose": "tip_pose",
+    "reset_tension": "reset_tension",
+}
+"""Relative names of the bench's topics and service (see the module's table)."""
+
+
+def topic_names(namespace: str) -> dict[str, str]:
+    """Absolute topic and service names under ``namespace``."""
+    base = "/" + namespace.strip("/")
+    return {key: f"{base}/{name}".replace("//", "/") for key, name in TOPICS.items()}
+
+
+_POSITIVE = (
+    "rate_hz",
+    "tendon_limit_mm",
+    "tension_limit_n",
+    "connect_timeout_s",
+    "watchdog_s",
+    "master_check_s",
+    "reset_timeout_s",
+)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """How tdcr reaches the bench. Times in s, lengths in mm; JSON: ``{"kind": "bench", ...}``."""
+
+    seed: int = 0
+    """Seed of the excitation signals and agents run on the bench (the bench has no generator)."""
+    master_uri: str | None = None
+    """ROS master, e.g. ``http://127.0.0.1:11311``; None: the ``ROS_MASTER_URI`` environment variable."""
+    namespace: str = "/tdcr"
+    """Namespace of the topics and the service (module table)."""
+    node_name: str = "tdcr_bench"
+    """Name of tdcr's ROS node (one per process)."""
+    rate_hz: float = 40.0
+    """Tracker rate (Hz); the plant acts once per reading."""
+    tendon_limit_mm: float = 8.0
+    """Largest displacement command per tendon pair, both directions (mm)."""
+    tension_limit_n: float = 10.0
+    """Tendon tension that the safety layer treats as a fault (N)."""
+    workspace_mm: dict[str, tuple[float, float]] | None = None
+    """Tip range per axis at ±limit, {"x": [min, max], ...} (mm), measured on the bench;
+    None: the default twin's (measure yours before training: the env normalises with it)."""
+    pose_source: str = "topic"
+    """``topic``: tip pose from ``tip_pose``; ``ndi``: read from the NDI tracker directly."""
+    ndi: dict[str, Any] = field(default_factory=dict)
+    """scikit-surgerynditracker configuration (``tracker type``, ``romfiles``, ``serial port``...)."""
+    ndi_tool: int = 0
+    """Index of the tip's tool among the tracker's tools."""
+    registration: tuple[tuple[float, ...], ...] | None = None
+    """4×4 homogeneous transform tracker frame → plant frame (mm); None: identity."""
+    max_tracking_error_mm: float | None = None
+    """NDI only: a sample whose tracking quality (RMS error, mm) exceeds this is invalid."""
+    connect_timeout_s: float = 10.0
+    """Time to wait for the master, subscribers, the service and first messages at start."""
+    watchdog_s: float = 0.5
+    """No tracker reading or tendon state for this long: the bench is stopped (zero command)."""
+    master_check_s: float = 0.5
+    """Interval at which the master is checked; a dead master stops the bench."""
+    reset_timeout_s: float = 30.0
+    """Longest a tension reset may take."""
+
+    def __post_init__(self) -> None:
+        for name in _POSITIVE:
+            value = getattr(self, name)
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not (number and math.isfinite(value) and value > 0):
+                raise ConfigError(f"bench config: {name} must be a finite number > 0. Got {value!r}")
+        if self.pose_source not in ("topic", "ndi"):
+            raise ConfigError(f"bench config: pose_source must be 'topic' or 'ndi'. Got {self.pose_source!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ConfigError(f"bench config: seed must be an integer >= 0. Got {self.seed!r}")
+        if self.registration is not None and (
+            len(self.registration) != 4 or any(len(row) != 4 for row in self.registration)
+        ):
+            raise ConfigError("bench config: registration must be a 4×4 matrix (list of 4 rows of 4 numbers)")
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """Absolute names of this bench's topics and service."""
+        return topic_names(self.namespace)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form, with ``"kind": "bench"`` so that it loads back as a bench."""
+        return {"kind": "bench", **json.loads(json.dumps(dataclasses.asdict(self)))}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "bench config") -> BenchConfig:
+        """Build from a mapping (``kind`` may be present); unknown keys are an error naming them."""
+        values = {key: value for key, value in data.items() if key != "kind"}
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+        if values.get("workspace_mm") is not None:
+            values["workspace_mm"] = {axis: tuple(bounds) for axis, bounds in values["workspace_mm"].items()}
+        if values.get("registration") is not None:
+            values["registration"] = tuple(tuple(float(v) for v in row) for row in values["registration"])
+        return cls(**values)
+
+    def save(self, path: Path) -> None:
+        """Write the resolved config as JSON (atomically)."""
+        from tdcr.io import write_text_atomic
+
+        write_text_atomic(Path(path), json.dumps(self.to_dict(), indent=2) + "\n")

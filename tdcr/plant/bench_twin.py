@@ -1,0 +1,165 @@
+"""Software in the loop: the MuJoCo twin behind exactly the bench's topics and service.
+
+``tdcr bench serve-twin`` runs :func:`serve_twin`: a ROS node that steps the twin in real
+time at its tracker rate and speaks the interface of :mod:`tdcr.plant.bench_config`, so
+the whole chain (BenchPlant, safety layer, recordings, training) runs against a real ROS
+master with no hardware. Each period it waits for the period's end, steps the twin with
+the latest command received, and publishes ``tendon_state`` and then ``tip_pose`` (same
+stamp). The twin's tracker noise and dropouts appear as they would from the bench: noisy
+positions and invalid (NaN) samples. A ``reset_tension`` call runs the twin's
+tension-controlled reset, which takes its simulated time (``reset_tension_s +
+reset_settle_s``) in real time too, and answers when its first reading is out.
+
+The optional log (CSV, one line per published reading, flushed as it goes) is for checks:
+the ROS stamp, ``reset`` or ``step``, the command in force and the published position.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from tdcr.plant.bench import start_ros_node
+from tdcr.plant.bench_config import topic_names
+from tdcr.plant.config import TwinConfig
+from tdcr.plant.interface import Reading
+from tdcr.plant.twin import MujocoTwin
+
+LOG_COLUMNS = ("stamp_s", "event", "command_a_mm", "command_b_mm", "x_mm", "y_mm", "z_mm")
+"""Columns of the node's log."""
+_REBASE_PERIODS = 4
+"""Periods behind schedule (e.g. the node was stopped) after which the clock is rebased."""
+
+
+class TwinBenchNode:
+    """The twin as a bench node (see the module docstring); :meth:`serve` runs it."""
+
+    def __init__(self, config: TwinConfig, namespace: str = "/tdcr", log_path: Path | None = None) -> None:
+        import rospy
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        from std_srvs.srv import Trigger
+
+        self.twin = MujocoTwin(config)
+        self.period_s = config.control_period_s
+        self.overruns = 0
+        """Periods the node itself finished late (it could not keep real time)."""
+        self._command = np.zeros(2)
+        self._reset_requested = threading.Event()
+        self._reset_done = threading.Event()
+        self._log: IO[str] | None = None
+        if log_path is not None:
+            self._log = Path(log_path).open("w", buffering=1)  # noqa: SIM115  (open for the node's life)
+            self._log.write(",".join(LOG_COLUMNS) + "\n")
+        topics = topic_names(namespace)
+        self._topics = topics
+        self._tendon_publisher = rospy.Publisher(topics["tendon_state"], JointState, queue_size=10)
+        self._pose_publisher = rospy.Publisher(topics["tip_pose"], PoseStamped, queue_size=10)
+        self._subscriber = rospy.Subscriber(topics["command"], Float64MultiArray, self._on_command)
+        self._service = rospy.Service(topics["reset_tension"], Trigger, self._on_reset)
+
+    def _on_command(self, message: Any) -> None:
+        """Keep a well-formed command [A, B, -B, -A]; anything else is logged and ignored."""
+        import rospy
+
+        values = np.asarray(message.data, dtype=float)
+        well_formed = values.shape == (4,) and np.all(np.isfinite(values))
+        if not (well_formed and np.allclose(values[2:], -values[1::-1])):
+            rospy.logwarn(f"ignored a command that is not [A, B, -B, -A] in mm: {values.tolist()}")
+            return
+        self._command = values[:2].copy()
+
+    def _on_reset(self, request: Any) -> Any:
+        from std_srvs.srv import TriggerResponse
+
+        self._reset_done.clear()
+        self._reset_requested.set()
+        done = self._reset_done.wait(60.0)
+        return TriggerResponse(success=done, message="tension reset done" if done else "reset timed out")
+
+    def _publish(self, reading: Reading, event: str) -> None:
+        import rospy
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import JointState
+
+        stamp = rospy.Time.now()
+        tendons = JointState(name=["A", "B", "C", "D"])
+        tendons.header.stamp = stamp
+        tendons.position = (reading.tendon_displacement_mm / 1000.0).tolist()
+        tendons.effort = reading.tendon_tension_n.tolist()
+        pose = PoseStamped()
+        pose.header.stamp = stamp
+        pose.header.frame_id = "tdcr_base"
+        position = np.full(3, np.nan) if reading.position_mm is None else reading.position_mm
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (position / 1000.0).tolist()
+        pose.pose.orientation.w = 1.0 if reading.valid else float("nan")
+        self._tendon_publisher.publish(tendons)
+        self._pose_publisher.publish(pose)
+        if self._log is not None:
+            values = [stamp.to_sec(), event, *self._applied, *position]
+            self._log.write(",".join(str(v) for v in values) + "\n")
+
+    def serve(self, stop: threading.Event) -> None:
+        """Publish readings in real time until ``stop`` is set or ROS shuts down."""
+        import rospy
+
+        self._applied = np.zeros(2)
+        reading, event = self.twin.reset(), "reset"
+        origin = time.monotonic() - self.twin.time_s
+        while not stop.is_set() and not rospy.is_shutdown():
+            due = origin + self.twin.time_s
+            if event == "step":
+                due += self.period_s
+            lag = time.monotonic() - due
+            if lag > 0:
+                self.overruns += 1
+                if lag > _REBASE_PERIODS * self.period_s:
+                    origin += lag
+            else:
+                stop.wait(-lag)
+            if event == "reset":
+                self._applied = np.zeros(2)
+                self._publish(reading, event)
+                self._reset_done.set()
+            else:
+                self._applied = self._command.copy()
+                self._publish(self.twin.step(self._applied), event)
+            if self._reset_requested.is_set():
+                self._reset_requested.clear()
+                self._command = np.zeros(2)
+                reading, event = self.twin.reset(), "reset"
+            else:
+                event = "step"
+
+    def close(self) -> None:
+        """Withdraw the topics and the service; close the log."""
+        self._service.shutdown()
+        self._subscriber.unregister()
+        self._tendon_publisher.unregister()
+        self._pose_publisher.unregister()
+        if self._log is not None:
+            self._log.close()
+
+
+def serve_twin(
+    config: TwinConfig,
+    stop: threading.Event,
+    namespace: str = "/tdcr",
+    master_uri: str | None = None,
+    log_path: Path | None = None,
+    on_ready=None,
+) -> None:
+    """Run the twin as a bench node on the ROS master until ``stop`` is set."""
+    start_ros_node("tdcr_twin_bench", master_uri)
+    node = TwinBenchNode(config, namespace, log_path)
+    try:
+        if on_ready is not None:
+            on_ready(node)
+        node.serve(stop)
+    finally:
+        node.close()
