@@ -10,7 +10,8 @@
 set -euo pipefail
 VENV="${1:-.venv}"
 PACKAGES="ros-core python3-rospy python3-std-msgs python3-std-srvs python3-geometry-msgs python3-sensor-msgs"
-# Top-level modules rospy and the messages import (measured with Debian's python3).
+# Top-level modules rospy and the messages import (measured with Debian's python3); their own
+# pure-Python dependencies (PyYAML, pyparsing, python-dateutil) come pinned from the "bench" extra.
 MODULES="rospy rosgraph catkin rosgraph_msgs roslib rospkg catkin_pkg genpy genmsg roscpp std_msgs std_srvs geometry_msgs sensor_msgs"
 DIST=/usr/lib/python3/dist-packages
 

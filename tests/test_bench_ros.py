@@ -249,6 +249,7 @@ def test_collect_over_ros_matches_the_twin_driven_directly(tmp_path, roscore, tw
     )
     assert code == 0, err
     assert json.loads(out)["identification"]["samples"] == 240
+    log = wait_for(lambda: stopped(twin_node), "the zero command at exit")  # the step run ends at 4 mm
     stop_group(twin_node.process)
     log = twin_node.readings()
     measured, true = replay_on_the_twin(log)
@@ -351,10 +352,10 @@ def test_master_killed_mid_run_stops_the_bench_and_keeps_the_recording(tmp_path,
     os.kill(roscore.children["master"], signal.SIGKILL)
     code, _, err = finish(process)
     assert code == 2
-    assert err.strip().splitlines()[-1] == (
+    assert [line for line in err.splitlines() if line.startswith("error:")] == [
         f"error: the ROS master at {roscore.uri} stopped answering; "
         "the bench was sent the zero command and stopped"
-    )
+    ]
     recording = assert_nothing_recorded_lost(path, early)
     # the safe stop reached the bench over the peer-to-peer link that outlives the master
     log = wait_for(lambda: stopped(twin_node), "the zero command")

@@ -319,10 +319,10 @@ def robustness(model_path, experts_path, policy_path, config_path, repeats, out,
     """Open-loop replay on the plant of an expert and a sim-expert trajectory, N× each (figs. 4.6, 4.7)."""
     from tdcr.agents.robustness import robustness_study
     from tdcr.experts.trajectories import ExpertSet
-    from tdcr.plant import MujocoTwin
+    from tdcr.plant.factory import build_plant
     from tdcr.sysid.narx import NarxModel
 
-    plant = MujocoTwin(load_config(config_path, None))
+    plant = build_plant(load_config(config_path, None))
     payload = robustness_study(
         NarxModel.load(model_path), ExpertSet.load(experts_path), policy_path, plant, out, repeats
     )

@@ -42,7 +42,8 @@ from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
 from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
 from tdcr.experts.trajectories import ExpertSet
 from tdcr.io import atomic_path
-from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant import TwinConfig
+from tdcr.plant.factory import build_plant
 from tdcr.plant.safety import SafePlant
 from tdcr.plotting import new_figure, save_figure
 from tdcr.sysid.narx import NarxModel
@@ -260,7 +261,7 @@ def student_rollouts(student_path: Path, model_path: Path, experts_set, folder: 
     reference = step_reference(evaluation_goals(experts_set.points_mm))
     backends = {"model": NarxBackend(NarxModel.load(model_path))}
     if plant_config is not None:
-        backends["plant"] = PlantBackend(SafePlant(MujocoTwin(plant_config)))
+        backends["plant"] = PlantBackend(SafePlant(build_plant(plant_config)))
     results = {}
     for name, backend in backends.items():
         result = rollout(policy, backend, reference)

@@ -22,7 +22,8 @@ from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs import PlantBackend
 from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
 from tdcr.io import write_json_atomic
-from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant import TwinConfig
+from tdcr.plant.factory import build_plant
 from tdcr.plant.safety import SafePlant
 from tdcr.plotting import new_figure, save_figure
 
@@ -61,7 +62,7 @@ def train_sim_expert(
         run = rollout(policy, plain_model.backend, reference)
         plot = plot_rollout(run, folder / f"rollout_{name}.png", f"{title} on the model ({name})")
         rollouts[name] = {**run.metrics(), "plot": str(plot)}
-    on_plant = rollout(policy, PlantBackend(SafePlant(MujocoTwin(twin))), step_reference(goals))  # fig. 4.9
+    on_plant = rollout(policy, PlantBackend(SafePlant(build_plant(twin))), step_reference(goals))  # fig. 4.9
     rollouts["plant"] = {
         **on_plant.metrics(),
         "plot": str(plot_rollout(on_plant, folder / "rollout_plant.png", f"{title} on the plant (step)")),

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from tdcr.io import write_json_atomic
-from tdcr.plant import TwinConfig
+from tdcr.plant import ConfigError, TwinConfig
 
 
 @dataclass(frozen=True)
@@ -257,7 +257,7 @@ def _beyond(ctx: Context) -> dict:
 def _robustness(ctx: Context) -> dict:
     from tdcr.agents.robustness import robustness_study
     from tdcr.experts.trajectories import ExpertSet
-    from tdcr.plant import MujocoTwin
+    from tdcr.plant.factory import build_plant
     from tdcr.sysid.narx import NarxModel
 
     experts = ExpertSet.load(ctx.path("experts/experts.npz"))
@@ -266,7 +266,7 @@ def _robustness(ctx: Context) -> dict:
         model,
         experts,
         ctx.path("sim_expert/policy.pt"),
-        MujocoTwin(ctx.twin),
+        build_plant(ctx.twin),
         ctx.path("robustness"),
         repeats=5,
     )
@@ -435,6 +435,11 @@ def run_pipeline(
     log: Callable[[str], None] = print,
 ) -> dict:
     """Run every stage that is not already done; returns the state of all stages."""
+    if not isinstance(twin, TwinConfig):
+        raise ConfigError(
+            "the pipeline's plant stage is the twin's fidelity report, so it runs on the twin only; "
+            "on the bench run the stages' own commands (README: Running on the bench)"
+        )
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     state_path = folder / "pipeline.json"

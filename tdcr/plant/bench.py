@@ -20,6 +20,7 @@ rospy allows one node per process: every BenchPlant of a process shares it.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 import threading
@@ -31,6 +32,9 @@ import numpy as np
 from tdcr.plant.bench_config import BenchConfig, BenchConnectionError, BenchTimeoutError
 from tdcr.plant.interface import Plant, PlantError, PlantLimits, PlantNotReadyError, Reading, check_command
 from tdcr.plant.twin import pair_to_tendons
+
+_FLUSH_S = 0.1
+"""Time given to rospy's sending thread before the node goes away."""
 
 
 def start_ros_node(name: str, master_uri: str | None) -> str:
@@ -117,6 +121,7 @@ class BenchPlant(Plant):
         self._origin_s = self._wait_pose(0, self.config.connect_timeout_s, "first tracker reading")[0]
         self._monitor = threading.Thread(target=self._watch_master, name="tdcr-master-watch", daemon=True)
         self._monitor.start()
+        atexit.register(self.close)  # a finished run leaves the bench at zero, not at its last command
 
     # --- protocol -----------------------------------------------------------------------
     @property
@@ -164,16 +169,19 @@ class BenchPlant(Plant):
         return self._read(after, sent, clipped)
 
     def close(self) -> None:
-        """Send the zero command, stop the monitor, unregister from the master."""
+        """Send the zero command, stop the monitor, unregister from the master (also at exit)."""
         if self._closed.is_set():
             return
         self._closed.set()
         self._stop()
+        time.sleep(_FLUSH_S)  # rospy sends from a thread of its own: let the zero command go out
+        if self._pose_source is not None:
+            self._pose_source.close()
+        if self._fault is not None:  # unregistering needs the master
+            return
         for subscriber in self._subscribers:
             subscriber.unregister()
         self._publisher.unregister()
-        if self._pose_source is not None:
-            self._pose_source.close()
 
     # --- internals ------------------------------------------------------------------------
     _answered = 0

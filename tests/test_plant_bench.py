@@ -1,0 +1,120 @@
+"""The bench's configuration, the one plant factory, and NDI tracker frames → readings
+(against scikit-surgerynditracker's documented frame format and its own dummy tracker)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from sksurgerynditracker.nditracker import NDITracker
+
+from tdcr.clitools import load_config
+from tdcr.plant import ConfigError, MujocoTwin, TwinConfig
+from tdcr.plant.bench_config import BenchConfig, BenchTimeoutError, topic_names
+from tdcr.plant.factory import build_plant, plant_config_from_dict
+from tdcr.plant.ndi import NdiPoseSource, frame_position_mm, registration_matrix
+
+
+def test_a_bench_config_round_trips_through_json_and_the_cli_loader(tmp_path):
+    config = BenchConfig(
+        seed=3, namespace="/lab", workspace_mm={"x": (-60.0, 60.0), "y": (-60.0, 60.0), "z": (-200.0, -170.0)}
+    )
+    path = tmp_path / "bench.json"
+    config.save(path)
+    assert json.loads(path.read_text())["kind"] == "bench"
+    assert load_config(path, None) == config
+    assert load_config(path, 7) == BenchConfig.from_dict({**config.to_dict(), "seed": 7})
+    assert plant_config_from_dict(config.to_dict()) == config
+
+
+def test_twin_configs_load_with_or_without_kind_and_build_the_twin():
+    assert plant_config_from_dict({"seed": 2}) == TwinConfig(seed=2)
+    assert plant_config_from_dict({"kind": "twin", "seed": 2}) == TwinConfig(seed=2)
+    assert isinstance(build_plant(TwinConfig()), MujocoTwin)
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"kind": "robot"}, "kind must be 'twin' or 'bench'"),
+        ({"kind": "bench", "rate": 40}, "unknown key(s) ['rate']"),
+        ({"kind": "bench", "watchdog_s": 0}, "watchdog_s must be a finite number > 0"),
+        ({"kind": "bench", "watchdog_s": True}, "watchdog_s must be a finite number > 0"),
+        ({"kind": "bench", "pose_source": "camera"}, "pose_source must be 'topic' or 'ndi'"),
+        ({"kind": "bench", "registration": [[1, 0, 0]]}, "registration must be a 4×4 matrix"),
+    ],
+)
+def test_bad_plant_configs_are_refused_naming_the_field(data, message):
+    with pytest.raises(ConfigError) as error:
+        plant_config_from_dict(data, source="cfg.json")
+    assert message in str(error.value)
+
+
+def test_topic_names_sit_under_the_namespace():
+    assert topic_names("/lab/") == {
+        "command": "/lab/command",
+        "tendon_state": "/lab/tendon_state",
+        "tip_pose": "/lab/tip_pose",
+        "reset_tension": "/lab/reset_tension",
+    }
+
+
+def frame(tracking, quality=0.2, number=5.0):
+    """One ``get_frame()`` result for one tool, in the documented layout."""
+    return ([10], [1.0e9], [number], [np.asarray(tracking, dtype=float)], [quality])
+
+
+def test_a_4x4_frame_gives_the_registered_translation():
+    matrix = np.eye(4)
+    matrix[:3, 3] = [1.0, 2.0, -190.0]
+    shift = BenchConfig(registration=((1, 0, 0, 5), (0, 1, 0, 0), (0, 0, 1, 10), (0, 0, 0, 1)))
+    np.testing.assert_array_equal(
+        frame_position_mm(frame(matrix), 0, registration_matrix(shift)), [6.0, 2.0, -180.0]
+    )
+
+
+def test_a_quaternion_frame_gives_its_last_three_columns():
+    row = [[1.0, 0.0, 0.0, 0.0, 3.0, -4.0, -195.0]]
+    np.testing.assert_array_equal(frame_position_mm(frame(row), 0, np.eye(4)), [3.0, -4.0, -195.0])
+
+
+def test_missing_or_poor_samples_are_invalid_never_positions():
+    missing = np.full((4, 4), np.nan)
+    assert frame_position_mm(frame(missing, quality=np.nan), 0, np.eye(4)) is None
+    poor = np.eye(4)
+    assert frame_position_mm(frame(poor, quality=1.5), 0, np.eye(4), max_error_mm=1.0) is None
+    assert frame_position_mm(frame(poor, quality=0.5), 0, np.eye(4), max_error_mm=1.0) is not None
+
+
+def test_the_libraries_dummy_tracker_reads_invalid_then_falls_silent(tmp_path):
+    rom = tmp_path / "tool.rom"
+    rom.write_bytes(b"")
+    tracker = NDITracker({"tracker type": "dummy", "romfiles": [str(rom)]})
+    source = NdiPoseSource(tracker, BenchConfig(pose_source="ndi"), poll_s=0.001)
+    _, skipped, position = source.next_sample(timeout_s=1.0)
+    assert position is None and skipped == 0  # the dummy reports NaN: an invalid reading
+    with pytest.raises(BenchTimeoutError, match=r"no new frame for 0\.05 s"):
+        source.next_sample(timeout_s=0.05)  # its frame number never advances: a silent tracker
+    source.close()
+
+
+def test_frame_counter_gaps_count_as_skipped_samples():
+    frames = iter([frame(np.eye(4), number=n) for n in (7.0, 8.0, 11.0)])
+
+    class Replay:
+        def get_frame(self):
+            return next(frames)
+
+    source = NdiPoseSource(Replay(), BenchConfig(), poll_s=0.0)
+    assert [source.next_sample(1.0)[1] for _ in range(3)] == [0, 0, 2]
+
+
+def test_the_pipeline_refuses_a_bench_before_it_starts(tmp_path, capsys):
+    from tdcr.cli import main
+
+    config = tmp_path / "bench.json"
+    config.write_text(json.dumps({"kind": "bench"}))
+    assert main(["pipeline", "--config", str(config), "--out", str(tmp_path / "run")]) == 2
+    assert "runs on the twin only" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
