@@ -301,6 +301,30 @@ def test_sac_training_over_ros_runs_every_step_on_the_bench(tmp_path, roscore, t
     assert np.array_equal(np.isnan(measured), np.isnan(positions(log)))
 
 
+def test_a_sweep_on_the_bench_finds_the_twins_steady_states(tmp_path, roscore, twin_node):
+    from tdcr.plant.sweep import steady_state_sweep
+
+    config = bench_config(tmp_path, roscore)
+    args = [
+        "plant",
+        "sweep",
+        "--config",
+        str(config),
+        "--grid",
+        "2",
+        "--out",
+        str(tmp_path / "sweep"),
+        "--json",
+    ]
+    code, out, err = finish(tdcr(args, roscore.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+    assert code == 0, err
+    on_bench = np.loadtxt(tmp_path / "sweep" / "sweep.csv", delimiter=",", skiprows=1)
+    direct = steady_state_sweep(MujocoTwin(TwinConfig.from_dict(TWIN)), n_per_axis=2)
+    assert json.loads(out)["points"] == 4
+    # settled points after a reset each: equal within the averaged tracker noise and creep
+    np.testing.assert_allclose(on_bench[:, 2:5], direct.positions_mm, atol=0.5)
+
+
 def start_long_collect(tmp_path: Path, ros: Ros, **fields) -> tuple[subprocess.Popen, Path, Recording]:
     """A long identification run; returns once its journal holds two flushed seconds."""
     out = tmp_path / "sysid"

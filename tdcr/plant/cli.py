@@ -20,6 +20,7 @@ from tdcr.clitools import (
 )
 from tdcr.io import write_json_atomic, write_text_atomic
 from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant.factory import build_plant
 
 
 @click.group()
@@ -78,7 +79,7 @@ def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dic
     from tdcr.plant.figures import plot_sweep
     from tdcr.plant.sweep import steady_state_sweep
 
-    result = steady_state_sweep(MujocoTwin(config), n_per_axis=grid, extent=extent, progress=True)
+    result = steady_state_sweep(build_plant(config), n_per_axis=grid, extent=extent, progress=True)
     result.to_csv(folder / "sweep.csv")
     plot_sweep(result, folder / "sweep.png")
     config.save(folder / "config.json")
