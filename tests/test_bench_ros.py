@@ -389,7 +389,7 @@ def test_master_killed_mid_run_stops_the_bench_and_keeps_the_recording(tmp_path,
 
 
 def test_stalled_pose_topic_trips_the_watchdog(tmp_path, roscore, twin_node):
-    process, path, early = start_long_collect(tmp_path, roscore, watchdog_s=2.0)
+    process, path, early = start_long_collect(tmp_path, roscore, watchdog_s=3.0)
     os.kill(twin_node.process.pid, signal.SIGSTOP)
     try:
         code, _, err = finish(process)

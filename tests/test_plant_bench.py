@@ -118,3 +118,12 @@ def test_the_pipeline_refuses_a_bench_before_it_starts(tmp_path, capsys):
     assert main(["pipeline", "--config", str(config), "--out", str(tmp_path / "run")]) == 2
     assert "runs on the twin only" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_serve_twin_refuses_a_bench_config(tmp_path, capsys):
+    from tdcr.cli import main
+
+    config = tmp_path / "bench.json"
+    config.write_text(json.dumps({"kind": "bench"}))
+    assert main(["bench", "serve-twin", "--config", str(config)]) == 2
+    assert "serve-twin needs a twin config, not a bench config" in capsys.readouterr().err
