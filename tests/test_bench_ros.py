@@ -325,6 +325,53 @@ def test_a_sweep_on_the_bench_finds_the_twins_steady_states(tmp_path, roscore, t
     np.testing.assert_allclose(on_bench[:, 2:5], direct.positions_mm, atol=0.5)
 
 
+NDI_CLIENT = """
+import json, sys, time
+import numpy as np
+from tdcr.plant.bench import BenchPlant
+from tdcr.plant.bench_config import BenchConfig
+from tdcr.plant.ndi import NdiPoseSource
+
+class Frames:  # get_frame() in scikit-surgerynditracker's documented layout, a new frame per 25 ms
+    def __init__(self):
+        self.number = 0
+    def get_frame(self):
+        time.sleep(0.025)
+        self.number += 1
+        matrix = np.eye(4)
+        matrix[:3, 3] = [self.number, 0.0, -190.0] if self.number % 3 else [np.nan] * 3
+        return [1], [time.time()], [float(self.number)], [matrix], [0.1]
+    def close(self):
+        pass
+
+config = BenchConfig.from_dict({**json.loads(sys.argv[1]), "pose_source": "ndi"})
+bench = BenchPlant(config, pose_source=NdiPoseSource(Frames(), config))
+readings = [bench.reset()] + [bench.step((1.0, -1.0)) for _ in range(12)]
+print(json.dumps([[None if r.position_mm is None else r.position_mm.tolist(), r.tendon_tension_n.tolist()]
+                  for r in readings]))
+"""
+
+
+def test_the_tip_read_from_the_tracker_directly_reaches_the_readings(tmp_path, roscore, twin_node):
+    fields = {"master_uri": roscore.uri, "connect_timeout_s": HANG_S, "watchdog_s": 5.0}
+    code, out, err = finish(
+        subprocess.Popen(
+            [sys.executable, "-c", NDI_CLIENT, json.dumps(fields)],
+            env=roscore.env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+    )
+    assert code == 0, err
+    readings = json.loads(out)
+    # each reading is the tracker's next frame (the first went to the start-up): x counts the
+    # frames, and every third one is MISSING, an invalid reading
+    assert [p for p, _ in readings] == [[n, 0.0, -190.0] if n % 3 else None for n in range(2, 15)]
+    assert all(len(tension) == 4 and 0 < tension[0] < 10 for _, tension in readings)  # the node's load cells
+
+
 def start_long_collect(tmp_path: Path, ros: Ros, **fields) -> tuple[subprocess.Popen, Path, Recording]:
     """A long identification run; returns once its journal holds two flushed seconds."""
     out = tmp_path / "sysid"

@@ -154,11 +154,13 @@ class BenchPlant(Plant):
 
     def step(self, command: object) -> Reading:
         """Publish the command now; return the next tracker reading (one period later)."""
+        self._check_fault()
         if not self._ready:
-            raise PlantNotReadyError("call reset() before step(): the bench has no displacement zero")
+            raise PlantNotReadyError(
+                "call reset() before step(): the bench has no displacement zero (or was stopped)"
+            )
         sent, clipped = check_command(command, self.config.tendon_limit_mm, strict=False)
         self.clip_count += int(clipped)
-        self._check_fault()
         with self._arrived:
             late = self._pose_count - self._answered
             after = self._pose_count
