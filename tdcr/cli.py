@@ -17,6 +17,7 @@ from tdcr.agents.mpc_cli import mpc
 from tdcr.experiments.cli import pipeline, study
 from tdcr.experts.cli import experts
 from tdcr.plant import ConfigError, InvalidCommandError, PlantError
+from tdcr.plant.bench_cli import bench
 from tdcr.plant.cli import plant
 from tdcr.sysid.cli import sysid
 
@@ -45,6 +46,7 @@ def cli(context: click.Context, debug: bool) -> None:
 
 
 cli.add_command(plant)
+cli.add_command(bench)
 cli.add_command(sysid)
 cli.add_command(experts)
 cli.add_command(clone_command)

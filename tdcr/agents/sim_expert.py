@@ -26,8 +26,8 @@ from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs import PlantBackend
 from tdcr.envs.evaluation import Rollout, plot_rollout, rollout, skew_sine_reference, step_reference
 from tdcr.io import write_json_atomic
-from tdcr.plant import MujocoTwin, TwinConfig
-from tdcr.plant.safety import SafePlant
+from tdcr.plant import TwinConfig
+from tdcr.plant.factory import build_plant
 from tdcr.plotting import new_figure, save_figure
 from tdcr.sysid.narx import NarxModel
 
@@ -150,7 +150,7 @@ def finish_sim_expert(
         plot = plot_rollout(run, folder / f"rollout_{name}.png", f"{title} on the model ({name})")
         rollouts[name] = {**run.metrics(), "plot": str(plot)}
     for name, reference in references.items():  # fig. 4.9: zero-shot on the plant
-        on_plant = rollout(policy, PlantBackend(SafePlant(MujocoTwin(twin))), reference)
+        on_plant = rollout(policy, PlantBackend(build_plant(twin)), reference)
         key = "plant" if name == "step" else f"plant_{name}"
         plot = plot_rollout(on_plant, folder / f"rollout_{key}.png", f"{title} on the plant ({name})")
         rollouts[key] = {**on_plant.metrics(), "plot": str(plot)}
