@@ -1,34 +1,41 @@
 """The ``tdcr`` command line: a thin root that mounts each stage's command group.
 
 Every command that produces numbers prints a table for people, or one JSON object on
-stdout with ``--json``. User errors (bad config, existing output, invalid input) print one
-line and exit with status 2; ``tdcr --debug ...`` shows the traceback instead.
+stdout with ``--json``. User errors (tdcr's own error types: bad config, bad or missing
+files, existing output, invalid input) print one line and exit with status 2; ``tdcr --debug
+...`` shows the traceback instead. Any other exception is a bug in tdcr: it shows its
+traceback and exits with status 1.
 """
 
 from __future__ import annotations
 
 import sys
+import traceback
 
 import click
 
 from tdcr import __version__
 from tdcr.agents.cli import clone_command, evaluate, robustness, train
+from tdcr.errors import TdcrError
 from tdcr.experiments.cli import pipeline, study
 from tdcr.experts.cli import experts
-from tdcr.plant import ConfigError, InvalidCommandError, PlantError
+from tdcr.plant import InvalidCommandError, PlantError
 from tdcr.plant.cli import plant
 from tdcr.sysid.cli import sysid
+from tdcr.sysid.train import TrainingError
 
 USER_ERRORS = (
-    ConfigError,
+    TdcrError,
+    TrainingError,
     InvalidCommandError,
     PlantError,
     FileExistsError,
     FileNotFoundError,
-    ValueError,
-    RuntimeError,
+    IsADirectoryError,
+    PermissionError,
 )
-"""Exceptions that describe a problem with the user's input or data, reported without traceback."""
+"""Exceptions that describe a problem with the user's input, data, files or plant, reported in
+one line. Everything else is an internal error and shows its traceback."""
 
 
 @click.group()
@@ -71,6 +78,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         click.echo(f"error: {error}", err=True)
         return 2
+    except Exception as error:
+        if debug:
+            raise
+        click.echo(traceback.format_exc().rstrip(), err=True)
+        click.echo(f"internal error ({type(error).__name__}): a bug in tdcr; please report it", err=True)
+        return 1
     return 0
 
 

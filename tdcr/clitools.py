@@ -8,6 +8,7 @@ from typing import Any
 
 import click
 
+from tdcr.errors import TdcrError
 from tdcr.plant import TwinConfig
 
 
@@ -55,19 +56,61 @@ def load_json_object(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(Path(path).read_text())
     except json.JSONDecodeError as error:
-        raise ValueError(f"{path}: not valid JSON ({error})") from None
+        raise TdcrError(f"{path}: not valid JSON ({error})") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a JSON object, got {type(data).__name__}")
+        raise TdcrError(f"{path}: expected a JSON object, got {type(data).__name__}")
     return data
+
+
+def refuse_existing(folder: Path, force: bool, *markers: str) -> Path:
+    """Refuse to overwrite a previous result (any of ``markers`` in ``folder``) without --force.
+
+    Creates nothing: call it before the inputs are read, create the folder after."""
+    folder = Path(folder)
+    for marker in markers:
+        if (folder / marker).exists() and not force:
+            raise FileExistsError(
+                f"{folder / marker} exists; choose another --out or pass --force to overwrite"
+            )
+    return folder
 
 
 def prepare_output(folder: Path, force: bool, marker: str) -> Path:
     """Create ``folder``; refuse to overwrite a previous result (``marker``) without --force."""
-    folder = Path(folder)
-    if (folder / marker).exists() and not force:
-        raise FileExistsError(f"{folder / marker} exists; choose another --out or pass --force to overwrite")
+    folder = refuse_existing(folder, force, marker)
     folder.mkdir(parents=True, exist_ok=True)
     return folder
+
+
+def given(context: click.Context, name: str) -> bool:
+    """Whether the user passed option ``name`` (on the command line or through the environment),
+    as opposed to click filling in its default: only a given option overrides a config file."""
+    source = context.get_parameter_source(name)
+    return source not in (None, click.core.ParameterSource.DEFAULT)
+
+
+def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
+    """Dotted names of the fields where two JSON values differ, with both values."""
+    if isinstance(recorded, dict) and isinstance(given_value, dict):
+        return [
+            difference
+            for key in sorted(recorded.keys() | given_value.keys())
+            for difference in json_differences(recorded.get(key), given_value.get(key), f"{name}.{key}")
+        ]
+    return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]
+
+
+def refuse_changed_resume(run_file: Path, defining: dict[str, Any]) -> None:
+    """Refuse to resume the run described by ``run_file`` with other run-defining values,
+    naming every field that differs (``defining``: top-level keys of ``run_file``)."""
+    recorded = json.loads(Path(run_file).read_text())
+    now = json.loads(json.dumps(defining))
+    differences = [d for key, value in now.items() for d in json_differences(recorded.get(key), value, key)]
+    if differences:
+        raise TdcrError(
+            f"{run_file}: cannot resume with other options: {'; '.join(differences)}; "
+            "repeat the run's options, or start a new run in another --out"
+        )
 
 
 EXISTING_FILE = click.Path(exists=True, dir_okay=False, path_type=Path)

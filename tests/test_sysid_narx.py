@@ -18,12 +18,14 @@ from tdcr.sysid.narx import (
     Normaliser,
     regressor_matrix,
 )
+from tdcr.sysid.recording import Recording
 from tdcr.sysid.train import (
     TrainConfig,
     contiguous_blocks,
     free_run,
     free_run_normal_equations,
     free_run_sse,
+    identify,
     output_jacobian,
     train_bayesian_lm,
     train_closed_loop_lm,
@@ -138,20 +140,58 @@ def _torch_weights(theta, structure):
     )
 
 
-def test_closed_loop_stage_keeps_the_best_validation_weights():
-    u, y, _ = teacher_data(length=1500, seed=4, noise=0.02)
-    blocks = {name: (u[s], y[s]) for name, s in contiguous_blocks(1500, (0.7, 0.15, 0.15)).items()}
+def test_closed_loop_stage_reaches_the_noise_free_system_and_keeps_its_best_weights():
+    noise = 0.02
+    u, y, clean = teacher_data(length=1500, seed=4, noise=noise)
+    slices = contiguous_blocks(1500, (0.7, 0.15, 0.15))
+    blocks = {name: (u[s], y[s]) for name, s in slices.items()}
     z = regressor_matrix(SMALL, *blocks["train"])
-    config = TrainConfig(structure=SMALL, br_epochs=15, lm_epochs=10)
+    config = TrainConfig(structure=SMALL, br_epochs=2, lm_epochs=20)  # stage 1 stopped early on purpose
     stage1 = train_bayesian_lm(
         NarxWeights.initial(SMALL, np.random.default_rng(0)), z, blocks["train"][1][2:], SMALL, config
     )
     stage2 = train_closed_loop_lm(stage1.weights, SMALL, blocks, config)
-    before = free_run_sse(stage1.weights, SMALL, *blocks["validation"])
+
+    def error_to_the_clean_system(weights) -> float:  # held-out test block, free run
+        u_test, y_test = blocks["test"]
+        difference = free_run(weights, SMALL, u_test, y_test) - clean[slices["test"]][2:]
+        return float(np.sqrt(np.mean(difference**2)))
+
+    # The noise-free system is the best any model can free-run to; stage 2 gets within σ/5 of
+    # it on data it never selected on, from a stage-1 start that was off by more than σ.
+    assert error_to_the_clean_system(stage1.weights) > noise
+    assert error_to_the_clean_system(stage2.weights) < noise / 5
     after = free_run_sse(stage2.weights, SMALL, *blocks["validation"])
-    assert after <= before
-    best = min([before] + [r.validation for r in stage2.history])
-    assert after == pytest.approx(best)
+    before = free_run_sse(stage1.weights, SMALL, *blocks["validation"])
+    assert after == pytest.approx(min([before] + [r.validation for r in stage2.history]))
+
+
+def test_identify_recovers_the_synthetic_system_to_the_noise_floor():
+    """``identify`` end to end on a recording of a known NARX system with equation noise σ
+    (normalised): the free run of the identified model on the held-out test block is within
+    10 % of σ against the recorded data on every axis (the true system's own free-run error
+    there is σ) and within σ/5 of the noise-free system."""
+    u, y, clean = teacher_data()
+    low_u, span_u = np.array([-8.0, -8.0]), 16.0
+    low_y, span_y = np.array([-70.0, -70.0, -200.0]), np.array([140.0, 140.0, 40.0])
+    count = len(u)
+    recording = Recording(
+        time_s=np.arange(count) * 0.025,
+        commands_mm=low_u + span_u * u,
+        displacement_mm=np.zeros((count, 4)),
+        tension_n=np.full((count, 4), 0.15),
+        positions_mm=low_y + span_y * y,
+        valid=np.ones(count, dtype=bool),
+        repaired=np.zeros(count, dtype=bool),
+        clipped=np.zeros(count, dtype=bool),
+    )
+    model = identify(recording, TrainConfig(structure=SMALL, br_epochs=60, lm_epochs=10, seed=1))
+    sigma_mm = SIGMA * span_y
+    assert np.all(np.array(model.metadata["free_run_rmse_mm"]["test"]) < 1.1 * sigma_mm)
+    test = contiguous_blocks(count, (0.7, 0.15, 0.15))["test"]
+    free = model.free_run_mm(recording.commands_mm[test], recording.positions_mm[test])[2:]
+    to_clean = np.sqrt(np.mean((free - (low_y + span_y * clean[test])[2:]) ** 2, axis=0))
+    assert np.all(to_clean < sigma_mm / 5)
 
 
 def test_blocks_are_contiguous_ordered_and_disjoint():

@@ -12,10 +12,14 @@ from tdcr.clitools import (
     EXISTING_FILE,
     config_option,
     emit,
+    force_option,
+    given,
     json_option,
     load_config,
     load_json_object,
     out_option,
+    refuse_changed_resume,
+    refuse_existing,
 )
 from tdcr.io import write_json_atomic
 
@@ -141,9 +145,15 @@ def make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid
     help="Policy file of the residual base or jump-start guide (warm-start 'guide' mode).",
 )
 @out_option("runs/train")
-@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue the run in --out from its last checkpoint (with the options it was started with).",
+)
 @json_option
+@click.pass_context
 def train(
+    context: click.Context,
     backend,
     model_path,
     config_path,
@@ -165,21 +175,46 @@ def train(
     resume,
     as_json,
 ) -> None:
-    """Train SAC (Stable-Baselines3) on the model or the plant; writes policy.pt, model.zip, logs."""
+    """Train SAC (Stable-Baselines3) on the model or the plant; writes policy.pt, model.zip, logs.
+
+    ``--seed`` and ``--utd`` override a ``--sac-config`` file only when given."""
     from dataclasses import replace
 
     from tdcr.agents.config import SacConfig, WarmStartConfig
+    from tdcr.agents.policy_file import check_policy_file
     from tdcr.agents.sac import evaluation_schedule, train_sac
     from tdcr.agents.setup import assemble
 
     spec = make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode)
     config = SacConfig.from_dict(load_json_object(sac_config)) if sac_config else SacConfig()
-    config = replace(config, seed=seed, gradient_steps=utd)
+    options = {"seed": ("seed", seed), "utd": ("gradient_steps", utd)}
+    config = replace(
+        config, **{field: v for name, (field, v) in options.items() if not sac_config or given(context, name)}
+    )
     warm = (
         WarmStartConfig.from_dict(load_json_object(warm_start_path)) if warm_start_path else WarmStartConfig()
     )
-    assembled = assemble(spec)
+    init_policy = None if init == "random" else Path(init)
     schedule = evaluation_schedule(steps, evaluations, early=eval_early)
+    metadata = {"spec": spec.to_dict()}
+    if resume and (out / "run.json").exists():
+        refuse_changed_resume(
+            out / "run.json",
+            {
+                "sac": config.to_dict(),
+                "warm_start": warm.to_dict(),
+                "total_steps": steps,
+                "schedule": schedule,
+                "init": str(init_policy or "random"),
+                "guide": str(guide) if guide else None,
+                **metadata,
+            },
+        )
+    assembled = assemble(spec)
+    observations = int(assembled.env.observation_space.shape[0])
+    for path, layers in ((init_policy, list(config.net_arch)), (guide, None)):
+        if path is not None:  # before the run folder is made
+            check_policy_file(path, observations, 2, layers)
     result = train_sac(
         assembled.env,
         config,
@@ -187,11 +222,11 @@ def train(
         out,
         assembled.evaluator,
         schedule,
-        init_policy=None if init == "random" else Path(init),
+        init_policy=init_policy,
         checkpoint_every=checkpoint_every,
         resume=resume,
         progress=True,
-        run_metadata={"spec": spec.to_dict(), "task_description": assembled.description},
+        run_metadata={**metadata, "task_description": assembled.description},
         warm=warm,
         guide_policy=guide,
     )
@@ -226,19 +261,34 @@ def train(
     help="Global/track: the 12-goal step reference or its skew-sine version.",
 )
 @out_option("runs/evaluate")
+@force_option
 @json_option
 def evaluate(
-    policy, backend, model_path, config_path, task, goal, reward_axes, invalid_mode, reference, out, as_json
+    policy,
+    backend,
+    model_path,
+    config_path,
+    task,
+    goal,
+    reward_axes,
+    invalid_mode,
+    reference,
+    out,
+    force,
+    as_json,
 ) -> None:
     """Run a policy file deterministically: metrics (mm) and a plot like thesis figs. 4.11/4.12."""
 
-    from tdcr.agents.policy_file import PolicyFile
+    from tdcr.agents.policy_file import PolicyFile, check_fits
     from tdcr.agents.setup import assemble
     from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
 
+    refuse_existing(out, force, "rollout.npz", "rollout.png")
     spec = make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode)
-    assembled = assemble(spec)
     actor = PolicyFile(policy)
+    assembled = assemble(spec)
+    fits = {"observation_size": actor.observation_size, "action_size": actor.action_size}
+    check_fits(fits, int(assembled.env.observation_space.shape[0]), 2, None, str(policy))
     description = assembled.description
     if task == "local":
         target = np.tile(description["goal_mm"], (200, 1))
@@ -280,11 +330,15 @@ def evaluate(
 @config_option
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the student's initial weights.")
 @click.option("--max-epochs", type=click.IntRange(min=1), default=300, show_default=True)
+@force_option
 @json_option
-def clone_command(model_path, experts_path, out, on_plant, config_path, seed, max_epochs, as_json) -> None:
+def clone_command(
+    model_path, experts_path, out, on_plant, config_path, seed, max_epochs, force, as_json
+) -> None:
     """Replay the experts in the model env (demos.parquet) and clone them into a SAC actor (student.pt)."""
     from tdcr.agents.clone import clone_students
 
+    refuse_existing(out, force, "demos.parquet", "student.pt", "clone.json")
     plant_config = load_config(config_path, None) if on_plant else None
     run = clone_students(
         model_path, experts_path, out, [seed], max_epochs, plant_config, pattern="student.pt"
@@ -314,16 +368,19 @@ def clone_command(model_path, experts_path, out, on_plant, config_path, seed, ma
 @config_option
 @click.option("--repeats", type=click.IntRange(min=1), default=5, show_default=True)
 @out_option("runs/robustness")
+@force_option
 @json_option
-def robustness(model_path, experts_path, policy_path, config_path, repeats, out, as_json) -> None:
+def robustness(model_path, experts_path, policy_path, config_path, repeats, out, force, as_json) -> None:
     """Open-loop replay on the plant of an expert and a sim-expert trajectory, N× each (figs. 4.6, 4.7)."""
+    from tdcr.agents.policy_file import PolicyFile
     from tdcr.agents.robustness import robustness_study
     from tdcr.experts.trajectories import ExpertSet
     from tdcr.plant import MujocoTwin
     from tdcr.sysid.narx import NarxModel
 
+    refuse_existing(out, force, "robustness.json")
+    model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
+    PolicyFile(policy_path)  # refuse a bad policy file before anything is written
     plant = MujocoTwin(load_config(config_path, None))
-    payload = robustness_study(
-        NarxModel.load(model_path), ExpertSet.load(experts_path), policy_path, plant, out, repeats
-    )
+    payload = robustness_study(model, experts, policy_path, plant, out, repeats)
     emit(payload, as_json)

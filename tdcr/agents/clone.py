@@ -15,6 +15,7 @@ reward             float32                   reward received after the action
 next_observation   list<float32>[90]         observation after the action
 terminated         bool                      always False (the task never terminates)
 truncated          bool                      True on the last step of each trajectory
+position_mm        list<float64>[3]          tip position after the action (mm)
 =================  ========================  ==============================================
 
 Metadata (schema key ``tdcr``): env id, observation layout, the model file, the experts'
@@ -40,12 +41,26 @@ from tdcr.agents.policy_file import PolicyFile, save_actor_of
 from tdcr.agents.sac import TdcrSAC
 from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
 from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
+from tdcr.errors import TdcrError
 from tdcr.experts.trajectories import ExpertSet
 from tdcr.io import atomic_path
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.plant.safety import SafePlant
 from tdcr.plotting import new_figure, save_figure
 from tdcr.sysid.narx import NarxModel
+
+TRANSITION_COLUMNS = (
+    "episode",
+    "step",
+    "observation",
+    "action",
+    "reward",
+    "next_observation",
+    "terminated",
+    "truncated",
+    "position_mm",
+)
+"""The columns of a transitions file, in order."""
 
 
 @dataclass
@@ -60,7 +75,8 @@ class Demonstrations:
     next_observation: np.ndarray
     truncated: np.ndarray
     positions_mm: np.ndarray
-    """Tip positions the env produced (for checking against the optimiser's prediction)."""
+    """(N, 3) tip positions after each action (mm), as the env produced them (for checking
+    against the optimiser's prediction); the ``position_mm`` column."""
 
     def to_parquet(self, path: Path, metadata: dict) -> None:
         size, actions = self.observation.shape[1], self.action.shape[1]
@@ -80,6 +96,9 @@ class Demonstrations:
                 ),
                 "terminated": pa.array(np.zeros(len(self.step), dtype=bool)),
                 "truncated": pa.array(self.truncated),
+                "position_mm": pa.FixedSizeListArray.from_arrays(
+                    pa.array(np.asarray(self.positions_mm, dtype=float).ravel(), pa.float64()), 3
+                ),
             }
         ).replace_schema_metadata({"tdcr": json.dumps({"format": "tdcr-demonstrations", **metadata})})
         with atomic_path(Path(path)) as temporary:
@@ -87,7 +106,19 @@ class Demonstrations:
 
     @classmethod
     def from_parquet(cls, path: Path) -> Demonstrations:
-        table = pq.read_table(path)
+        """Read a transitions file; one that is unreadable or lacks a column is refused, naming it."""
+        try:
+            table = pq.read_table(path)
+        except FileNotFoundError:
+            raise
+        except (pa.ArrowInvalid, OSError) as error:
+            raise TdcrError(f"{path}: not a readable Parquet transitions file ({error})") from None
+        missing = [name for name in TRANSITION_COLUMNS if name not in table.column_names]
+        if missing:
+            raise TdcrError(
+                f"{path}: transitions file misses column(s) {missing} (written by an older tdcr?); "
+                "re-run `tdcr clone` (or the sim expert) to rewrite it"
+            )
 
         def matrix(name: str) -> np.ndarray:
             column = table.column(name).combine_chunks()
@@ -101,7 +132,7 @@ class Demonstrations:
             table.column("reward").to_numpy(),
             matrix("next_observation"),
             table.column("truncated").to_numpy(),
-            np.zeros((len(table), 3)),
+            matrix("position_mm"),
         )
 
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import ClassVar, Literal
 
+from tdcr.errors import TdcrError, check_field_types
+
 
 class JsonConfig:
     """``to_dict``/``from_dict`` of a frozen config dataclass whose one tuple field travels as a
@@ -32,7 +34,7 @@ class JsonConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"unknown {cls.WHAT} key(s) {unknown}; known: {sorted(known)}")
+            raise TdcrError(f"unknown {cls.WHAT} key(s) {unknown}; known: {sorted(known)}")
         values = dict(data)
         if cls.TUPLE_FIELD in values:
             values[cls.TUPLE_FIELD] = as_tuple(values[cls.TUPLE_FIELD], f"{cls.WHAT} {cls.TUPLE_FIELD}")
@@ -42,8 +44,22 @@ class JsonConfig:
 def as_tuple(value, what: str) -> tuple:
     """A JSON list as a tuple; a lone string (a likely slip for a one-element list) is refused."""
     if isinstance(value, str) or not isinstance(value, list | tuple):
-        raise ValueError(f"{what} must be a list, e.g. [{value!r}]. Got {value!r}")
+        raise TdcrError(f"{what} must be a list, e.g. [{value!r}]. Got {value!r}")
     return tuple(value)
+
+
+_AUTO_START = {"ent_coef": " or 'auto_<initial value>'", "target_entropy": ""}
+
+
+def _is_auto(value: str, allow_start: bool) -> bool:
+    """``"auto"``, or with ``allow_start`` ``"auto_<positive number>"`` (SB3's spelling)."""
+    if value == "auto":
+        return True
+    head, _, start = value.partition("_")
+    try:
+        return allow_start and head == "auto" and float(start) > 0
+    except ValueError:
+        return False
 
 
 @dataclass(frozen=True)
@@ -90,16 +106,23 @@ class SacConfig(JsonConfig):
     """Further keyword arguments for ``stable_baselines3.SAC`` (advanced)."""
 
     def __post_init__(self) -> None:
-        if not self.net_arch or any(int(n) < 1 for n in self.net_arch):
-            raise ValueError(f"net_arch must be positive layer sizes. Got {self.net_arch}")
+        check_field_types(self, f"{self.WHAT}: ")
+        if not self.net_arch or any(n < 1 for n in self.net_arch):
+            raise TdcrError(f"net_arch must be positive layer sizes. Got {self.net_arch}")
         if self.batch_size < 1 or self.buffer_size < self.batch_size:
-            raise ValueError("batch_size must be >= 1 and buffer_size >= batch_size")
+            raise TdcrError("batch_size must be >= 1 and buffer_size >= batch_size")
         if not 0 < self.gamma <= 1 or not 0 < self.tau <= 1:
-            raise ValueError("gamma and tau must lie in (0, 1]")
+            raise TdcrError("gamma and tau must lie in (0, 1]")
         if self.gradient_steps < 1 or self.train_freq < 1 or self.learning_starts < 0:
-            raise ValueError("gradient_steps and train_freq must be >= 1, learning_starts >= 0")
+            raise TdcrError("gradient_steps and train_freq must be >= 1, learning_starts >= 0")
         if self.algorithm not in ("sac", "crossq"):
-            raise ValueError(f"algorithm must be 'sac' or 'crossq'. Got {self.algorithm!r}")
+            raise TdcrError(f"algorithm must be 'sac' or 'crossq'. Got {self.algorithm!r}")
+        if not self.learning_rate > 0:
+            raise TdcrError(f"learning_rate must be > 0. Got {self.learning_rate!r}")
+        for name in ("ent_coef", "target_entropy"):
+            value = getattr(self, name)
+            if isinstance(value, str) and not _is_auto(value, allow_start=name == "ent_coef"):
+                raise TdcrError(f"{name} must be a number or 'auto'{_AUTO_START[name]}. Got {value!r}")
 
     def sb3_kwargs(self) -> dict:
         """Keyword arguments for ``stable_baselines3.SAC`` (or ``sb3_contrib.CrossQ``)."""
@@ -178,24 +201,25 @@ class WarmStartConfig(JsonConfig):
     """Jump start: plant steps after which the guide no longer acts (linear shrink)."""
 
     def __post_init__(self) -> None:
+        check_field_types(self, f"{self.WHAT}: ")
         if self.initial_action_std is not None and not self.initial_action_std > 0:
-            raise ValueError(f"initial_action_std must be > 0. Got {self.initial_action_std}")
+            raise TdcrError(f"initial_action_std must be > 0. Got {self.initial_action_std}")
         if not 0 <= self.prior_fraction <= 1:
-            raise ValueError(f"prior_fraction must lie in [0, 1]. Got {self.prior_fraction}")
+            raise TdcrError(f"prior_fraction must lie in [0, 1]. Got {self.prior_fraction}")
         if not 0 <= self.critic_dropout < 1:
-            raise ValueError(f"critic_dropout must lie in [0, 1). Got {self.critic_dropout}")
+            raise TdcrError(f"critic_dropout must lie in [0, 1). Got {self.critic_dropout}")
         if min(self.critic_pretrain_steps, self.critic_only_steps, self.jump_start_steps) < 0:
-            raise ValueError("critic_pretrain_steps, critic_only_steps and jump_start_steps must be >= 0")
+            raise TdcrError("critic_pretrain_steps, critic_only_steps and jump_start_steps must be >= 0")
         if self.guide not in ("none", "residual", "jump_start"):
-            raise ValueError(f"guide must be 'none', 'residual' or 'jump_start'. Got {self.guide!r}")
+            raise TdcrError(f"guide must be 'none', 'residual' or 'jump_start'. Got {self.guide!r}")
         if not 0 < self.residual_scale <= 1 or self.jump_start_until < 1:
-            raise ValueError("residual_scale must lie in (0, 1] and jump_start_until be >= 1")
+            raise TdcrError("residual_scale must lie in (0, 1] and jump_start_until be >= 1")
         if self.prior_regularisation < 0:
-            raise ValueError(f"prior_regularisation must be >= 0. Got {self.prior_regularisation}")
+            raise TdcrError(f"prior_regularisation must be >= 0. Got {self.prior_regularisation}")
         if self.guide == "residual" and self.prior_data:
-            raise ValueError("prior data holds full actions; a residual agent's actions are corrections")
+            raise TdcrError("prior data holds full actions; a residual agent's actions are corrections")
         if self.critic_pretrain_steps and not self.prior_data:
-            raise ValueError("critic_pretrain_steps needs prior_data to pretrain on")
+            raise TdcrError("critic_pretrain_steps needs prior_data to pretrain on")
 
     @property
     def regularised_critics(self) -> bool:

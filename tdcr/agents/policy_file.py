@@ -19,13 +19,14 @@ from typing import Any
 import torch
 
 from tdcr.agents.guides import residual_action
+from tdcr.errors import TdcrError
 from tdcr.io import atomic_path
 
 POLICY_FORMAT = "tdcr-policy"
 POLICY_FORMAT_VERSION = 1
 
 
-class PolicyFileError(ValueError):
+class PolicyFileError(TdcrError):
     """A policy file is unreadable, of another version, or does not fit the environment."""
 
 
@@ -73,13 +74,34 @@ def load_policy(path: Path) -> dict[str, Any]:
     missing = [k for k in ("observation_size", "action_size", "net_arch", "state_dict") if k not in payload]
     if missing:
         raise PolicyFileError(f"{path}: policy file misses {missing}")
+    for name, tensor in payload["state_dict"].items():
+        if not isinstance(tensor, torch.Tensor) or not bool(torch.isfinite(tensor).all()):
+            raise PolicyFileError(
+                f"{path}: weight {name!r} is not a finite tensor (a diverged or corrupt policy)"
+            )
     return payload
 
 
+def load_weights(
+    module: torch.nn.Module, state: dict[str, torch.Tensor], path: Path, strict: bool = True, prefix: str = ""
+):
+    """``module.load_state_dict(state)``; a tensor of another shape than the module's is
+    refused as a :class:`PolicyFileError` naming the file and the tensor (``prefix`` + name)."""
+    expected = module.state_dict()
+    for name, tensor in state.items():
+        if name in expected and tuple(tensor.shape) != tuple(expected[name].shape):
+            raise PolicyFileError(
+                f"{path}: weight {prefix + name!r} has shape {list(tensor.shape)}, the network needs "
+                f"{list(expected[name].shape)} (a corrupt or hand-edited file)"
+            )
+    return module.load_state_dict(state, strict=strict)
+
+
 def check_fits(
-    payload: dict[str, Any], observation_size: int, action_size: int, net_arch: list[int], source: str
+    payload: dict[str, Any], observation_size: int, action_size: int, net_arch: list[int] | None, source: str
 ) -> None:
-    """Refuse a policy made for another observation/action size or network."""
+    """Refuse a policy made for another observation/action size or network (``net_arch``
+    None: any network, e.g. a guide)."""
     if payload["observation_size"] != observation_size:
         raise PolicyFileError(
             f"{source}: policy expects observations of size {payload['observation_size']}, the environment "
@@ -89,7 +111,7 @@ def check_fits(
         raise PolicyFileError(
             f"{source}: policy has {payload['action_size']} actions, the environment {action_size}"
         )
-    if list(payload["net_arch"]) != list(net_arch):
+    if net_arch is not None and list(payload["net_arch"]) != list(net_arch):
         raise PolicyFileError(
             f"{source}: policy layers {payload['net_arch']} differ from the agent's {list(net_arch)}; "
             "set the same net_arch"
@@ -108,7 +130,7 @@ def warm_start(model, path: Path) -> dict[str, Any]:
         model.policy.net_arch["pi"] if isinstance(model.policy.net_arch, dict) else model.policy.net_arch,
         str(path),
     )
-    missing, unexpected = model.actor.load_state_dict(payload["state_dict"], strict=False)
+    missing, unexpected = load_weights(model.actor, payload["state_dict"], path, strict=False)
     if [m for m in missing if not m.startswith("features_extractor")] or unexpected:
         raise PolicyFileError(
             f"{path}: weights do not match the actor (missing {missing}, unexpected {unexpected})"
@@ -143,11 +165,12 @@ class PolicyFile:
         self.latent_pi = torch.nn.Sequential(*layers)
         self.mu = torch.nn.Linear(size, payload["action_size"])
         state = payload["state_dict"]
-        self.latent_pi.load_state_dict(
-            {k.removeprefix("latent_pi."): v for k, v in state.items() if k.startswith("latent_pi.")}
-        )
-        self.mu.load_state_dict({k.removeprefix("mu."): v for k, v in state.items() if k.startswith("mu.")})
+        for prefix, module in (("latent_pi.", self.latent_pi), ("mu.", self.mu)):
+            own = {k.removeprefix(prefix): v for k, v in state.items() if k.startswith(prefix)}
+            load_weights(module, own, path, prefix=prefix)
         self.observation_size = payload["observation_size"]
+        self.action_size = payload["action_size"]
+        self.net_arch = list(payload["net_arch"])
         self.metadata = payload["metadata"]
         residual = self.metadata.get("residual_of")
         self.guide = PolicyFile(Path(residual["guide"])) if residual else None
@@ -167,3 +190,14 @@ class PolicyFile:
         if self.guide is None:
             return own
         return residual_action(self.guide, self.residual_scale, observation, own)
+
+
+def check_policy_file(
+    path: Path, observation_size: int, action_size: int, net_arch: list[int] | None
+) -> None:
+    """Read a policy file as a run will use it and refuse it, naming the file, if it is
+    unreadable, has non-finite or ill-shaped weights, or does not fit the environment (and,
+    unless ``net_arch`` is None, the agent's layers). Call it before a run creates anything."""
+    policy = PolicyFile(path)
+    payload = {"observation_size": policy.observation_size, "action_size": policy.action_size}
+    check_fits({**payload, "net_arch": policy.net_arch}, observation_size, action_size, net_arch, str(path))

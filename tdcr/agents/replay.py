@@ -18,12 +18,13 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from tdcr.agents.clone import Demonstrations, TransitionRecorder
+from tdcr.errors import TdcrError
 
 
 def load_prior(paths: list[str] | tuple[str, ...], observation_size: int, action_size: int) -> Demonstrations:
     """Concatenate transition files; refuse files made for another observation or action size."""
     if not paths:
-        raise ValueError("no prior data files given")
+        raise TdcrError("no prior data files given")
     parts = []
     for path in paths:
         try:
@@ -31,9 +32,9 @@ def load_prior(paths: list[str] | tuple[str, ...], observation_size: int, action
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: no such prior data file") from None
         if len(part.step) == 0:
-            raise ValueError(f"{path}: no transitions in this prior data file")
+            raise TdcrError(f"{path}: no transitions in this prior data file")
         if part.observation.shape[1] != observation_size or part.action.shape[1] != action_size:
-            raise ValueError(
+            raise TdcrError(
                 f"{path}: transitions have observations of size {part.observation.shape[1]} and "
                 f"{part.action.shape[1]} actions; the environment has {observation_size} and {action_size}"
             )
@@ -87,7 +88,7 @@ class MixedReplayBuffer(ReplayBuffer):
             handle_timeout_termination=handle_timeout_termination,
         )
         if not 0 <= prior_fraction <= 1:
-            raise ValueError(f"prior_fraction must lie in [0, 1]. Got {prior_fraction}")
+            raise TdcrError(f"prior_fraction must lie in [0, 1]. Got {prior_fraction}")
         self.prior_fraction = prior_fraction
         prior = load_prior(prior_paths, observation_space.shape[0], action_space.shape[0])
         self.prior = ReplayBuffer(len(prior.step), observation_space, action_space, device)

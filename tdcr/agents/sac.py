@@ -23,6 +23,7 @@ from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.critics import critic_update, pretrain_critic
 from tdcr.agents.guides import JumpStart, Policy, ResidualAction, residual_policy
 from tdcr.agents.policy_file import PolicyFile, save_actor_of, warm_start
+from tdcr.errors import TdcrError
 from tdcr.io import atomic_path, write_bytes_atomic, write_json_atomic
 
 Evaluator = Callable[[Policy], dict[str, float]]
@@ -330,7 +331,7 @@ def build_model(env, config: SacConfig, warm: WarmStartConfig):
     kwargs = config.sb3_kwargs()
     if config.algorithm == "crossq":
         if warm != WarmStartConfig():
-            raise ValueError("CrossQ runs from scratch here: its actor has batch norm, unlike policy files")
+            raise TdcrError("CrossQ runs from scratch here: its actor has batch norm, unlike policy files")
         return algorithm_class(config)("MlpPolicy", env, **kwargs)
     policy: str | type = "MlpPolicy"
     if warm.regularised_critics:
@@ -377,10 +378,10 @@ def wrap_with_guide(env, warm: WarmStartConfig, guide: Policy | None):
     """``env`` with the guide as residual base or jump-starter (unchanged without a guide)."""
     if warm.guide == "none":
         if guide is not None:
-            raise ValueError("a guide policy was given but the warm start's guide mode is 'none'")
+            raise TdcrError("a guide policy was given but the warm start's guide mode is 'none'")
         return env
     if guide is None:
-        raise ValueError(f"guide mode {warm.guide!r} needs a guide policy file")
+        raise TdcrError(f"guide mode {warm.guide!r} needs a guide policy file")
     if warm.guide == "residual":
         return ResidualAction(env, guide, warm.residual_scale)
     return JumpStart(env, guide, warm.jump_start_steps, warm.jump_start_until)
@@ -396,7 +397,7 @@ def deployed_policy(model: SAC, warm: WarmStartConfig, guide: Policy | None) -> 
 
 def _needs_init(init_policy: Path | None) -> Path:
     if init_policy is None:
-        raise ValueError("prior_regularisation needs a warm-start policy (init) to stay close to")
+        raise TdcrError("prior_regularisation needs a warm-start policy (init) to stay close to")
     return init_policy
 
 

@@ -27,12 +27,18 @@ from tdcr.envs.evaluation import (
     skew_sine_reference,
     step_reference,
 )
+from tdcr.envs.registration import DEFAULT_LOCAL_COMMAND_MM, grid_points, reward_weights, settled_position
+from tdcr.errors import TdcrError
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.plant.safety import SafePlant, SafetyConfig
 from tdcr.sysid.narx import NarxModel
 
-DEFAULT_LOCAL_COMMAND_MM = (4.0, 4.0)
-"""Default local goal: where the backend settles at this command (a reachable point)."""
+CHOICES = {
+    "backend": ("model", "plant"),
+    "task": ("local", "global", "track"),
+    "invalid_mode": ("extrapolate", "valid_only"),
+}
+"""RunSpec fields with a fixed set of values."""
 
 
 @dataclass(frozen=True)
@@ -73,21 +79,51 @@ class RunSpec:
     the layer always holds non-finite commands, clips to ±8 mm and stops safely on excess
     tension or a lost tracker."""
 
+    def __post_init__(self) -> None:
+        """Refuse a spec that cannot run, naming the field (a JSON list becomes a tuple)."""
+        for name, allowed in CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise TdcrError(f"RunSpec.{name} must be one of {list(allowed)}. Got {getattr(self, name)!r}")
+        if self.backend == "model" and not self.model_path:
+            raise TdcrError("RunSpec.model_path: the model backend needs a NARX model file (--model PATH)")
+        reward_weights(self.reward_axes)
+        if self.backend == "plant":
+            TwinConfig.from_dict(self.twin_config, source="RunSpec.twin_config")
+        object.__setattr__(self, "ensemble_paths", tuple(self.ensemble_paths))
+        if self.goal_mm is not None:
+            goal = np.asarray(self.goal_mm, dtype=float)
+            if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+                raise TdcrError(f"RunSpec.goal_mm must be 3 finite numbers (mm). Got {self.goal_mm!r}")
+            object.__setattr__(self, "goal_mm", tuple(float(v) for v in goal))
+        counts = {"grid": (self.grid, 1), "randomise_delay_steps": (self.randomise_delay_steps, 0)}
+        if self.action_delay_steps is not None:
+            counts["action_delay_steps"] = (self.action_delay_steps, 0)
+        for name, (value, least) in counts.items():
+            if not isinstance(value, int) or isinstance(value, bool) or value < least:
+                raise TdcrError(f"RunSpec.{name} must be an integer >= {least}. Got {value!r}")
+        ranges = {
+            "grid_extent": (self.grid_extent, lambda v: 0 < v <= 1, "in (0, 1]"),
+            "randomise_gain": (self.randomise_gain, lambda v: 0 <= v < 1, "in [0, 1)"),
+            "motion_penalty": (self.motion_penalty, lambda v: v >= 0, ">= 0"),
+            "action_penalty": (self.action_penalty, lambda v: v >= 0, ">= 0"),
+            "safety_max_step_mm": (self.safety_max_step_mm, lambda v: v > 0, "> 0"),
+        }
+        for name, (value, holds, what) in ranges.items():
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not (number and np.isfinite(value) and holds(value)):
+                raise TdcrError(f"RunSpec.{name} must be a finite number {what}. Got {value!r}")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
     @property
     def reward_weights(self) -> np.ndarray:
-        if not self.reward_axes or set(self.reward_axes) - set("xyz"):
-            raise ValueError(f"reward_axes must be letters of 'xyz'. Got {self.reward_axes!r}")
-        return np.array([1.0 if axis in self.reward_axes else 0.0 for axis in "xyz"])
+        return reward_weights(self.reward_axes)
 
 
 def make_backend(spec: RunSpec, plant=None) -> Backend:
     """The dynamics for ``spec`` (a given ``plant`` is shared, as a bench would be)."""
     if spec.backend == "model":
-        if not spec.model_path:
-            raise ValueError("the model backend needs a NARX model file (--model PATH)")
         delay = spec.action_delay_steps or 0
         if not (spec.ensemble_paths or spec.randomise_delay_steps or spec.randomise_gain):
             return NarxBackend(NarxModel.load(Path(spec.model_path)), action_delay_steps=delay)
@@ -108,16 +144,9 @@ def make_backend(spec: RunSpec, plant=None) -> Backend:
     raise ValueError(f"backend must be 'model' or 'plant'. Got {spec.backend!r}")
 
 
-def settled_position(backend: Backend, command_mm) -> np.ndarray:
-    """Where the backend comes to rest holding ``command_mm``."""
-    return backend.reset(np.asarray(command_mm, dtype=float)).position_mm
-
-
 def target_points(backend: Backend, spec: RunSpec) -> tuple[np.ndarray, np.ndarray]:
     """Commands of the grid and the positions the backend settles at (measured now)."""
-    levels = np.linspace(-spec.grid_extent, spec.grid_extent, spec.grid) * backend.tendon_limit_mm
-    commands = np.array([(a, b) for a in levels for b in levels])
-    return commands, np.array([settled_position(backend, c) for c in commands])
+    return grid_points(backend, spec.grid, spec.grid_extent)
 
 
 @dataclass
@@ -161,5 +190,5 @@ def assemble(spec: RunSpec, plant=None) -> Assembled:
             evaluator = reference_evaluator(fixed, reference, weights)
         else:
             raise ValueError(f"task must be 'local', 'global' or 'track'. Got {spec.task!r}")
-    env = gym.make(ENV_ID, backend=backend, task=task, max_episode_steps=task.episode_steps, **kwargs)
+    env = gym.make(ENV_ID, backend=backend, task=task, **kwargs)  # truncated at task.episode_steps
     return Assembled(Monitor(env), backend, evaluator, description)

@@ -17,6 +17,7 @@ from tdcr.clitools import (
     out_option,
     seed_option,
 )
+from tdcr.errors import TdcrError
 
 executor_option = click.option(
     "--executor",
@@ -152,5 +153,5 @@ def read_arms(path: Path) -> dict:
         try:
             arms[name] = Arm.from_value(value)
         except (TypeError, ValueError) as error:
-            raise ValueError(f"{path}: arm {name!r}: {error}") from None
+            raise TdcrError(f"{path}: arm {name!r}: {error}") from None
     return arms

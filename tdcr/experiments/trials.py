@@ -16,8 +16,11 @@ from typing import Any
 
 from tqdm import tqdm
 
+from tdcr.errors import TdcrError
 from tdcr.io import write_json_atomic
 
+EXECUTORS = ("local", "ray")
+"""Where trials run: a local process pool, or Ray."""
 TRIAL_RESULT = "trial.json"
 """Written last: its presence means the trial, final rollout included, is done. (Not
 ``result.json``, which training writes before the final rollout.)"""
@@ -85,7 +88,11 @@ def run_trials(
     address: str | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run every unfinished trial; finished ones are read back. Results in input order."""
+    """Run every unfinished trial; finished ones are read back. Results in input order.
+
+    An ``executor`` other than :data:`EXECUTORS` is refused before anything runs."""
+    if executor not in EXECUTORS:
+        raise TdcrError(f"executor must be one of {list(EXECUTORS)}. Got {executor!r}")
     trials = list(trials)
     results: dict[int, dict] = {}
     pending = []
@@ -96,7 +103,7 @@ def run_trials(
         else:
             pending.append(index)
     bar = tqdm(total=len(trials), initial=len(results), desc="trials", unit="trial", disable=not progress)
-    runner = _run_with_ray if executor == "ray" else _run_with_pool
+    runner = {"local": _run_with_pool, "ray": _run_with_ray}[executor]
     for index, result in runner([trials[i] for i in pending], pending, workers, address):
         results[index] = result
         bar.update(1)
@@ -117,7 +124,7 @@ def _run_with_ray(trials, indices, workers, address) -> Iterable[tuple[int, dict
     try:
         import ray
     except ImportError as error:
-        raise ValueError("the Ray executor needs the 'ray' extra: pip install 'tdcr[ray]'") from error
+        raise TdcrError("the Ray executor needs the 'ray' extra: pip install 'tdcr[ray]'") from error
     if not trials:
         return
     started_here = not ray.is_initialized()

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from tdcr.clitools import EXISTING_FILE, emit, force_option, json_option, out_option, prepare_output
+from tdcr.clitools import EXISTING_FILE, emit, force_option, json_option, out_option, refuse_existing
 from tdcr.io import write_json_atomic
 
 
@@ -25,8 +25,10 @@ def run_experts(model_path: Path, folder: Path, config, sweep: Path | None) -> d
     from tdcr.experts.trajectories import generate_experts
     from tdcr.sysid.narx import NarxModel
 
-    experts = generate_experts(NarxModel.load(model_path), config)
+    model = NarxModel.load(model_path)  # a bad model file is refused before anything is made
+    experts = generate_experts(model, config)
     experts.metadata["model"] = str(model_path)
+    folder.mkdir(parents=True, exist_ok=True)
     experts.save(folder / "experts.npz")
     plant_points = read_sweep(sweep) if sweep else None
     far = int(np.argmax(np.linalg.norm(experts.points_mm - experts.points_mm[0], axis=1)))
@@ -91,7 +93,7 @@ def experts(
     """Expert trajectories between model steady states by optimisation through the NARX (figs. 3.10, 4.5)."""
     from tdcr.experts.trajectories import ExpertConfig
 
-    folder = prepare_output(out, force, "experts.npz")
+    folder = refuse_existing(out, force, "experts.npz")
     config = ExpertConfig(
         grid=grid,
         extent=extent,

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 
+from tdcr.errors import TdcrError
 from tdcr.io import write_bytes_atomic
 from tdcr.sysid.narx import (
     N_INPUTS,
@@ -171,7 +172,7 @@ class ExpertSet:
             arrays = {name: archive[name] for name in archive.files}
         meta = json.loads(str(arrays.pop("meta")))
         if meta.get("format") != EXPERTS_FORMAT:
-            raise ValueError(f"{path}: not a {EXPERTS_FORMAT} file (run `tdcr experts`)")
+            raise TdcrError(f"{path}: not a {EXPERTS_FORMAT} file (run `tdcr experts`)")
         return cls(**arrays, config=ExpertConfig(**meta["config"]), metadata=meta["metadata"])
 
 

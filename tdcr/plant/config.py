@@ -19,8 +19,10 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from tdcr.errors import TdcrError, check_field_types
 
-class ConfigError(ValueError):
+
+class ConfigError(TdcrError):
     """A configuration value or key is invalid; the message names it and says what to do."""
 
 
@@ -210,8 +212,8 @@ class TwinConfig:
         tracker_data = values.pop("tracker", {})
         _reject_unknown(cls, values, source)
         _reject_unknown(TrackerConfig, tracker_data, f"{source}: tracker")
-        if "tip_load_n" in values:
-            values["tip_load_n"] = tuple(float(v) for v in values["tip_load_n"])
+        if isinstance(values.get("tip_load_n"), list | tuple):
+            values["tip_load_n"] = tuple(values["tip_load_n"])
         try:
             return cls(**values, tracker=TrackerConfig(**tracker_data))
         except TypeError as error:
@@ -276,6 +278,8 @@ _NON_NEGATIVE = (
 
 
 def _validate(config: TwinConfig) -> None:
+    check_field_types(config, error=ConfigError)
+    check_field_types(config.tracker, "tracker.", ConfigError)
     for name in _POSITIVE:
         value = getattr(config, name)
         if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -304,6 +308,9 @@ def _validate(config: TwinConfig) -> None:
     if config.pretension_n >= config.tension_limit_n:
         raise ConfigError("pretension_n must be below tension_limit_n")
     tracker = config.tracker
+    for name, value in dataclasses.asdict(tracker).items():
+        if not math.isfinite(value):
+            raise ConfigError(f"tracker.{name} must be a finite number. Got {value!r}")
     if not 0 <= tracker.dropout_max_probability <= 1:
         raise ConfigError("tracker.dropout_max_probability must lie in 0..1")
     if tracker.position_noise_mm < 0 or tracker.tension_noise_n < 0:

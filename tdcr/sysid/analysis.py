@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tdcr.errors import TdcrError
 from tdcr.plant.characterise import CrossCorrelation, correlations
 from tdcr.sysid.recording import Recording
 
@@ -11,13 +12,14 @@ from tdcr.sysid.recording import Recording
 def correlation_analysis(recording: Recording, max_lag: int = 40) -> CrossCorrelation:
     """Autocorrelation of each tip axis, cross-correlation of commands A, B with each axis.
 
-    Needs every position known (run it on a repaired recording).
+    Needs every position known (run it on a repaired recording) and finite signals.
     """
+    recording.check_signals()
     positions = recording.positions_mm
     if not np.all(np.isfinite(positions)):
-        raise ValueError("the recording has invalid samples; repair it first (`tdcr sysid repair`)")
+        raise TdcrError("the recording has invalid samples; repair it first (`tdcr sysid repair`)")
     if len(recording) <= 2 * max_lag:
-        raise ValueError(
+        raise TdcrError(
             f"the recording has {len(recording)} samples; need more than {2 * max_lag} for lag {max_lag}"
         )
     return correlations(recording.commands_mm, positions, max_lag)

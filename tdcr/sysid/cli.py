@@ -17,6 +17,7 @@ from tdcr.clitools import (
     load_config,
     out_option,
     prepare_output,
+    refuse_existing,
     seed_option,
 )
 from tdcr.io import write_json_atomic
@@ -176,6 +177,7 @@ def run_analyze(source: Path, folder: Path, max_lag: int) -> dict[str, Any]:
     from tdcr.sysid.recording import read_recording
 
     result = correlation_analysis(read_recording(source), max_lag)
+    folder.mkdir(parents=True, exist_ok=True)
     plot = plot_cross_correlation(result, folder / "correlation.png")
     lags = {f"{c}_to_{a}": result.peak_lag(i, j) for i, c in enumerate("AB") for j, a in enumerate("xyz")}
     first_zero = {axis: _first_crossing(result.autocorrelation[j]) for j, axis in enumerate("xyz")}
@@ -193,10 +195,11 @@ def _first_crossing(values: np.ndarray) -> int | None:
 @click.argument("source", type=EXISTING_FILE)
 @out_option("runs/sysid")
 @click.option("--max-lag", type=click.IntRange(min=1), default=40, show_default=True)
+@force_option
 @json_option
-def analyze(source, out, max_lag, as_json) -> None:
+def analyze(source, out, max_lag, force, as_json) -> None:
     """Auto- and cross-correlations with peak lags (thesis fig. 3.8): they justify the delays."""
-    out.mkdir(parents=True, exist_ok=True)
+    refuse_existing(out, force, "correlation.json", "correlation.png")
     emit(run_analyze(source, out, max_lag), as_json)
 
 
@@ -274,6 +277,8 @@ def run_validate(model_path: Path, run: Path, step: Path | None, folder: Path) -
 
     model = NarxModel.load(model_path)
     validation = validate(model, _repaired(read_recording(run)))
+    comparison = None if step is None else step_comparison(model, _repaired(read_recording(step)))
+    folder.mkdir(parents=True, exist_ok=True)
     payload: dict[str, Any] = {
         "model": str(model_path),
         "run": str(run),
@@ -283,8 +288,7 @@ def run_validate(model_path: Path, run: Path, step: Path | None, folder: Path) -
             "validation_errors": str(plot_validation_errors(validation, folder / "validation_errors.png")),
         },
     }
-    if step is not None:
-        comparison = step_comparison(model, _repaired(read_recording(step)))
+    if comparison is not None:
         payload["step_response"] = comparison.figures()
         payload["plots"]["step_response"] = str(
             plot_step_comparison(comparison, folder / "step_response.png")
@@ -307,8 +311,9 @@ def _repaired(recording):
     "--step", type=EXISTING_FILE, default=None, help="A step run to compare model and plant (fig. 4.4)."
 )
 @out_option("runs/sysid")
+@force_option
 @json_option
-def validate_command(model, run, step, out, as_json) -> None:
+def validate_command(model, run, step, out, force, as_json) -> None:
     """Free-run the model over a separate run: RMSE, max error as % of range, bias; plots."""
-    out.mkdir(parents=True, exist_ok=True)
+    refuse_existing(out, force, "validation.json", "validation.png")
     emit(run_validate(model, run, step, out), as_json)

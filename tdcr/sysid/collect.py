@@ -10,7 +10,14 @@ from tqdm import tqdm
 
 from tdcr.plant import Plant
 from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
-from tdcr.sysid.recording import Recording, RecordingError, RecordingWriter, base_metadata, unfinished
+from tdcr.sysid.recording import (
+    Recording,
+    RecordingError,
+    RecordingWriter,
+    base_metadata,
+    read_recording,
+    unfinished,
+)
 
 
 def plant_description(plant: Plant) -> dict:
@@ -90,7 +97,8 @@ def collect_run(
         rate_hz=rate,
     )
     earlier = unfinished(path) if resume else None
-    if resume and earlier is None and Path(path).exists():
+    if resume and earlier is None and Path(path).exists():  # finished: kept if it is this run
+        check_resumable(read_recording(path), metadata, Path(path))
         return Path(path)
     start = 0
     if earlier is not None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from tdcr import __version__
+from tdcr.errors import TdcrError
 from tdcr.io import write_bytes_atomic
 from tdcr.plant.coordinates import Workspace
 
@@ -32,7 +34,7 @@ N_INPUTS = 2
 N_OUTPUTS = 3
 
 
-class ModelFileError(ValueError):
+class ModelFileError(TdcrError):
     """A model file is unreadable, of another version, or misses fields."""
 
 
@@ -270,8 +272,11 @@ class NarxModel:
                 arrays = {name: archive[name] for name in archive.files}
         except FileNotFoundError:
             raise
-        except (OSError, ValueError) as error:
-            raise ModelFileError(f"{path}: not a NARX model file ({error})") from error
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:  # empty or truncated
+            raise ModelFileError(
+                f"{path}: not a readable NARX model file ({type(error).__name__}: {error}); "
+                "re-run `tdcr sysid identify`"
+            ) from error
         missing = [name for name in ("w1", "b1", "w2", "b2", "meta") if name not in arrays]
         if missing:
             raise ModelFileError(f"{path}: model file misses {missing}; re-run `tdcr sysid identify`")

@@ -44,6 +44,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from tdcr import __version__
+from tdcr.errors import TdcrError
 from tdcr.io import atomic_path
 from tdcr.plant import Reading
 
@@ -60,7 +61,7 @@ SCHEMA = pa.schema(
 )
 
 
-class RecordingError(ValueError):
+class RecordingError(TdcrError):
     """A recording file is missing, corrupt, of another schema or version."""
 
 
@@ -96,6 +97,26 @@ class Recording:
     def known(self) -> np.ndarray:
         """Samples with a position: measured or repaired."""
         return self.valid | self.repaired
+
+    def check_signals(self) -> None:
+        """Refuse a recording whose time, command, displacement or tension column is not
+        finite (NaN or inf), naming the column and the first bad row: analyses of such a run
+        would silently report nonsense (a lag of 0, NaN gains)."""
+        signals = {
+            "time_s": self.time_s[:, None],
+            "command_{}_mm": self.commands_mm,
+            "displacement_{}_mm": self.displacement_mm,
+            "tension_{}_n": self.tension_n,
+        }
+        for pattern, values in signals.items():
+            bad = ~np.isfinite(values)
+            if bad.any():
+                row, channel = (int(i[0]) for i in np.nonzero(bad))
+                column = pattern.format(TENDONS[channel])
+                raise RecordingError(
+                    f"the recording's column {column} is not finite at row {row} "
+                    f"({values[row, channel]!r}); fix or re-record the run"
+                )
 
     def to_table(self) -> pa.Table:
         columns: dict[str, Any] = {"time_s": self.time_s}

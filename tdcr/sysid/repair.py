@@ -27,6 +27,7 @@ from functools import cache
 
 import numpy as np
 
+from tdcr.errors import TdcrError
 from tdcr.sysid.recording import Recording
 
 RECURRENCE = np.array([2.5, -2.0, 0.5])
@@ -35,7 +36,7 @@ LONGEST_RECURRENCE_GAP = 3
 """Gaps up to this length use the recurrence; longer ones the quadratic."""
 
 
-class RepairError(ValueError):
+class RepairError(TdcrError):
     """A run cannot be repaired (too many invalid samples, or nothing valid to anchor on)."""
 
 
@@ -138,7 +139,9 @@ def repair_positions(
 
 
 def repair_recording(recording: Recording, max_invalid_fraction: float = 0.5) -> Recording:
-    """A copy of ``recording`` trimmed and with every gap filled (flagged ``repaired``)."""
+    """A copy of ``recording`` trimmed and with every gap filled (flagged ``repaired``); a
+    recording with a non-finite time, command or tension value is refused."""
+    recording.check_signals()
     result = repair_positions(recording.positions_mm, recording.known, max_invalid_fraction)
     keep = slice(result.start, result.stop)
     trimmed = {

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tdcr.errors import TdcrError
 from tdcr.plant.characterise import StepResponse
 from tdcr.sysid.narx import NarxModel
 from tdcr.sysid.recording import Recording
@@ -13,7 +14,7 @@ from tdcr.sysid.recording import Recording
 
 def _require_known(recording: Recording, what: str) -> None:
     if not np.all(np.isfinite(recording.positions_mm)):
-        raise ValueError(f"the {what} run has invalid samples; repair it first (`tdcr sysid repair`)")
+        raise TdcrError(f"the {what} run has invalid samples; repair it first (`tdcr sysid repair`)")
 
 
 @dataclass
@@ -90,7 +91,7 @@ def step_comparison(model: NarxModel, step_run: Recording) -> StepComparison:
     _require_known(step_run, "step")
     excitation = step_run.metadata.get("excitation", {})
     if excitation.get("kind") != "step":
-        raise ValueError("the step run must be recorded with the 'step' excitation")
+        raise TdcrError("the step run must be recorded with the 'step' excitation")
     seeds = model.structure.max_delay
     times = step_run.time_s - step_run.time_s[0]
     predicted = model.free_run_mm(step_run.commands_mm, step_run.positions_mm[:seeds])

@@ -1,0 +1,55 @@
+"""tdcr's own error type (a problem with the user's input, data or files) and field checks.
+
+The command line reports a :class:`TdcrError` (and file and config errors) in one line with
+exit status 2; any other exception is a bug in tdcr and shows its traceback. It subclasses
+``ValueError`` (as python-control's ``ControlDimension`` does), so callers may catch either.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+
+class TdcrError(ValueError):
+    """Bad input, data or files: the message says what was wrong and what to do."""
+
+
+def is_number(value: Any) -> bool:
+    """An int or float (JSON ``true`` is a bool, not a number); NaN is left to range checks."""
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def is_integer(value: Any) -> bool:
+    """An int that is not a bool."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+FIELD_TYPES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "float": (is_number, "a number"),
+    "float | None": (lambda v: v is None or is_number(v), "a number or null"),
+    "int": (is_integer, "an integer"),
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "str | float": (lambda v: isinstance(v, str) or is_number(v), "a string or a number"),
+    "dict": (lambda v: isinstance(v, dict), "a JSON object"),
+    "tuple[int, ...]": (lambda v: all(is_integer(x) for x in v), "a list of integers"),
+    "tuple[str, ...]": (lambda v: all(isinstance(x, str) for x in v), "a list of strings"),
+    "tuple[float, float, float]": (
+        lambda v: isinstance(v, tuple) and all(is_number(x) and math.isfinite(x) for x in v),
+        "a list of finite numbers",
+    ),
+}
+"""Field annotation (as written, ``from __future__ import annotations``) → (check, what a value
+must be). Fields with other annotations are left to the class's own checks."""
+
+
+def check_field_types(config: Any, prefix: str = "", error: type[TdcrError] = TdcrError) -> None:
+    """Refuse a dataclass field of the wrong type (a string or ``true`` for a number), naming
+    the field, before any comparison could fail with a Python message."""
+    for item in dataclasses.fields(config):
+        check = FIELD_TYPES.get(str(item.type))
+        value = getattr(config, item.name)
+        if check and not check[0](value):
+            raise error(f"{prefix}{item.name} must be {check[1]}. Got {value!r}")
