@@ -40,10 +40,21 @@ def test_console_script_prints_help_and_info_json():
     assert low < -50 and high > 50
 
 
-def test_info_table_for_humans(capsys):
+def test_info_table_for_humans_holds_the_json_values(capsys):
+    info = run_json(capsys, "plant", "info")
     assert main(["plant", "info"]) == 0
-    out = capsys.readouterr().out
-    assert "workspace_mm.x" in out and "rate_hz" in out
+    table = dict(line.split(maxsplit=1) for line in capsys.readouterr().out.splitlines())
+    workspace = info.pop("workspace_mm")
+    assert set(table) == {*info, *(f"workspace_mm.{axis}" for axis in "xyz")}
+    for key, value in info.items():  # numbers printed to 4 significant digits
+        assert (
+            table[key] == value
+            if isinstance(value, str)
+            else float(table[key]) == pytest.approx(value, rel=5e-4)
+        )
+    for axis, bounds in workspace.items():
+        printed = [float(v) for v in table[f"workspace_mm.{axis}"].strip("[]").split(",")]
+        assert printed == pytest.approx(bounds, rel=5e-4)
 
 
 def test_sweep_writes_csv_plot_and_config(tmp_path, capsys):
@@ -62,8 +73,8 @@ def test_existing_results_are_not_overwritten_without_force(tmp_path, capsys):
     out.mkdir()
     (out / "sweep.csv").write_text("precious")
     assert main(["plant", "sweep", "--grid", "2", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "--force" in err and "Traceback" not in err
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {out / 'sweep.csv'} exists; choose another --out or pass --force to overwrite"
     assert (out / "sweep.csv").read_text() == "precious"
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -138,19 +136,35 @@ def test_a_lost_tracker_stops_the_episode():
             env.step(np.zeros(2))
 
 
-def test_realtime_mode_paces_at_the_tracker_rate_and_counts_misses():
+class FakeClock:
+    """Wall-clock time that passes only when slept or advanced: pacing without a machine's speed."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(seconds, 0.0)
+
+
+def test_realtime_mode_paces_at_the_tracker_rate_and_counts_misses(monkeypatch):
+    import tdcr.envs.backends as backends
+
+    clock = FakeClock()
+    monkeypatch.setattr(backends, "time", clock)
     backend = PlantBackend(ScriptedPlant(), action_delay_steps=0, realtime=True)
     env = ReachEnv(backend, LocalTask(GOAL))
     env.reset(seed=0)
-    started = time.perf_counter()
-    for _ in range(21):
+    for _ in range(21):  # an instant plant and policy: every step waits for its 25 ms slot
         env.step(np.zeros(2))
-    assert time.perf_counter() - started >= 20 * 0.025 - 0.005
-    assert backend.deadline_misses <= 2  # an instant plant misses a slot only if the machine stalls
+    assert clock.now == pytest.approx(20 * 0.025)
+    assert backend.deadline_misses == 0
     slow = PlantBackend(ScriptedPlant(), action_delay_steps=0, realtime=True)
     env = ReachEnv(slow, LocalTask(GOAL))
     env.reset(seed=0)
     for _ in range(5):
         env.step(np.zeros(2))
-        time.sleep(0.06)  # the "policy" takes longer than two tracker periods
-    assert slow.deadline_misses >= 4
+        clock.now += 0.06  # the "policy" takes longer than two tracker periods
+    assert slow.deadline_misses == 4  # every step after the first starts after its slot

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -78,8 +80,17 @@ def test_demos_replayed_in_the_env_reproduce_the_optimisers_positions(small_expe
     assert demos.truncated.sum() == len(small_experts)
     demos.to_parquet(tmp_path / "demos.parquet", {"env_id": "tdcr/Reach-v0"})
     loaded = Demonstrations.from_parquet(tmp_path / "demos.parquet")
-    np.testing.assert_allclose(loaded.observation, demos.observation, rtol=1e-6)
-    np.testing.assert_allclose(loaded.action, demos.action, rtol=1e-6)
+    stored_as_float32 = {"observation", "action", "reward", "next_observation"}
+    for field in dataclasses.fields(Demonstrations):  # every field comes back
+        original, read = getattr(demos, field.name), getattr(loaded, field.name)
+        assert read.shape == original.shape, field.name
+        if field.name in stored_as_float32:
+            np.testing.assert_array_equal(read, original.astype(np.float32), err_msg=field.name)
+        else:
+            np.testing.assert_array_equal(read, original, err_msg=field.name)
+    np.testing.assert_allclose(
+        loaded.positions_mm.reshape(-1, horizon, 3), small_experts.positions_mm, atol=1e-9
+    )
 
 
 def test_cloned_student_fits_held_out_demos_and_beats_a_random_policy():

@@ -140,10 +140,27 @@ def test_critic_only_steps_leave_the_actor_unchanged_while_critics_learn(tmp_pat
     assert not all(torch.equal(v, actor_before[k]) for k, v in model.actor.state_dict().items())
 
 
-def test_pretrain_critic_returns_one_loss_per_step(tmp_path):
-    prior = write_prior(tmp_path / "prior.parquet", 16, reward=0.0)
-    model = build_model(local_env(), SacConfig(seed=0), WarmStartConfig(prior_data=(str(prior),)))
-    assert len(pretrain_critic(model, model.replay_buffer.prior, 7, 8)) == 7
+def test_pretrain_critic_returns_the_td_loss_of_each_step_it_takes(tmp_path):
+    # One transition repeated: every batch is the same, so the first loss can be derived from
+    # the initial critics: ½ Σ_i mean (Q_i(s, a) − (r + γ (min_j Q'_j(s', a') − α log π(a'|s'))))².
+    prior = write_prior(tmp_path / "prior.parquet", 1, reward=-1.0)
+    model = build_model(local_env(), SacConfig(seed=0, gamma=0.5), WarmStartConfig(prior_data=(str(prior),)))
+    batch = model.replay_buffer.prior.sample(8)
+    torch.manual_seed(1)
+    with torch.no_grad():
+        next_action, log_prob = model.actor.action_log_prob(batch.next_observations)
+        next_q = torch.min(*model.critic_target(batch.next_observations, next_action))
+        alpha = torch.exp(model.log_ent_coef.detach())
+        target = -1.0 + 0.5 * (next_q - alpha * log_prob.reshape(-1, 1))
+        expected = sum(
+            0.5 * float(((q - target) ** 2).mean()) for q in model.critic(batch.observations, batch.actions)
+        )
+    torch.manual_seed(1)
+    losses = pretrain_critic(model, model.replay_buffer.prior, 7, 8)
+    assert losses[0] == pytest.approx(expected, rel=1e-5)
+    steps = {int(state["step"]) for state in model.critic.optimizer.state.values()}
+    assert steps == {7} and len(losses) == 7  # one critic update per returned loss
+    assert losses[-1] < losses[0]
 
 
 # --- actor initialisation ----------------------------------------------------------------------

@@ -263,20 +263,7 @@ def train(
 @out_option("runs/evaluate")
 @force_option
 @json_option
-def evaluate(
-    policy,
-    backend,
-    model_path,
-    config_path,
-    task,
-    goal,
-    reward_axes,
-    invalid_mode,
-    reference,
-    out,
-    force,
-    as_json,
-) -> None:
+def evaluate(policy, reference, out, force, as_json, **spec_options) -> None:
     """Run a policy file deterministically: metrics (mm) and a plot like thesis figs. 4.11/4.12."""
 
     from tdcr.agents.policy_file import PolicyFile, check_fits
@@ -284,13 +271,13 @@ def evaluate(
     from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
 
     refuse_existing(out, force, "rollout.npz", "rollout.png")
-    spec = make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode)
+    spec = make_spec(**spec_options)
     actor = PolicyFile(policy)
     assembled = assemble(spec)
     fits = {"observation_size": actor.observation_size, "action_size": actor.action_size}
     check_fits(fits, int(assembled.env.observation_space.shape[0]), 2, None, str(policy))
     description = assembled.description
-    if task == "local":
+    if spec.task == "local":
         target = np.tile(description["goal_mm"], (200, 1))
     else:
         goals = np.array(description["evaluation_goals_mm"])
@@ -298,7 +285,7 @@ def evaluate(
         target = step_reference(goals) if reference == "step" else skew_sine_reference(goals, neutral)
     result = rollout(actor, assembled.backend, target, spec.reward_weights, steps_per_goal=200)
     out.mkdir(parents=True, exist_ok=True)
-    plot = plot_rollout(result, out / "rollout.png", f"{policy.name} on the {backend} ({reference})")
+    plot = plot_rollout(result, out / "rollout.png", f"{policy.name} on the {spec.backend} ({reference})")
     payload: dict[str, Any] = {"policy": str(policy), **result.metrics(), "plot": str(plot)}
     np.savez(
         out / "rollout.npz",
