@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 import shutil
 from pathlib import Path
@@ -114,6 +115,13 @@ def crafted_files(tmp_path, marker: Path, good: Path) -> dict[str, Path]:
     files["pickle"].write_bytes(pickle.dumps(Payload(marker)))
     np.savez(files["object_array"], **{"state.json": np.array([Payload(marker)], dtype=object)})
     files["truncated"].write_bytes(good.read_bytes()[:200])
+    with np.load(good) as archive:  # a well-formed file that would replace a method
+        arrays = {name: archive[name] for name in archive.files}
+    document = json.loads(arrays["state.json"].tobytes())
+    document["content"]["__list__"][0]["attributes"]["reset"] = 1
+    arrays["state.json"] = np.frombuffer(json.dumps(document).encode(), dtype=np.uint8)
+    files["method"] = tmp_path / "method.npz"
+    np.savez(files["method"], **arrays)
     np.savez(files["foreign"], **{"state.json": np.frombuffer(b'{"format": "other"}', dtype=np.uint8)})
     return files
 
@@ -146,7 +154,6 @@ def test_an_env_state_of_another_twin_config_is_refused_naming_the_field(tmp_pat
 
 def test_the_checkpointed_model_loads_without_unpickling(tmp_path):
     import base64
-    import json
     import zipfile
 
     from tdcr.agents.config import WarmStartConfig

@@ -82,6 +82,8 @@ class _Encoder:
     def __init__(self) -> None:
         self.arrays: dict[str, np.ndarray] = {}
         self._seen: dict[int, str] = {}
+        self._alive: list[Any] = []
+        """Everything encoded, kept alive so that no id in ``_seen`` is reused meanwhile."""
 
     def encode(self, value: Any, path: str) -> Any:
         if value is None or isinstance(value, bool | int | float | str):
@@ -91,6 +93,7 @@ class _Encoder:
         if id(value) in self._seen:
             return {"__ref__": self._seen[id(value)]}
         self._seen[id(value)] = path
+        self._alive.append(value)
         if isinstance(value, np.ndarray):
             if value.dtype.hasobject:
                 raise UnsupportedState(f"{path}: an object array")
@@ -251,6 +254,9 @@ class _Decoder:
             )
         self._restored[path] = live
         for name, value in saved["attributes"].items():
+            declared = getattr(type(live), name, None)
+            if name.startswith("__") or callable(declared) or isinstance(declared, property):
+                raise EnvStateError(f"{path}.{name}: not a value attribute of {type(live).__qualname__}")
             setattr(live, name, self.restore(getattr(live, name, None), value, f"{path}.{name}"))
         if "physics" in saved:
             live.restore_physics_state(self.restore(None, saved["physics"], f"{path}.physics"))
