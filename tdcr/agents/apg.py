@@ -12,9 +12,10 @@ Starts and goals are drawn per episode from a bank of the model's settled positi
 random commands within the task's command grid (the grid points included), so the policy sees
 goals between the training points, where the evaluation protocol puts its goals. The robust
 variant draws per episode the ensemble member, an action delay and a tendon gain (what
-:class:`tdcr.envs.RandomisedNarxBackend` draws). The best policy by validation (the
-evaluator's ``score_mm``, as the thesis kept its best evaluation) is written as a policy file
-(:mod:`tdcr.agents.policy_file`): it loads wherever a SAC policy file loads.
+:class:`tdcr.envs.RandomisedNarxBackend` draws). The best policy by validation (lowest
+steady-state error on the evaluator's reference, as the thesis kept its best evaluation) is
+written as a policy file (:mod:`tdcr.agents.policy_file`): it loads wherever a SAC policy
+file loads.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from tdcr.plant.coordinates import Workspace
 from tdcr.sysid.narx import NarxModel, model_workspace, settled_histories
 
 Evaluator = Any
-"""Callable policy → dict with ``score_mm`` (lower is better), e.g. a reference evaluator."""
+"""Callable policy → dict of metrics (mm, lower is better), e.g. a reference evaluator."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,10 @@ class ApgConfig:
     """Fixed action delay when not randomising (the model backend's 0)."""
     evaluations: int = 11
     """Validations (from iteration 0 to the last, evenly); the best is kept."""
+    select_by: str = "steady_state_error_mm"
+    """The validation metric whose lowest value picks the kept policy. Not the evaluator's
+    ``score_mm`` (step-reference RMS): the jumps between goals dominate that one, it moved
+    only 16.3–17.8 mm over a 300-iteration run while the steady-state error fell 10.7 → 4.1 mm."""
     settle_s: float = 3.0
     """How long a start command is held before an episode (the env's)."""
     motion_penalty: float = 1.0
@@ -329,7 +334,7 @@ def train_apg(
         )
         points = set(validation_points(config))
         evaluations: list[dict] = []
-        best: dict = {"score_mm": float("inf")}
+        best: dict = {config.select_by: float("inf")}
         best_state = None
         started = time.perf_counter()
         loss = torch.tensor(0.0)
@@ -348,7 +353,7 @@ def train_apg(
                 }
             result["seconds"] = time.perf_counter() - started
             evaluations.append(result)
-            if result["score_mm"] < best["score_mm"]:
+            if result[config.select_by] < best[config.select_by]:
                 best, best_state = result, {k: v.clone() for k, v in actor.state_dict().items()}
 
         bar = tqdm(range(config.iterations), desc="apg", disable=not progress, unit="it")
@@ -363,7 +368,7 @@ def train_apg(
             schedule.step()
             if iteration + 1 in points:
                 validate(iteration + 1)
-            bar.set_postfix(loss=f"{loss.item():.4f}", best=f"{best['score_mm']:.2f} mm")
+            bar.set_postfix(loss=f"{loss.item():.4f}", best=f"{best[config.select_by]:.2f} mm")
         actor.load_state_dict(best_state)
         path = save_policy(
             folder / "policy.pt",
