@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from tdcr.plant import TwinConfig
+from tdcr.plant import ConfigError, TwinConfig
 from tdcr.plant.factory import PlantConfig, load_plant_config
 
 
@@ -51,6 +51,14 @@ def load_config(path: Path | None, seed: int | None) -> PlantConfig:
     config = load_plant_config(path) if path else TwinConfig()
     if seed is not None:
         config = type(config).from_dict({**config.to_dict(), "seed": seed})
+    return config
+
+
+def load_twin_config(path: Path | None, seed: int | None) -> TwinConfig:
+    """:func:`load_config` for commands that study the twin itself; a bench config is refused."""
+    config = load_config(path, seed)
+    if not isinstance(config, TwinConfig):
+        raise ConfigError(f"{path}: this command studies the MuJoCo twin; it does not run on a bench config")
     return config
 
 

@@ -278,6 +278,7 @@ def test_collect_over_ros_matches_the_twin_driven_directly(tmp_path, roscore, tw
         )
 
 
+@pytest.mark.slow
 def test_sac_training_over_ros_runs_every_step_on_the_bench(tmp_path, roscore, twin_node):
     config = bench_config(tmp_path, roscore)
     args = [
@@ -301,6 +302,7 @@ def test_sac_training_over_ros_runs_every_step_on_the_bench(tmp_path, roscore, t
     assert np.array_equal(np.isnan(measured), np.isnan(positions(log)))
 
 
+@pytest.mark.slow
 def test_a_sweep_on_the_bench_finds_the_twins_steady_states(tmp_path, roscore, twin_node):
     from tdcr.plant.sweep import steady_state_sweep
 

@@ -127,3 +127,17 @@ def test_serve_twin_refuses_a_bench_config(tmp_path, capsys):
     config.write_text(json.dumps({"kind": "bench"}))
     assert main(["bench", "serve-twin", "--config", str(config)]) == 2
     assert "serve-twin needs a twin config, not a bench config" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [["plant", "info"], ["plant", "export"], ["plant", "characterise"]])
+def test_commands_that_study_the_twin_refuse_a_bench_config(tmp_path, capsys, command):
+    from tdcr.cli import main
+
+    config = tmp_path / "bench.json"
+    config.write_text(json.dumps({"kind": "bench"}))
+    out = tmp_path / "out"
+    assert (
+        main([*command, "--config", str(config), *(["--out", str(out)] if command[1] != "info" else [])]) == 2
+    )
+    assert "this command studies the MuJoCo twin" in capsys.readouterr().err
+    assert not out.exists()

@@ -14,6 +14,7 @@ from tdcr.clitools import (
     json_option,
     load_config,
     load_json_object,
+    load_twin_config,
     out_option,
     seed_option,
 )
@@ -116,7 +117,7 @@ def study(
         from tdcr.plant.characterise import creep_experiment
         from tdcr.plant.figures import plot_creep
 
-        result = creep_experiment(twin)
+        result = creep_experiment(load_twin_config(config_path, None))
         out.mkdir(parents=True, exist_ok=True)
         emit({**result.figures(), "plot": str(plot_creep(result, out / "hysteresis.png"))}, as_json)
         return

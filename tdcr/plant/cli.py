@@ -14,6 +14,7 @@ from tdcr.clitools import (
     force_option,
     json_option,
     load_config,
+    load_twin_config,
     out_option,
     prepare_output,
     seed_option,
@@ -52,7 +53,7 @@ def plant_info_payload(config: TwinConfig) -> dict[str, Any]:
 @json_option
 def plant_info(config_path: Path | None, seed: int | None, as_json: bool) -> None:
     """Parameters, limits and the measured workspace (mm ranges at ±limit)."""
-    emit(plant_info_payload(load_config(config_path, seed)), as_json)
+    emit(plant_info_payload(load_twin_config(config_path, seed)), as_json)
 
 
 @plant.command("export")
@@ -71,7 +72,7 @@ def plant_export(config_path: Path | None, out: Path, force: bool) -> None:
 
     if out.exists() and not force:
         raise FileExistsError(f"{out} exists; pass --force to overwrite")
-    write_text_atomic(out, build_mjcf(load_config(config_path, None)))
+    write_text_atomic(out, build_mjcf(load_twin_config(config_path, None)))
     click.echo(f"wrote {out}")
 
 
@@ -142,8 +143,8 @@ def run_characterise(config: TwinConfig, folder: Path) -> dict[str, Any]:
 @json_option
 def plant_characterise(config_path, seed, out, force, as_json) -> None:
     """The twin's fidelity report: delay, ringing, stiction loop, creep, dropouts (plots + JSON)."""
-    folder = prepare_output(out, force, "characterisation.json")
-    emit(run_characterise(load_config(config_path, seed), folder), as_json)
+    config = load_twin_config(config_path, seed)
+    emit(run_characterise(config, prepare_output(out, force, "characterisation.json")), as_json)
 
 
 @plant.command("demo")
@@ -153,7 +154,7 @@ def plant_characterise(config_path, seed, out, force, as_json) -> None:
 @json_option
 def plant_demo(config_path, seed, out, as_json) -> None:
     """Info, a 5×5 sweep and the fidelity report into --out (what `make demo` runs)."""
-    config = load_config(config_path, seed)
+    config = load_twin_config(config_path, seed)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     payload = {
