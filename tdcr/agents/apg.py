@@ -35,6 +35,7 @@ from stable_baselines3.sac.policies import Actor
 from tqdm import tqdm
 
 from tdcr.agents.policy_file import save_policy
+from tdcr.agents.sac import BEST_POLICY
 from tdcr.envs.batched import tendon_limit_mm
 from tdcr.envs.reach import FRAME_HIGH, FRAME_LOW
 from tdcr.experts.trajectories import TorchNarx, smooth_norm
@@ -274,6 +275,7 @@ class ApgResult:
     """What a training run produced."""
 
     policy_path: Path
+    """The best policy by validation (``best_policy.pt``; the final one is ``policy.pt``)."""
     evaluations: list[dict]
     best: dict
     seconds: float
@@ -312,8 +314,8 @@ def train_apg(
     """Train a policy by analytic policy gradients on ``members`` (the first: nominal, whose
     workspace normalises observations) from starts at ``commands_mm`` to goals at
     ``positions_mm`` (the global task's points; plus the random bank); validate with
-    ``evaluator`` and write the best policy to ``folder/policy.pt`` with its config in
-    ``folder/run.json``."""
+    ``evaluator``; write the final policy to ``folder/policy.pt`` and the best by validation
+    to ``folder/best_policy.pt`` (as SAC runs do), with the config in ``folder/run.json``."""
     folder = Path(folder)
     with torch_threads(config.threads):
         folder.mkdir(parents=True, exist_ok=True)
@@ -369,14 +371,10 @@ def train_apg(
             if iteration + 1 in points:
                 validate(iteration + 1)
             bar.set_postfix(loss=f"{loss.item():.4f}", best=f"{best[config.select_by]:.2f} mm")
+        file_metadata = {"learner": "apg", "config": config.to_dict(), **(metadata or {})}
+        shape = (int(actor.observation_space.shape[0]), 2, list(config.net_arch))
+        save_policy(folder / "policy.pt", actor, *shape, file_metadata)
         actor.load_state_dict(best_state)
-        path = save_policy(
-            folder / "policy.pt",
-            actor,
-            int(actor.observation_space.shape[0]),
-            2,
-            list(config.net_arch),
-            {"learner": "apg", "config": config.to_dict(), "best": best, **(metadata or {})},
-        )
+        path = save_policy(folder / BEST_POLICY, actor, *shape, {**file_metadata, "best_evaluation": best})
         seconds = time.perf_counter() - started
         return ApgResult(path, evaluations, best, seconds, loss.item())

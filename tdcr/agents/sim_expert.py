@@ -104,7 +104,7 @@ def train_apg_sim_expert(
         metadata={"spec": spec.to_dict(), "role": title},
     )
     learner = {"learner": "apg", "config": config.to_dict(), "seconds": result.seconds}
-    return finish_sim_expert(spec, folder, seed, twin, title, result.evaluations, learner, result.path)
+    return finish_sim_expert(spec, folder, seed, twin, title, result.evaluations, learner, result.policy_path)
 
 
 def nominal_spec(spec: RunSpec) -> RunSpec:
