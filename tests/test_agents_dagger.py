@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr.agents.clone import TransitionRecorder
 from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.dagger import DaggerConfig, collect_round, train_dagger
+from tdcr.agents.demonstrations import TransitionRecorder
 from tdcr.agents.guides import ResidualAction
 from tdcr.agents.mpc import controller_for
 from tdcr.agents.policy_file import PolicyFile

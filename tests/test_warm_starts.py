@@ -16,9 +16,9 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
-from tdcr.agents.clone import TransitionRecorder
 from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.critics import RegularisedCriticPolicy, pretrain_critic
+from tdcr.agents.demonstrations import TransitionRecorder
 from tdcr.agents.guides import JumpStart, ResidualAction
 from tdcr.agents.policy_file import PolicyFile, save_actor_of
 from tdcr.agents.replay import MixedReplayBuffer

@@ -24,8 +24,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from tdcr.agents.clone import CloneConfig, Demonstrations, TransitionRecorder, clone, save_student
+from tdcr.agents.clone import CloneConfig, clone, save_student
 from tdcr.agents.config import SacConfig
+from tdcr.agents.demonstrations import Demonstrations, TransitionRecorder
 from tdcr.agents.mpc import controller_for, protocol_rollouts
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.setup import RunSpec, assemble

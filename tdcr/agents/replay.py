@@ -17,7 +17,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from tdcr.agents.clone import Demonstrations, TransitionRecorder
+from tdcr.agents.demonstrations import Demonstrations, TransitionRecorder
 from tdcr.errors import TdcrError
 
 

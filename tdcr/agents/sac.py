@@ -20,7 +20,7 @@ from stable_baselines3.common.logger import configure
 from tqdm import tqdm
 
 from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.critics import critic_update, pretrain_critic
+from tdcr.agents.critics import RegularisedCriticPolicy, critic_update, pretrain_critic
 from tdcr.agents.env_state import (
     ENV_STATE_FILE,
     EnvStateError,
@@ -31,6 +31,7 @@ from tdcr.agents.env_state import (
 )
 from tdcr.agents.guides import JumpStart, Policy, ResidualAction, residual_policy
 from tdcr.agents.policy_file import PolicyFile, save_actor_of, warm_start
+from tdcr.agents.replay import MixedReplayBuffer
 from tdcr.errors import TdcrError
 from tdcr.io import atomic_path, write_json_atomic
 
@@ -442,8 +443,6 @@ def build_model(env, config: SacConfig, warm: WarmStartConfig):
         return algorithm_class(config)("MlpPolicy", env, **kwargs)
     policy: str | type = "MlpPolicy"
     if warm.regularised_critics:
-        from tdcr.agents.critics import RegularisedCriticPolicy
-
         policy = RegularisedCriticPolicy
         kwargs["policy_kwargs"] = {
             **kwargs["policy_kwargs"],
@@ -451,8 +450,6 @@ def build_model(env, config: SacConfig, warm: WarmStartConfig):
             "critic_layer_norm": warm.critic_layer_norm,
         }
     if warm.prior_data:
-        from tdcr.agents.replay import MixedReplayBuffer
-
         kwargs["replay_buffer_class"] = MixedReplayBuffer
         kwargs["replay_buffer_kwargs"] = {
             "prior_paths": tuple(warm.prior_data),
