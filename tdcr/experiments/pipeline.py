@@ -79,7 +79,7 @@ class Context:
 
 
 def _collect(ctx: Context) -> dict:
-    from tdcr.sysid.cli import run_collect
+    from tdcr.sysid.workflow import run_collect
 
     p = ctx.profile
     return run_collect(
@@ -95,7 +95,7 @@ def _collect(ctx: Context) -> dict:
 
 
 def _repair(ctx: Context) -> dict:
-    from tdcr.sysid.cli import run_repair
+    from tdcr.sysid.workflow import run_repair
 
     return {
         kind: run_repair(
@@ -106,14 +106,14 @@ def _repair(ctx: Context) -> dict:
 
 
 def _analyze(ctx: Context) -> dict:
-    from tdcr.sysid.cli import run_analyze
+    from tdcr.sysid.workflow import run_analyze
 
     return run_analyze(ctx.path("sysid/identification.repaired.parquet"), ctx.path("sysid"), 40)
 
 
 def _identify(ctx: Context) -> dict:
-    from tdcr.sysid.cli import run_identify
     from tdcr.sysid.train import TrainConfig
+    from tdcr.sysid.workflow import run_identify
 
     config = TrainConfig(seed=ctx.seed, br_epochs=ctx.profile.br_epochs, lm_epochs=ctx.profile.lm_epochs)
     return run_identify(
@@ -122,7 +122,7 @@ def _identify(ctx: Context) -> dict:
 
 
 def _validate(ctx: Context) -> dict:
-    from tdcr.sysid.cli import run_validate
+    from tdcr.sysid.workflow import run_validate
 
     return run_validate(
         ctx.path("sysid/model.npz"),
@@ -133,7 +133,7 @@ def _validate(ctx: Context) -> dict:
 
 
 def _plant(ctx: Context) -> dict:
-    from tdcr.plant.cli import plant_info_payload, run_characterise, run_sweep
+    from tdcr.plant.workflow import plant_info_payload, run_characterise, run_sweep
 
     folder = ctx.path("plant")
     folder.mkdir(parents=True, exist_ok=True)
@@ -145,8 +145,8 @@ def _plant(ctx: Context) -> dict:
 
 
 def _experts(ctx: Context) -> dict:
-    from tdcr.experts.cli import run_experts
     from tdcr.experts.trajectories import ExpertConfig
+    from tdcr.experts.workflow import run_experts
 
     folder = ctx.path("experts")
     folder.mkdir(parents=True, exist_ok=True)
@@ -188,8 +188,8 @@ def _sim_expert(ctx: Context) -> dict:
 def _ensemble(ctx: Context) -> dict:
     """Two more NARX models for the robust sim expert: another initialisation on the same
     square-wave data, and one identified from a multisine run (livelier damping)."""
-    from tdcr.sysid.cli import run_collect, run_identify, run_repair
     from tdcr.sysid.train import TrainConfig
+    from tdcr.sysid.workflow import run_collect, run_identify, run_repair
 
     p = ctx.profile
     folder = ctx.path("ensemble")

@@ -1,0 +1,73 @@
+"""The plant's workflows: the steps of ``tdcr plant ...`` and the pipeline's plant stage.
+
+Each function runs one step and returns the JSON payload the command prints; the command
+line (:mod:`tdcr.plant.cli`) only parses options and calls one of them.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from tdcr.io import write_json_atomic
+from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant.factory import build_plant
+
+
+def plant_info_payload(config: TwinConfig) -> dict[str, Any]:
+    """Limits, measured workspace and key parameters of the twin."""
+    limits = MujocoTwin(config).limits
+    return {
+        **limits.to_dict(),
+        "tendons": "A (+x), B (+y), C (-y) = -B, D (-x) = -A",
+        "backbone_length_mm": 1000 * config.backbone_length_m,
+        "n_segments": config.n_segments,
+        "joint_stiffness_nm_rad": config.joint_stiffness_nm_rad,
+        "transport_delay_s": config.transport_delay_s,
+        "motor_timeconst_s": config.motor_timeconst_s,
+        "friction_play_mm": config.friction_play_mm,
+        "creep_timeconst_s": config.creep_timeconst_s,
+        "physics_timestep_s": config.physics_timestep_s,
+        "seed": config.seed,
+    }
+
+
+def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dict[str, Any]:
+    from tdcr.plant.figures import plot_sweep
+    from tdcr.plant.sweep import steady_state_sweep
+
+    result = steady_state_sweep(build_plant(config), n_per_axis=grid, extent=extent, progress=True)
+    result.to_csv(folder / "sweep.csv")
+    plot_sweep(result, folder / "sweep.png")
+    config.save(folder / "config.json")
+    payload = {
+        "grid": grid,
+        "extent": extent,
+        "points": len(result.positions_mm),
+        "range_mm": {
+            axis: [float(result.positions_mm[:, i].min()), float(result.positions_mm[:, i].max())]
+            for i, axis in enumerate("xyz")
+        },
+        "files": {"data": str(folder / "sweep.csv"), "plot": str(folder / "sweep.png")},
+        "safety": result.safety,
+    }
+    write_json_atomic(folder / "sweep.json", payload)
+    return payload
+
+
+def run_characterise(config: TwinConfig, folder: Path) -> dict[str, Any]:
+    from tdcr.plant.characterise import characterise
+    from tdcr.plant.figures import plot_characterisation
+
+    started = time.perf_counter()
+    result = characterise(config, progress=True)
+    plots = plot_characterisation(result, folder)
+    config.save(folder / "config.json")
+    payload = {
+        **result.figures(),
+        "plots": {name: str(path) for name, path in plots.items()},
+        "wall_time_s": time.perf_counter() - started,
+    }
+    write_json_atomic(folder / "characterisation.json", payload)
+    return payload

@@ -1,0 +1,113 @@
+"""The package layout stays as the README describes it: a pipeline of stages, data flowing
+forward, command-line modules as thin doors that nothing in the library goes through.
+
+The import graph is read from the source (every ``import`` statement, module-level or
+inside a function), so a lazy import cannot hide a cycle.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "tdcr"
+STAGES = ("plant", "sysid", "experts", "control", "envs", "agents", "experiments", "report")
+"""The pipeline's order: a stage may import its own package and the stages before it."""
+ORCHESTRATORS = {"tdcr.experiments.pipeline"}
+"""The pipeline runs every stage, the report included, so it may import them all (through
+their libraries: it imports no command-line module either)."""
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Every tdcr module → the tdcr modules it imports (``from a import b`` counts ``a.b``
+    when ``b`` is a module)."""
+    modules = {module_name(path): path for path in PACKAGE.rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        targets: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                targets.add(node.module)
+                targets.update(f"{node.module}.{alias.name}" for alias in node.names)
+            elif isinstance(node, ast.Import):
+                targets.update(alias.name for alias in node.names)
+        graph[name] = {target for target in targets if target in modules and target != name}
+    return graph
+
+
+def stage_of(module: str) -> int | None:
+    parts = module.split(".")
+    return STAGES.index(parts[1]) if len(parts) > 1 and parts[1] in STAGES else None
+
+
+def is_cli(module: str) -> bool:
+    """Command-line modules: ``cli``, ``*_cli`` (a stage's second command group) and ``clitools``."""
+    name = module.rsplit(".", 1)[-1]
+    return name in {"cli", "clitools"} or name.endswith("_cli")
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of modules (a package importing its own submodules is not one), or None."""
+    state: dict[str, str] = {}
+
+    def visit(module: str, path: list[str]) -> list[str] | None:
+        state[module] = "open"
+        for target in sorted(graph[module]):
+            if target.startswith(module + "."):
+                continue  # a package's __init__ re-exporting its modules
+            if state.get(target) == "open":
+                return [*path[path.index(target) :], target]
+            if target not in state and (cycle := visit(target, [*path, target])):
+                return cycle
+        state[module] = "done"
+        return None
+
+    for module in sorted(graph):
+        if module not in state and (cycle := visit(module, [module])):
+            return cycle
+    return None
+
+
+def test_the_import_graph_has_no_cycle():
+    assert find_cycle(import_graph()) is None
+
+
+def test_no_library_module_imports_a_command_line_module():
+    offenders = [
+        f"{module} -> {target}"
+        for module, targets in import_graph().items()
+        if not is_cli(module)
+        for target in targets
+        if is_cli(target)
+    ]
+    assert offenders == []
+
+
+def test_stages_import_only_themselves_and_earlier_stages():
+    offenders = [
+        f"{module} -> {target}"
+        for module, targets in import_graph().items()
+        if module not in ORCHESTRATORS and not is_cli(module) and stage_of(module) is not None
+        for target in targets
+        if stage_of(target) is not None and stage_of(target) > stage_of(module)
+    ]
+    assert offenders == []
+
+
+@pytest.mark.parametrize(
+    ("graph", "expected"),
+    [
+        ({"tdcr.a": {"tdcr.b"}, "tdcr.b": {"tdcr.a"}}, ["tdcr.a", "tdcr.b", "tdcr.a"]),
+        ({"tdcr.a": {"tdcr.b"}, "tdcr.b": set()}, None),
+        ({"tdcr.p": {"tdcr.p.m"}, "tdcr.p.m": {"tdcr.p"}}, None),
+    ],
+)
+def test_the_cycle_finder_finds_cycles(graph, expected):
+    assert find_cycle(graph) == expected
