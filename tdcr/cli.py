@@ -42,14 +42,12 @@ one line. Everything else is an internal error and shows its traceback."""
 
 @click.group()
 @click.version_option(__version__, prog_name="tdcr")
-@click.option("--debug", is_flag=True, help="Show full tracebacks for errors.")
-@click.pass_context
-def cli(context: click.Context, debug: bool) -> None:
+@click.option("--debug", is_flag=True, help="Show full tracebacks for errors (read by :func:`main`).")
+def cli(debug: bool) -> None:
     """tdcr: take a tendon-driven continuum robot from no model to a learned controller.
 
     Stages: plant (twin + interface) → sysid → experts → envs → agents → experiments → report.
     """
-    context.obj = {"debug": debug}
 
 
 cli.add_command(plant)

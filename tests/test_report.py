@@ -137,7 +137,7 @@ def pipeline(tmp_path):
     )
     write(tmp_path, "sim_expert/sim_expert.json", sim_expert(1, 33.1))
     write(tmp_path, "robust_sim_expert/sim_expert.json", sim_expert(2, 21.7))
-    for figure in figures(tmp_path, {}):
+    for figure in figures({}):
         image = tmp_path / figure.file
         image.parent.mkdir(parents=True, exist_ok=True)
         image.write_bytes(b"\x89PNG placeholder")
@@ -152,7 +152,7 @@ def captions(report: str) -> dict[str, str]:
 
 def test_every_figure_is_in_the_report_with_the_thesis_statement_and_our_numbers(pipeline):
     summary = build_report(pipeline)
-    listed = figures(pipeline, summary)
+    listed = figures(summary)
     shown = captions((pipeline / "report.html").read_text())
     assert summary["missing_figures"] == []
     assert len(shown) == len(listed) == 25

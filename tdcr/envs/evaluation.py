@@ -130,11 +130,6 @@ Policy = Callable[[np.ndarray], np.ndarray]
 """Observation → action in [-1, 1]² (deterministic)."""
 
 
-def as_policy(model) -> Policy:
-    """Wrap anything with SB3's ``predict(obs, deterministic=True)``."""
-    return lambda observation: model.predict(observation, deterministic=True)[0]
-
-
 def rollout(
     policy: Policy,
     backend: Backend,

@@ -32,6 +32,7 @@ from typing import Any
 
 import matplotlib
 import numpy as np
+from scipy import stats
 from scipy.stats import mannwhitneyu
 
 from tdcr.agents.config import SacConfig, WarmStartConfig, as_tuple
@@ -191,15 +192,26 @@ def trial_specs(config: StudyConfig, folder: Path) -> list[dict[str, Any]]:
 def bootstrap_ci(
     values: np.ndarray, statistic, rng: np.random.Generator, level: float = 0.95
 ) -> tuple[float, float]:
-    """Percentile bootstrap CI of ``statistic`` over the first axis."""
+    """Bias-corrected and accelerated (BCa) bootstrap CI of ``statistic`` over the first axis
+    (:func:`scipy.stats.bootstrap`; BCa suits the 5–10 seeds of a study). One value, or values
+    that are all equal, give the point itself; where BCa is undefined (e.g. 2 values whose
+    jackknife is degenerate) the percentile interval is used."""
     values = np.asarray(values, dtype=float)
-    if len(values) == 1:
+    if len(values) == 1 or np.all(values == values[0]):
         point = float(statistic(values, axis=0))
         return point, point
-    samples = rng.integers(0, len(values), size=(BOOTSTRAP_SAMPLES, len(values)))
-    stats = statistic(values[samples], axis=1)
-    tail = (1 - level) / 2 * 100
-    return float(np.percentile(stats, tail)), float(np.percentile(stats, 100 - tail))
+    for method in ("BCa", "percentile"):
+        interval = stats.bootstrap(
+            (values,),
+            statistic,
+            n_resamples=BOOTSTRAP_SAMPLES,
+            confidence_level=level,
+            method=method,
+            rng=rng,
+        ).confidence_interval
+        if np.isfinite(interval.low) and np.isfinite(interval.high):
+            break
+    return float(interval.low), float(interval.high)
 
 
 def steps_to_threshold(evaluations: list[dict], threshold_mm: float) -> float:

@@ -125,7 +125,7 @@ def _sim_expert_summary(run: dict) -> dict:
     }
 
 
-def figures(folder: Path, summary: dict) -> list[Figure]:
+def figures(summary: dict) -> list[Figure]:
     """The figures with captions: thesis claim vs ours."""
     plant = summary.get("plant", {})
     narx = summary.get("narx", {})
@@ -445,7 +445,7 @@ def build_report(folder: Path) -> dict:
         f"<h1>tdcr pipeline report</h1><p>Folder: {html.escape(str(folder))}</p>",
     ]
     missing = []
-    for figure in figures(folder, summary):
+    for figure in figures(summary):
         path = folder / figure.file
         if not path.exists():
             missing.append(figure.file)
