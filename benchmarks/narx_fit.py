@@ -92,8 +92,8 @@ def main() -> None:
         fit_seconds = time.perf_counter() - started
         model.save(folder / "model.npz")
         models[kind], validation_runs[kind] = model, validation_run
-        checks = validate(model, validation_run).figures()
-        step = step_comparison(model, step_run).figures()
+        checks = validate(model, validation_run).metrics()
+        step = step_comparison(model, step_run).metrics()
         results[kind] = {
             "fit_seconds": fit_seconds,
             "stage1_seconds": model.metadata["seconds"]["stage1"],
@@ -110,14 +110,14 @@ def main() -> None:
         if kind == "square":
             results["jacobian_timing"] = time_jacobians(model, identification)
     results["cross_validation_max_percent_of_range"] = {
-        f"{trained}_model_on_{run}_run": validate(model, validation_runs[run]).figures()[
+        f"{trained}_model_on_{run}_run": validate(model, validation_runs[run]).metrics()[
             "free_run_max_error_percent_of_range"
         ]
         for trained, model in models.items()
         for run in validation_runs
     }
     results["cross_validation_rmse_mm"] = {
-        f"{trained}_model_on_{run}_run": validate(model, validation_runs[run]).figures()["free_run_rmse_mm"]
+        f"{trained}_model_on_{run}_run": validate(model, validation_runs[run]).metrics()["free_run_rmse_mm"]
         for trained, model in models.items()
         for run in validation_runs
     }

@@ -68,7 +68,7 @@ def test_verdicts_need_non_overlapping_intervals():
         "fast": arm("fast", [400, 600, 200, 400, 600], [2, 3, 2, 3, 2]),
         "same": arm("same", [4200, 5400, 4000, 5000, 4800], [10, 9, 11, 10, 10]),
     }
-    figures = {name: a.figures(rng, 6000) for name, a in arms.items()}
+    figures = {name: a.metrics(rng, 6000) for name, a in arms.items()}
     result = verdicts(arms, figures)
     assert result["fast"]["sample_complexity"] == "reduced"
     assert result["fast"]["auc_lower_than_random_p"] < 0.01
@@ -79,7 +79,7 @@ def test_budgets_too_small_to_decide_give_no_verdict():
     rng = np.random.default_rng(0)
     # the quick profile: 1,000 steps × 2 seeds, random never below 5 mm, the warm start from step 0
     quick = {"random": arm("random", [np.inf, np.inf], [30, 31]), "warm": arm("warm", [0, 0], [4, 5])}
-    result = verdicts(quick, {name: a.figures(rng, 1000) for name, a in quick.items()})["warm"]
+    result = verdicts(quick, {name: a.metrics(rng, 1000) for name, a in quick.items()})["warm"]
     assert result["sample_complexity"] == "budget too small to decide"
     assert result["undecided_because"] == "2 seeds, a verdict needs at least 3"
     assert result["fewer_steps_factor"] is None
@@ -89,7 +89,7 @@ def test_budgets_too_small_to_decide_give_no_verdict():
         "random": arm("random", [np.inf, 5000, np.inf, np.inf, 4000], [30] * 5),
         "warm": arm("warm", [0, 200, 0, 0, 400], [4] * 5),
     }
-    result = verdicts(censored, {name: a.figures(rng, 6000) for name, a in censored.items()})["warm"]
+    result = verdicts(censored, {name: a.metrics(rng, 6000) for name, a in censored.items()})["warm"]
     assert result["sample_complexity"] == "budget too small to decide"
     assert result["undecided_because"].startswith("random's steps to the threshold not measured")
     # three seeds, random measured: a verdict
@@ -97,14 +97,14 @@ def test_budgets_too_small_to_decide_give_no_verdict():
         "random": arm("random", [4000, 4400, 4200], [9, 10, 11]),
         "warm": arm("warm", [200, 400, 200], [2, 3, 2]),
     }
-    result = verdicts(decided, {name: a.figures(rng, 6000) for name, a in decided.items()})["warm"]
+    result = verdicts(decided, {name: a.metrics(rng, 6000) for name, a in decided.items()})["warm"]
     assert result["sample_complexity"] == "reduced"
     assert result["fewer_steps_factor"] == pytest.approx(4200 / 200)
     assert "undecided_because" not in result
 
 
 def test_never_reaching_the_threshold_is_reported_as_beyond_the_budget():
-    figures = arm("slow", [float("inf")] * 3, [9, 9, 9]).figures(np.random.default_rng(0), 6000)
+    figures = arm("slow", [float("inf")] * 3, [9, 9, 9]).metrics(np.random.default_rng(0), 6000)
     assert figures["steps_to_threshold_median"] == "> 6000"
     assert figures["seeds_reaching_threshold"] == 0
 

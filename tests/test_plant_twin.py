@@ -27,7 +27,7 @@ def settled(config: TwinConfig, command: tuple[float, float], hold_s: float = 3.
 # --- 1. antagonistic pairs, static map -----------------------------------------------------------
 def test_static_map_is_monotone_and_symmetric():
     result = ch.static_map(DEFAULT, pair=0, n_levels=9)
-    figures = result.figures()
+    figures = result.metrics()
     assert figures["monotone"]
     assert figures["asymmetry_mm"] < 1.0
 
@@ -81,7 +81,7 @@ def test_extra_transport_delay_shifts_the_peak_by_the_same_samples():
 
 # --- 3. ringing ---------------------------------------------------------------------------------
 def test_step_response_rings_like_a_lightly_damped_first_mode():
-    figures = ch.step_response(DEFAULT).figures()
+    figures = ch.step_response(DEFAULT).metrics()
     assert figures["overshoot_percent"] > 20
     assert 2.0 < figures["oscillation_hz"] < 4.0
     assert 0.03 < figures["damping_ratio"] < 0.2
@@ -90,14 +90,14 @@ def test_step_response_rings_like_a_lightly_damped_first_mode():
 def test_more_joint_damping_rings_less():
     damped = dataclasses.replace(DEFAULT, damping_time_s=4 * DEFAULT.damping_time_s)
     assert (
-        ch.step_response(damped).figures()["overshoot_percent"]
-        < ch.step_response(DEFAULT).figures()["overshoot_percent"]
+        ch.step_response(damped).metrics()["overshoot_percent"]
+        < ch.step_response(DEFAULT).metrics()["overshoot_percent"]
     )
 
 
 # --- 4. stiction ----------------------------------------------------------------------------------
 def test_friction_traces_a_loop_and_none_without():
-    figures = ch.hysteresis_loop(DEFAULT, step_mm=1.0).figures()
+    figures = ch.hysteresis_loop(DEFAULT, step_mm=1.0).metrics()
     assert figures["loop_area_with_friction_mm2"] > 20 * figures["loop_area_without_friction_mm2"]
     assert figures["loop_area_without_friction_mm2"] < 10.0
 
@@ -106,14 +106,14 @@ def test_residual_at_zero_is_the_play_times_the_static_gain():
     # Friction F in the holes is a play of half-width F/k in the tendon path, so at u = 0 the
     # descending and ascending branches sit ±(F/k)·(dx/du) from the frictionless map.
     gain = (settled(QUIET, (1.0, 0.0))[0] - settled(QUIET, (-1.0, 0.0))[0]) / 2.0
-    residual = ch.hysteresis_loop(DEFAULT, step_mm=1.0).figures()["residual_at_zero_with_friction_mm"]
+    residual = ch.hysteresis_loop(DEFAULT, step_mm=1.0).metrics()["residual_at_zero_with_friction_mm"]
     assert residual == pytest.approx(DEFAULT.friction_play_mm * gain, rel=0.25)
 
 
 # --- 5. creep ---------------------------------------------------------------------------------------
 def test_hour_long_hold_shifts_the_rest_position_only_with_creep():
     result = ch.creep_experiment(DEFAULT, resets=2)
-    figures = result.figures()
+    figures = result.metrics()
     assert figures["rest_shift_creep_only_mm"] > 3.0
     assert figures["rest_shift_no_creep_mm"] < 0.3
     after = result.rests_mm["creep_only"][1].mean(axis=0)
@@ -125,8 +125,8 @@ def test_creep_follows_its_time_constant():
     # shift of holding 10 τ.
     frictionless = dataclasses.replace(DEFAULT, tendon_friction_n=0.0)
     tau = frictionless.creep_timeconst_s
-    half = ch.creep_experiment(frictionless, hold_s=tau * math.log(2), resets=1).figures()
-    full = ch.creep_experiment(frictionless, hold_s=10 * tau, resets=1).figures()
+    half = ch.creep_experiment(frictionless, hold_s=tau * math.log(2), resets=1).metrics()
+    full = ch.creep_experiment(frictionless, hold_s=10 * tau, resets=1).metrics()
     assert half["rest_shift_creep_only_mm"] / full["rest_shift_creep_only_mm"] == pytest.approx(0.5, abs=0.08)
 
 
@@ -140,7 +140,7 @@ def test_hold_advances_the_clock_by_its_duration():
 
 # --- 6. tracker ------------------------------------------------------------------------------------
 def test_dropouts_rise_with_acceleration():
-    figures = ch.dropout_statistics(DEFAULT, n_samples=2400).figures()
+    figures = ch.dropout_statistics(DEFAULT, n_samples=2400).metrics()
     assert figures["invalid_fraction_high_accel_half"] > 3 * figures["invalid_fraction_low_accel_half"]
     assert figures["invalid_fraction_outer_half"] > figures["invalid_fraction_inner_half"]
     assert 0.005 < figures["invalid_fraction"] < 0.15

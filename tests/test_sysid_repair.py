@@ -140,7 +140,7 @@ def test_reconstruction_error_grows_with_gap_length_on_a_smooth_signal():
     means = [e.mean() for e in check.errors_mm]
     assert means[0] < means[1] < means[2]
     assert means[0] < 1.0  # one missing sample of a 1.5 Hz, 30 mm sine
-    assert set(check.figures()) == {"1", "2", "3", "4", "5", "6"}
+    assert set(check.metrics()) == {"1", "2", "3", "4", "5", "6"}
 
 
 def test_reconstruction_of_a_line_is_exact():

@@ -26,7 +26,7 @@ class OpenLoopRuns:
 
     paths_mm: np.ndarray
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         final = self.paths_mm[:, -1]
         centre = final.mean(axis=0)
         return {
@@ -85,7 +85,7 @@ def plot_open_loop(result: OpenLoopRuns, goal_mm: np.ndarray, path: Path, title:
         ax.plot(run[:, 0], run[:, 2], lw=0.9, label=f"replay {k + 1}")
         ax.scatter(run[-1, 0], run[-1, 2], s=12)
     ax.scatter(goal_mm[0], goal_mm[2], marker="x", color="k", s=60, label="goal (model)")
-    spread = result.figures()["final_spread_mm"]
+    spread = result.metrics()["final_spread_mm"]
     ax.set(
         xlabel="tip x (mm)",
         ylabel="tip z (mm)",
@@ -117,7 +117,7 @@ def robustness_study(model, experts, policy_path: Path, plant: Plant, folder: Pa
         plot = plot_open_loop(
             result, experts.points_mm[goal], folder / f"{name}_open_loop.png", name.replace("_", " ")
         )
-        payload[name] = {**result.figures(), "goal_mm": experts.points_mm[goal].tolist(), "plot": str(plot)}
+        payload[name] = {**result.metrics(), "goal_mm": experts.points_mm[goal].tolist(), "plot": str(plot)}
     payload["safety"] = plant.description()
     write_json_atomic(folder / "robustness.json", payload)
     return payload

@@ -120,7 +120,7 @@ def study(
 
         result = creep_experiment(load_twin_config(config_path, None))
         out.mkdir(parents=True, exist_ok=True)
-        emit({**result.figures(), "plot": str(plot_creep(result, out / "hysteresis.png"))}, as_json)
+        emit({**result.metrics(), "plot": str(plot_creep(result, out / "hysteresis.png"))}, as_json)
         return
     arms: dict = {"random": None}
     for item in inits:

@@ -22,36 +22,93 @@ from tdcr.plant import ConfigError, TwinConfig
 
 @dataclass(frozen=True)
 class Profile:
-    """Budgets of one pipeline run."""
+    """Budgets of one pipeline run (the stages read these by name; each stage's fingerprint
+    holds the fields it reads)."""
 
     name: str
     identification_samples: int
+    """Samples of the identification run (40 Hz: 36,000 = the thesis's 15 min)."""
     validation_samples: int
+    """Samples of the separate validation run (thesis: 4,800 = 2 min)."""
     br_epochs: int
+    """NARX stage 1 (Bayesian-regularised LM) epoch cap."""
     lm_epochs: int
+    """NARX stage 2 (closed-loop LM) epoch cap."""
     expert_iterations: int
+    """L-BFGS-B iterations per round of expert trajectory optimisation."""
     clone_epochs: int
+    """Behaviour-cloning epoch cap."""
     sim_expert_steps: int
+    """Simulated model steps of the sim expert's analytic-policy-gradient learner
+    (iterations × 256 episodes × 120 steps)."""
     sim_expert_evaluations: int
+    """Validations of the sim expert over its training."""
     seeds: int
+    """Seeds per arm of the sample-complexity study and the beyond-the-thesis arms."""
     study_episodes: int
+    """Plant episodes (× 200 steps) per trial of the sample-complexity study (thesis: 300)."""
     study_evaluations: int
+    """Evaluations per study trial (thesis: 13)."""
     local_episodes: int
+    """Plant episodes of the from-scratch local policy (thesis: 500)."""
     global_episodes: int
+    """Plant episodes of the from-scratch global policy (thesis: 500)."""
     global_evaluations: int
+    """Evaluations of the global policy on the skew-sine reference (thesis: 20)."""
     beyond_episodes: int
-    """Episodes per trial of the beyond-the-thesis arms."""
+    """Plant episodes per trial of the beyond-the-thesis arms."""
 
 
 PROFILES = {
-    "quick": Profile("quick", 6_000, 1_200, 15, 5, 30, 60, 2_500_000, 6, 2, 15, 5, 20, 20, 4, 5),
+    "quick": Profile(
+        name="quick",
+        identification_samples=6_000,
+        validation_samples=1_200,
+        br_epochs=15,
+        lm_epochs=5,
+        expert_iterations=30,
+        clone_epochs=60,
+        sim_expert_steps=2_500_000,
+        sim_expert_evaluations=6,
+        seeds=2,
+        study_episodes=15,
+        study_evaluations=5,
+        local_episodes=20,
+        global_episodes=20,
+        global_evaluations=4,
+        beyond_episodes=5,
+    ),
     "thesis": Profile(
-        "thesis", 36_000, 4_800, 60, 40, 60, 300, 30_000_000, 100, 5, 300, 13, 500, 500, 20, 40
+        name="thesis",
+        identification_samples=36_000,
+        validation_samples=4_800,
+        br_epochs=60,
+        lm_epochs=40,
+        expert_iterations=60,
+        clone_epochs=300,
+        sim_expert_steps=30_000_000,
+        sim_expert_evaluations=100,
+        seeds=5,
+        study_episodes=300,
+        study_evaluations=13,
+        local_episodes=500,
+        global_episodes=500,
+        global_evaluations=20,
+        beyond_episodes=40,
     ),
 }
-"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers.
-``sim_expert_steps`` counts simulated model steps of the analytic-policy-gradient learner
-(iterations × 256 episodes × 120 steps: 81 iterations quick, 976 thesis; issue 13)."""
+"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers
+(its sim expert: 976 learner iterations; quick: 81)."""
+
+
+STEP_RUN_SAMPLES = 200
+"""Samples of the step run that compares model and plant (fig. 4.4): 5 s at 40 Hz."""
+MAX_INVALID_FRACTION = 0.5
+"""Repair refuses runs with more invalid samples than this (as ``tdcr sysid repair``)."""
+CORRELATION_MAX_LAG = 40
+"""Lags (samples) of the correlation analysis (fig. 3.8; as ``tdcr sysid analyze``)."""
+SWEEP_GRID = 5
+"""Points per axis of the plant's steady-state sweep (fig. 3.10)."""
 
 
 @dataclass
@@ -85,11 +142,11 @@ def _collect(ctx: Context) -> dict:
     return run_collect(
         ctx.twin,
         ctx.path("sysid"),
-        p.identification_samples,
-        p.validation_samples,
-        200,
-        "square",
-        ctx.seed,
+        samples=p.identification_samples,
+        validation_samples=p.validation_samples,
+        step_samples=STEP_RUN_SAMPLES,
+        excitation="square",
+        seed=ctx.seed,
         force=True,
     )
 
@@ -99,7 +156,10 @@ def _repair(ctx: Context) -> dict:
 
     return {
         kind: run_repair(
-            ctx.path(f"sysid/{kind}.parquet"), ctx.path(f"sysid/{kind}.repaired.parquet"), 0.5, force=True
+            ctx.path(f"sysid/{kind}.parquet"),
+            ctx.path(f"sysid/{kind}.repaired.parquet"),
+            max_invalid=MAX_INVALID_FRACTION,
+            force=True,
         )
         for kind in ("identification", "validation", "step")
     }
@@ -108,7 +168,9 @@ def _repair(ctx: Context) -> dict:
 def _analyze(ctx: Context) -> dict:
     from tdcr.sysid.workflow import run_analyze
 
-    return run_analyze(ctx.path("sysid/identification.repaired.parquet"), ctx.path("sysid"), 40)
+    return run_analyze(
+        ctx.path("sysid/identification.repaired.parquet"), ctx.path("sysid"), max_lag=CORRELATION_MAX_LAG
+    )
 
 
 def _identify(ctx: Context) -> dict:
@@ -139,7 +201,7 @@ def _plant(ctx: Context) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     return {
         "info": plant_info_payload(ctx.twin),
-        "sweep": run_sweep(ctx.twin, folder, 5, 1.0),
+        "sweep": run_sweep(ctx.twin, folder, grid=SWEEP_GRID, extent=1.0),
         "characterisation": run_characterise(ctx.twin, folder),
     }
 
@@ -196,15 +258,18 @@ def _ensemble(ctx: Context) -> dict:
     collected = run_collect(
         ctx.twin,
         folder,
-        p.identification_samples,
-        p.validation_samples,
-        200,
-        "multisine",
-        ctx.seed,
+        samples=p.identification_samples,
+        validation_samples=p.validation_samples,
+        step_samples=STEP_RUN_SAMPLES,
+        excitation="multisine",
+        seed=ctx.seed,
         force=True,
     )
     repaired = run_repair(
-        folder / "identification.parquet", folder / "identification.repaired.parquet", 0.5, force=True
+        folder / "identification.parquet",
+        folder / "identification.repaired.parquet",
+        max_invalid=MAX_INVALID_FRACTION,
+        force=True,
     )
     models = {}
     for name, data, seed in (

@@ -252,7 +252,7 @@ class ArmSummary:
     final_rollouts: list[dict]
     """Metrics of each seed's last rollout (RMS error, oscillation index, ...)."""
 
-    def figures(self, rng: np.random.Generator, budget: int) -> dict:
+    def metrics(self, rng: np.random.Generator, budget: int) -> dict:
         finite = np.where(np.isfinite(self.to_threshold), self.to_threshold, 2 * budget)
         low, high = bootstrap_ci(finite, np.median, rng)
         return {
@@ -478,7 +478,7 @@ def run_study(
     results = run_trials(trial_specs(config, folder), executor, workers, address, progress)
     arms = summarise(results, config)
     rng = np.random.default_rng(0)
-    figures = {name: arm.figures(rng, config.steps) for name, arm in arms.items()}
+    figures = {name: arm.metrics(rng, config.steps) for name, arm in arms.items()}
     payload = {
         "threshold_mm": config.threshold_mm,
         "budget_steps": config.steps,

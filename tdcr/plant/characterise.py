@@ -45,7 +45,7 @@ class StaticMap:
     commands_mm: np.ndarray
     positions_mm: np.ndarray
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         axis = self.positions_mm[:, self.pair]
         mirrored = self.positions_mm[::-1, self.pair]
         return {
@@ -98,7 +98,7 @@ class CrossCorrelation:
         """Lag (samples) of the largest |correlation| between a command and an axis."""
         return int(self.lags[np.argmax(np.abs(self.correlation[command, axis]))])
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         return {
             "peak_lag_A_to_x_samples": self.peak_lag(0, 0),
             "peak_lag_B_to_y_samples": self.peak_lag(1, 1),
@@ -157,7 +157,7 @@ class StepResponse:
     step_mm: float
     step_time_s: float
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         x = self.positions_mm[:, 0]
         before = x[self.times_s < self.step_time_s]
         after = x[self.times_s >= self.step_time_s]
@@ -236,7 +236,7 @@ class HysteresisLoop:
         zeros = np.nonzero(np.isclose(u, 0.0))[0]
         return float(abs(xc[zeros[0]] - xc[zeros[-1]]) / 2)
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         u = self.commands_mm[self.cycle]
         return {
             "loop_area_with_friction_mm2": self.loop_area(u, self.x_with_friction_mm[self.cycle]),
@@ -287,7 +287,7 @@ class CreepExperiment:
     def shift(before: np.ndarray, after: np.ndarray) -> float:
         return float(np.linalg.norm(after.mean(axis=0) - before.mean(axis=0)))
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         before, after = self.rests_mm["creep_only"]
         return {
             "hold_command_mm": list(self.hold_command_mm),
@@ -354,7 +354,7 @@ class DropoutStatistics:
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(counts > 0, invalid / np.maximum(counts, 1), np.nan), counts
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         rates, counts = self.rates()
         low, high = _split_means(self.invalid, self.accelerations_m_s2)
         inner, outer = _split_means(self.invalid, self.lateral_mm)
@@ -408,9 +408,9 @@ class Characterisation:
     safety: dict = dataclasses.field(default_factory=dict)
     """The safety layer's config every analysis ran under."""
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         """Figures of merit of every analysis and the safety config, JSON-ready."""
-        return {**{name: getattr(self, name).figures() for name in ANALYSES}, "safety": self.safety}
+        return {**{name: getattr(self, name).metrics() for name in ANALYSES}, "safety": self.safety}
 
 
 ANALYSES = {

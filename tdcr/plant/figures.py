@@ -59,7 +59,7 @@ def plot_step_response(result: StepResponse, path: Path) -> Path:
     figure, ax = new_figure()
     ax.plot(result.times_s, result.positions_mm[:, 0], label="tip x")
     ax.axvline(result.step_time_s, color="k", ls=":", lw=0.8, label=f"step of A: {result.step_mm} mm")
-    figures = result.figures()
+    figures = result.metrics()
     ax.set(
         xlabel="time (s)",
         ylabel="tip x (mm)",
@@ -74,7 +74,7 @@ def plot_step_response(result: StepResponse, path: Path) -> Path:
 def plot_hysteresis(result: HysteresisLoop, path: Path) -> Path:
     figure, ax = new_figure()
     u = result.commands_mm[result.cycle]
-    figures = result.figures()
+    figures = result.metrics()
     ax.plot(
         u,
         result.x_with_friction_mm[result.cycle],

@@ -65,7 +65,7 @@ def run_characterise(config: TwinConfig, folder: Path) -> dict[str, Any]:
     plots = plot_characterisation(result, folder)
     config.save(folder / "config.json")
     payload = {
-        **result.figures(),
+        **result.metrics(),
         "plots": {name: str(path) for name, path in plots.items()},
         "wall_time_s": time.perf_counter() - started,
     }

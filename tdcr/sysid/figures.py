@@ -53,7 +53,7 @@ def plot_validation_errors(result: Validation, path: Path) -> Path:
     figure, axes = new_figure(3, 1, width_in=9, height_in=6)
     errors = result.errors_mm
     times = result.time_s[result.seeds :]
-    figures = result.figures()
+    figures = result.metrics()
     for i, (ax, axis) in enumerate(zip(axes, AXES, strict=True)):
         ax.plot(times, errors[:, i], lw=0.7)
         ax.axhline(0, color="k", lw=0.5)
@@ -71,7 +71,7 @@ def plot_validation_errors(result: Validation, path: Path) -> Path:
 def plot_step_comparison(result: StepComparison, path: Path) -> Path:
     """Step response of plant and model (fig. 4.4)."""
     figure, ax = new_figure()
-    figures = result.figures()
+    figures = result.metrics()
     for name, response in (("plant", result.plant), ("model", result.model)):
         ax.plot(
             response.times_s,

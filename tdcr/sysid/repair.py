@@ -205,7 +205,7 @@ class ReconstructionCheck:
     errors_mm: list[np.ndarray]
     """Per gap length, the distance (mm) of each reconstructed sample from the truth."""
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         return {
             str(int(g)): {
                 "mean_mm": float(e.mean()),

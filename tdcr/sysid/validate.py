@@ -35,7 +35,7 @@ class Validation:
     def errors_mm(self) -> np.ndarray:
         return (self.predicted_mm - self.measured_mm)[self.seeds :]
 
-    def figures(self) -> dict:
+    def metrics(self) -> dict:
         errors = self.errors_mm
         one_step = self.one_step_mm - self.measured_mm[self.seeds :]
         max_error = np.abs(errors).max(axis=0)
@@ -76,8 +76,8 @@ class StepComparison:
     plant: StepResponse
     model: StepResponse
 
-    def figures(self) -> dict:
-        plant, model = self.plant.figures(), self.model.figures()
+    def metrics(self) -> dict:
+        plant, model = self.plant.metrics(), self.model.metrics()
         return {
             "plant": plant,
             "model": model,

@@ -69,7 +69,7 @@ def run_repair(source: Path, target: Path, max_invalid: float, force: bool) -> d
         "complete": recording.complete,
         "invalid_fraction": float(1 - recording.valid.mean()),
         **repaired.metadata["repair"],
-        "reconstruction_error_by_gap_length": check.figures(),
+        "reconstruction_error_by_gap_length": check.metrics(),
         "plot": str(plot),
     }
 
@@ -128,14 +128,14 @@ def run_validate(model_path: Path, run: Path, step: Path | None, folder: Path) -
     payload: dict[str, Any] = {
         "model": str(model_path),
         "run": str(run),
-        **validation.figures(),
+        **validation.metrics(),
         "plots": {
             "validation": str(plot_validation(validation, folder / "validation.png")),
             "validation_errors": str(plot_validation_errors(validation, folder / "validation_errors.png")),
         },
     }
     if comparison is not None:
-        payload["step_response"] = comparison.figures()
+        payload["step_response"] = comparison.metrics()
         payload["plots"]["step_response"] = str(
             plot_step_comparison(comparison, folder / "step_response.png")
         )
