@@ -2,7 +2,7 @@
 
 Random actions; ``ReachEnv`` with a local task. The vectorised case is Gymnasium's
 ``SyncVectorEnv`` over 16 model envs (what SB3's DummyVecEnv does too). The batched env
-(``BatchReachEnv``, issue 13) steps N envs in one NumPy call, global task (auto-reset every
+(``BatchReachEnv``) steps N envs in one NumPy call, global task (auto-reset every
 200 steps included), plain and randomised over a 3-model ensemble with delay and gain.
 
     python benchmarks/env_speed.py [--json] [--steps 4000]

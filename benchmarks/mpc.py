@@ -1,4 +1,4 @@
-"""MPC on the evaluation protocol (issue 14): metrics, solve time per step, deadline misses.
+"""MPC on the evaluation protocol: metrics, solve time per step, deadline misses.
 
 Runs :func:`tdcr.agents.mpc.evaluate_mpc` on the model and on the default twin (through
 the plant backend and its safety layer) over the 12-goal step and skew-sine references,

@@ -1,4 +1,4 @@
-"""Learners for the sim expert compared (issue 13): wall time, score on the model, zero-shot on the twin.
+"""Learners for the sim expert compared: wall time, score on the model, zero-shot on the twin.
 
 * ``apg``: analytic policy gradients through the NARX model (``tdcr.agents.apg``);
 * ``sac``: SB3 SAC on the batched env (``BatchReachEnv``), the FastSAC recipe: hundreds of

@@ -1,4 +1,4 @@
-"""Analytic policy gradients through the NARX model (issue 13): the same MDP as the env,
+"""Analytic policy gradients through the NARX model: the same MDP as the env,
 correct gradients, learning on a known linear system, reproducibility, policy-file use."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Resuming SAC from a checkpoint: bit-exact against the uninterrupted run (issue 8)."""
+"""Resuming SAC from a checkpoint: bit-exact against the uninterrupted run."""
 
 from __future__ import annotations
 

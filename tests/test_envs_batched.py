@@ -1,4 +1,4 @@
-"""The batched model env against ReachEnv, step by step (issue 13)."""
+"""The batched model env against ReachEnv, step by step."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Model-based policy learning: analytic policy gradients through the NARX model (issue 13).
+"""Model-based policy learning: analytic policy gradients through the NARX model.
 
 The policy (the SAC actor's network: ``net_arch`` ReLU layers, a linear mean head, tanh) is
 run closed loop on the differentiable free run of the identified model
@@ -50,7 +50,7 @@ Evaluator = Any
 @dataclass(frozen=True)
 class ApgConfig:
     """Knobs of analytic-policy-gradient training (defaults: chosen by the runs in
-    ``benchmarks/RESULTS.md``, issue 13)."""
+    ``benchmarks/RESULTS.md``)."""
 
     iterations: int = 100
     """Gradient steps (one per batch of episodes)."""

@@ -1,5 +1,5 @@
 """DAgger from MPC (Ross et al. 2011): the SAC actor trained on MPC's actions at the states
-the student itself visits on the model (issue 14).
+the student itself visits on the model.
 
 Round 0 rolls out MPC on the model env (global task: start and goal from the 3 × 3 grid of
 settled points, as the sim expert trains on); every later round rolls out a mixture: each

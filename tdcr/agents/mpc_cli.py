@@ -1,4 +1,4 @@
-"""``tdcr mpc``: model-predictive control on the identified NARX model (issue 14)."""
+"""``tdcr mpc``: model-predictive control on the identified NARX model."""
 
 from __future__ import annotations
 

@@ -34,7 +34,7 @@ from tdcr.sysid.narx import NarxModel
 PRIOR_EPISODES = 50
 """Episodes of the trained sim expert on the (first) model kept as prior data."""
 PLANT_LAG_STEPS = 11
-"""The plant's lag from command to tip (samples, issue 13): what bounds a policy that sees
+"""The plant's lag from command to tip (samples): what bounds a policy that sees
 only the current goal on a moving reference."""
 
 

@@ -1,4 +1,4 @@
-"""Offset-free model-predictive control on the identified NARX model (issue 14).
+"""Offset-free model-predictive control on the identified NARX model.
 
 At every tracker period (25 ms) the controller reads the reach environment's observation
 (10 stacked frames of tip position, previous action, goal direction and distance; the

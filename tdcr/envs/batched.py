@@ -1,4 +1,4 @@
-"""The reaching environment on the NARX model, N copies stepped in one NumPy call (issue 13).
+"""The reaching environment on the NARX model, N copies stepped in one NumPy call.
 
 :class:`BatchReachEnv` is an SB3 :class:`~stable_baselines3.common.vec_env.VecEnv` of
 ``n_envs`` :class:`~tdcr.envs.reach.ReachEnv` on the model backend: the same observation and

@@ -1,4 +1,4 @@
-"""A safety layer between any policy and any :class:`Plant` (issues 8 and 12).
+"""A safety layer between any policy and any :class:`Plant`.
 
 :class:`SafePlant` wraps a plant and guarantees, whatever it is asked to send:
 
