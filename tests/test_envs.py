@@ -228,3 +228,17 @@ def test_no_stored_transition_spans_a_safe_stop():
     # terminal): the next transition starts from the reset.
     dones, timeouts = buffer.dones[:n, 0], buffer.timeouts[:n, 0]
     assert np.all(dones[stopped] == 1) and np.array_equal(dones, timeouts)
+
+
+def test_an_evaluation_rollout_counts_the_safe_stops_it_went_through():
+    """Full tendon A every other step: 8 mm > 6.75 mm stops the plant each time (5 of 10)."""
+    from tdcr.envs.evaluation import rollout
+
+    plant = SafePlant(TensionPlant(), SafetyConfig(tension_limit_n=1.5))
+    backend = PlantBackend(plant, action_delay_steps=0)
+    steps = iter(range(10))
+    result = rollout(
+        lambda _: np.array([float(next(steps) % 2), 0.0]), backend, np.tile(GOAL, (10, 1)), steps_per_goal=10
+    )
+    assert result.safe_stops == 5 == plant.interventions["tension_stop"]
+    assert result.metrics()["safe_stops"] == 5

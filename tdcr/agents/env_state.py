@@ -39,6 +39,7 @@ import numpy as np
 import torch
 from gymnasium.envs.registration import EnvSpec
 
+from tdcr.errors import TdcrError
 from tdcr.io import write_bytes_atomic
 
 ENV_STATE_FILE = "environment.npz"
@@ -68,8 +69,8 @@ _ADVICE = "delete the checkpoint (or the file) to start afresh"
 _SAME_OPTIONS = "resume with the options the run was started with"
 
 
-class EnvStateError(ValueError):
-    """An env-state file that is corrupt, not ours, or for another env."""
+class EnvStateError(TdcrError):
+    """An env-state file that is corrupt, not ours, or for another env (one line on the CLI)."""
 
 
 class UnsupportedState(TypeError):

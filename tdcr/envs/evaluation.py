@@ -83,6 +83,9 @@ class Rollout:
     actions: np.ndarray
     rewards: np.ndarray
     steps_per_goal: int
+    safe_stops: int = 0
+    """Safe stops of the plant's safety layer during the rollout: each reset the plant to
+    neutral, and the rollout went on from there (what the tip really did)."""
 
     @property
     def errors_mm(self) -> np.ndarray:
@@ -98,6 +101,7 @@ class Rollout:
         * ``oscillation_index_mm_s``: per goal, the RMS tip speed over the last 2 s of its
           slot, averaged; a settled tip scores ≈ 0, a ringing one its ringing speed.
         * ``return``: sum of rewards.
+        * ``safe_stops``: how often the safety layer stopped the plant (0 on the model).
         """
         errors = self.errors_mm
         n_goals = len(errors) // self.steps_per_goal
@@ -123,6 +127,7 @@ class Rollout:
             "overshoot_mm": float(np.mean(overshoot)),
             "oscillation_index_mm_s": float(np.mean(oscillation)),
             "return": float(self.rewards.sum()),
+            "safe_stops": self.safe_stops,
         }
 
 
@@ -141,15 +146,21 @@ def rollout(
     """Follow ``reference_mm`` from the neutral pose with ``policy``."""
     env = ReachEnv(backend, TrackTask(reference_mm, reward_weights=np.asarray(reward_weights)), **env_kwargs)
     observation, _ = env.reset(seed=0)
-    positions, actions, rewards = [], [], []
+    positions, actions, rewards, safe_stops = [], [], [], 0
     for _ in range(len(reference_mm)):
         action = np.asarray(policy(observation), dtype=float)
         observation, reward, _, _, info = env.step(action)
         positions.append(info["position_mm"])
         actions.append(action)
         rewards.append(reward)
+        safe_stops += info.get("safe_stop") is not None
     return Rollout(
-        np.asarray(reference_mm), np.array(positions), np.array(actions), np.array(rewards), steps_per_goal
+        np.asarray(reference_mm),
+        np.array(positions),
+        np.array(actions),
+        np.array(rewards),
+        steps_per_goal,
+        safe_stops,
     )
 
 
