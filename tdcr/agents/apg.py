@@ -38,6 +38,7 @@ from tdcr.agents.policy_file import save_policy
 from tdcr.agents.sac import BEST_POLICY
 from tdcr.envs.batched import tendon_limit_mm
 from tdcr.envs.reach import FRAME_HIGH, FRAME_LOW
+from tdcr.errors import TdcrError
 from tdcr.experts.trajectories import TorchNarx, smooth_norm
 from tdcr.io import write_json_atomic
 from tdcr.plant.coordinates import Workspace
@@ -99,11 +100,11 @@ class ApgConfig:
 
     def __post_init__(self) -> None:
         if min(self.iterations, self.batch, self.horizon, self.history) < 1 or self.evaluations < 2:
-            raise ValueError("iterations, batch, horizon and history must be >= 1, evaluations >= 2")
+            raise TdcrError("iterations, batch, horizon and history must be >= 1, evaluations >= 2")
         if self.goal_bank < 0 or min(self.max_delay_steps, self.action_delay_steps) < 0:
-            raise ValueError("goal_bank and the delays must be >= 0")
+            raise TdcrError("goal_bank and the delays must be >= 0")
         if not 0 <= self.gain_spread < 1 or self.learning_rate <= 0:
-            raise ValueError("gain_spread must lie in [0, 1) and learning_rate be > 0")
+            raise TdcrError("gain_spread must lie in [0, 1) and learning_rate be > 0")
 
     @classmethod
     def for_budget(cls, model_steps: int, evaluations: int, **fields) -> ApgConfig:

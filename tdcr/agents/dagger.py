@@ -32,6 +32,7 @@ from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control import MpcConfig
 from tdcr.envs import GlobalTask, NarxBackend, ReachEnv
+from tdcr.errors import TdcrError
 from tdcr.io import write_bytes_atomic, write_json_atomic
 from tdcr.sysid.narx import NarxModel
 
@@ -55,9 +56,9 @@ class DaggerConfig:
 
     def __post_init__(self) -> None:
         if min(self.rounds + 1, self.episodes_per_round, self.episode_steps, self.parallel_envs) < 1:
-            raise ValueError("rounds must be >= 0; episodes_per_round, episode_steps, parallel_envs >= 1")
+            raise TdcrError("rounds must be >= 0; episodes_per_round, episode_steps, parallel_envs >= 1")
         if not 0 <= self.beta_decay <= 1 or self.max_epochs < 1:
-            raise ValueError("beta_decay must lie in [0, 1] and max_epochs be >= 1")
+            raise TdcrError("beta_decay must lie in [0, 1] and max_epochs be >= 1")
 
 
 @dataclass
@@ -210,7 +211,7 @@ def dagger_study(
     """Train the DAgger student, then evaluate it beside ``others`` (e.g. the behaviour-cloned
     student) on the protocol, on the model and (``plant``) on the twin."""
     if "dagger" in (others or {}):
-        raise ValueError("a policy to compare is named 'dagger', like the DAgger student; rename its file")
+        raise TdcrError("a policy to compare is named 'dagger', like the DAgger student; rename its file")
     run = train_dagger(model_path, folder, config, mpc_config)
     backends = ("model", "plant") if plant else ("model",)
     policies = {"dagger": run.policy, **(others or {})}

@@ -20,6 +20,8 @@ from collections.abc import Callable
 import gymnasium as gym
 import numpy as np
 
+from tdcr.errors import TdcrError
+
 Policy = Callable[[np.ndarray], np.ndarray]
 """Observation → action in [-1, 1]."""
 
@@ -30,7 +32,7 @@ class ResidualAction(gym.Wrapper):
     def __init__(self, env: gym.Env, guide: Policy, scale: float) -> None:
         super().__init__(env)
         if not 0 < scale <= 1:
-            raise ValueError(f"residual scale must lie in (0, 1]. Got {scale}")
+            raise TdcrError(f"residual scale must lie in (0, 1]. Got {scale}")
         self.guide, self.scale = guide, scale
         self._observation: np.ndarray | None = None
 
@@ -51,7 +53,7 @@ def residual_action(guide: Policy, scale: float, observation: np.ndarray, action
     base = np.asarray(guide(observation), dtype=np.float64).reshape(-1)
     residual = np.asarray(action, dtype=np.float64).reshape(-1)
     if not np.all(np.isfinite(residual)):
-        raise ValueError(f"residual action must be finite. Got {residual.tolist()}")
+        raise TdcrError(f"residual action must be finite. Got {residual.tolist()}")
     return np.clip(base + scale * residual, -1.0, 1.0).astype(np.float32)
 
 
@@ -67,7 +69,7 @@ class JumpStart(gym.Wrapper):
     def __init__(self, env: gym.Env, guide: Policy, steps: int, until: int) -> None:
         super().__init__(env)
         if steps < 0 or until < 1:
-            raise ValueError(f"jump start needs steps >= 0 and until >= 1. Got {steps}, {until}")
+            raise TdcrError(f"jump start needs steps >= 0 and until >= 1. Got {steps}, {until}")
         self.guide, self.steps, self.until = guide, steps, until
         self.total_steps = 0
         """Steps taken so far (set it when resuming a run)."""

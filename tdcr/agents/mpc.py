@@ -21,6 +21,7 @@ from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control import MpcConfig, MpcController
 from tdcr.envs import Backend, PlantBackend
 from tdcr.envs.evaluation import Policy, plot_rollout, rollout, skew_sine_reference, step_reference
+from tdcr.errors import TdcrError
 from tdcr.io import write_bytes_atomic
 from tdcr.sysid.narx import NarxModel
 
@@ -73,7 +74,7 @@ def protocol_rollouts(
     results: dict = {}
     for name in references:
         if name not in REFERENCES:
-            raise ValueError(f"reference must be one of {REFERENCES}. Got {name!r}")
+            raise TdcrError(f"reference must be one of {REFERENCES}. Got {name!r}")
         reference = step_reference(goals) if name == "step" else skew_sine_reference(goals, neutral)
         policy = TimedPolicy(make_policy(backend))
         if isinstance(backend, PlantBackend):

@@ -125,7 +125,7 @@ def evaluation_schedule(
     runs may get fewer.
     """
     if n_evaluations < 2:
-        raise ValueError(f"n_evaluations must be >= 2 (the start and the end). Got {n_evaluations}")
+        raise TdcrError(f"n_evaluations must be >= 2 (the start and the end). Got {n_evaluations}")
     fractions = (np.arange(n_evaluations) / (n_evaluations - 1)) ** early
     steps = np.round(fractions * total_steps / episode_steps) * episode_steps
     return sorted({int(min(s, total_steps)) for s in steps} | {int(total_steps)})

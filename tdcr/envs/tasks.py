@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tdcr.errors import TdcrError
+
 
 class Task(abc.ABC):
     """Start and goals of an episode."""
@@ -32,7 +34,7 @@ class Task(abc.ABC):
 def _weights(values) -> np.ndarray:
     weights = np.asarray(values, dtype=float)
     if weights.shape != (3,) or np.any(weights < 0) or not np.any(weights > 0):
-        raise ValueError(f"reward weights must be 3 non-negative numbers, not all 0. Got {values!r}")
+        raise TdcrError(f"reward weights must be 3 non-negative numbers, not all 0. Got {values!r}")
     return weights
 
 
@@ -74,7 +76,7 @@ class GlobalTask(Task):
         self.commands_mm = np.asarray(self.commands_mm, dtype=float)
         self.positions_mm = np.asarray(self.positions_mm, dtype=float)
         if len(self.commands_mm) != len(self.positions_mm) or len(self.commands_mm) == 0:
-            raise ValueError("a global task needs as many commands as positions, at least one")
+            raise TdcrError("a global task needs as many commands as positions, at least one")
         self.reward_weights = _weights(self.reward_weights)
         self._goal = self.positions_mm[0]
 
@@ -98,7 +100,7 @@ class TrackTask(Task):
     def __post_init__(self) -> None:
         self.reference_mm = np.asarray(self.reference_mm, dtype=float)
         if self.reference_mm.ndim != 2 or self.reference_mm.shape[1] != 3 or len(self.reference_mm) == 0:
-            raise ValueError(f"reference must be (T, 3) mm. Got shape {self.reference_mm.shape}")
+            raise TdcrError(f"reference must be (T, 3) mm. Got shape {self.reference_mm.shape}")
         self.reward_weights = _weights(self.reward_weights)
         self.episode_steps = len(self.reference_mm)
 

@@ -37,6 +37,7 @@ from scipy.stats import mannwhitneyu
 
 from tdcr.agents.config import SacConfig, WarmStartConfig, as_tuple
 from tdcr.agents.setup import RunSpec
+from tdcr.errors import TdcrError
 from tdcr.experiments.trials import run_trials
 from tdcr.io import write_json_atomic
 from tdcr.plotting import new_figure, save_figure
@@ -89,7 +90,7 @@ class Arm:
         ):
             unknown = sorted(set(overrides) - allowed)
             if unknown:
-                raise ValueError(f"unknown {what} field(s) {unknown} in an arm; known: {sorted(allowed)}")
+                raise TdcrError(f"unknown {what} field(s) {unknown} in an arm; known: {sorted(allowed)}")
 
     @classmethod
     def from_value(cls, value: Arm | dict | list | tuple | None) -> Arm:
@@ -99,11 +100,11 @@ class Arm:
         if isinstance(value, list | tuple):
             return cls(init=tuple(str(v) for v in value))
         if not isinstance(value, dict):
-            raise ValueError(f"an arm is an object of arm fields or a list of policy files. Got {value!r}")
+            raise TdcrError(f"an arm is an object of arm fields or a list of policy files. Got {value!r}")
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(value) - known)
         if unknown:
-            raise ValueError(f"unknown arm key(s) {unknown}; known: {sorted(known)}")
+            raise TdcrError(f"unknown arm key(s) {unknown}; known: {sorted(known)}")
         files = {
             name: None if value.get(name) is None else as_tuple(value[name], f"arm {name}")
             for name in ("init", "guide")
@@ -157,7 +158,7 @@ def _per_seed(files: tuple[str, ...] | None, arm: str, what: str, seeds: int) ->
     if files is not None and len(files) == 1:
         return files * seeds
     if files is not None and len(files) < seeds:
-        raise ValueError(f"arm {arm!r} has {len(files)} {what} files for {seeds} seeds")
+        raise TdcrError(f"arm {arm!r} has {len(files)} {what} files for {seeds} seeds")
     return files
 
 

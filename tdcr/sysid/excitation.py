@@ -12,6 +12,7 @@ from typing import Literal
 
 import numpy as np
 
+from tdcr.errors import TdcrError
 from tdcr.plant.signals import random_square_wave
 
 ExcitationKind = Literal["square", "multisine", "step"]
@@ -39,12 +40,12 @@ class ExcitationConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in ("square", "multisine", "step"):
-            raise ValueError(f"excitation kind must be 'square', 'multisine' or 'step'. Got {self.kind!r}")
+            raise TdcrError(f"excitation kind must be 'square', 'multisine' or 'step'. Got {self.kind!r}")
         if self.amplitude_mm <= 0 or self.hold_samples < 1 or self.n_tones < 1:
-            raise ValueError("amplitude_mm must be > 0, hold_samples and n_tones >= 1")
+            raise TdcrError("amplitude_mm must be > 0, hold_samples and n_tones >= 1")
         low, high = self.band_hz
         if not 0 < low < high:
-            raise ValueError(f"band_hz must satisfy 0 < low < high. Got {self.band_hz}")
+            raise TdcrError(f"band_hz must satisfy 0 < low < high. Got {self.band_hz}")
 
     def to_dict(self) -> dict:
         return {**asdict(self), "band_hz": list(self.band_hz)}
@@ -64,7 +65,7 @@ def multisine(
     fastest, at low frequency) with equal amplitude and uniform random phases.
     """
     if band_hz[1] >= rate_hz / 2:
-        raise ValueError(f"band_hz upper edge {band_hz[1]} Hz must be below Nyquist ({rate_hz / 2} Hz)")
+        raise TdcrError(f"band_hz upper edge {band_hz[1]} Hz must be below Nyquist ({rate_hz / 2} Hz)")
     t = np.arange(n_samples) / rate_hz
     frequencies = np.geomspace(band_hz[0], band_hz[1], n_tones)
     signals = []
