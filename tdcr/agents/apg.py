@@ -41,6 +41,7 @@ from tdcr.envs.reach import FRAME_HIGH, FRAME_LOW
 from tdcr.errors import TdcrError
 from tdcr.experts.trajectories import TorchNarx, smooth_norm
 from tdcr.io import write_json_atomic
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plant.coordinates import Workspace
 from tdcr.sysid.narx import NarxModel, model_workspace, settled_histories
 
@@ -187,7 +188,7 @@ def goal_bank(
     """The task's points plus ``goal_bank`` random commands over their range, settled on ``model``."""
     extent = np.max(np.abs(commands_mm), axis=0)
     extra = rng.uniform(-extent, extent, (config.goal_bank, 2))
-    settle = round(config.settle_s * 40.0)
+    settle = round(config.settle_s * TRACKER_RATE_HZ)
     settled = settled_histories(model, extra, settle)[1][:, -1] if len(extra) else np.zeros((0, 3))
     return Bank(np.vstack([commands_mm, extra]), np.vstack([positions_mm, settled]))
 
@@ -205,7 +206,7 @@ class ModelRollout:
         self.low = torch.as_tensor(workspace.low_mm)
         self.span = torch.as_tensor(workspace.span_mm)
         self.weights = torch.as_tensor(np.asarray(weights, dtype=float))
-        self.settle_steps = round(config.settle_s * 40.0)
+        self.settle_steps = round(config.settle_s * TRACKER_RATE_HZ)
 
     def draw(self, bank: Bank, rng: np.random.Generator) -> dict:
         """One batch of episodes: start/goal indices, member (equal shares), delay and gain."""

@@ -268,7 +268,13 @@ def evaluate(policy, reference, out, force, as_json, **spec_options) -> None:
 
     from tdcr.agents.policy_file import PolicyFile, check_fits
     from tdcr.agents.setup import assemble
-    from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference, step_reference
+    from tdcr.envs.evaluation import (
+        STEPS_PER_GOAL,
+        plot_rollout,
+        rollout,
+        skew_sine_reference,
+        step_reference,
+    )
 
     refuse_existing(out, force, "rollout.npz", "rollout.png")
     spec = make_spec(**spec_options)
@@ -278,12 +284,12 @@ def evaluate(policy, reference, out, force, as_json, **spec_options) -> None:
     check_fits(fits, int(assembled.env.observation_space.shape[0]), 2, None, str(policy))
     description = assembled.description
     if spec.task == "local":
-        target = np.tile(description["goal_mm"], (200, 1))
+        target = np.tile(description["goal_mm"], (STEPS_PER_GOAL, 1))
     else:
         goals = np.array(description["evaluation_goals_mm"])
         neutral = assembled.backend.reset(None).position_mm
         target = step_reference(goals) if reference == "step" else skew_sine_reference(goals, neutral)
-    result = rollout(actor, assembled.backend, target, spec.reward_weights, steps_per_goal=200)
+    result = rollout(actor, assembled.backend, target, spec.reward_weights, steps_per_goal=STEPS_PER_GOAL)
     out.mkdir(parents=True, exist_ok=True)
     plot = plot_rollout(result, out / "rollout.png", f"{policy.name} on the {spec.backend} ({reference})")
     payload: dict[str, Any] = {"policy": str(policy), **result.metrics(), "plot": str(plot)}

@@ -24,6 +24,7 @@ from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
 from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
 from tdcr.experts.trajectories import ExpertSet
 from tdcr.plant import TwinConfig
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plant.factory import build_plant
 from tdcr.plant.safety import SafePlant
 from tdcr.plotting import new_figure, save_figure
@@ -32,7 +33,7 @@ from tdcr.sysid.narx import NarxModel
 
 def replay_experts(model: NarxModel, experts: ExpertSet) -> Demonstrations:
     """Run every expert input sequence in the model env from its start point."""
-    settle_s = experts.metadata.get("settle_steps", 120) / 40.0
+    settle_s = experts.metadata.get("settle_steps", 120) / TRACKER_RATE_HZ
     backend = NarxBackend(model, settle_s=settle_s)
     recorder = TransitionRecorder()
     for index in range(len(experts)):

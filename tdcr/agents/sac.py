@@ -32,6 +32,7 @@ from tdcr.agents.env_state import (
 from tdcr.agents.guides import JumpStart, Policy, ResidualAction, residual_policy
 from tdcr.agents.policy_file import PolicyFile, save_actor_of, warm_start
 from tdcr.agents.replay import MixedReplayBuffer
+from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError
 from tdcr.io import atomic_path, write_json_atomic
 
@@ -115,7 +116,7 @@ def deterministic(model: SAC) -> Policy:
 
 
 def evaluation_schedule(
-    total_steps: int, n_evaluations: int, episode_steps: int = 200, early: float = 2.0
+    total_steps: int, n_evaluations: int, episode_steps: int = EPISODE_STEPS, early: float = 2.0
 ) -> list[int]:
     """``n_evaluations`` step counts from 0 (the initial policy) to ``total_steps``.
 

@@ -24,7 +24,14 @@ from tdcr.agents.replay import policy_transitions
 from tdcr.agents.sac import BEST_POLICY, evaluation_schedule, train_sac
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs import PlantBackend
-from tdcr.envs.evaluation import Rollout, plot_rollout, rollout, skew_sine_reference, step_reference
+from tdcr.envs.evaluation import (
+    STEPS_PER_GOAL,
+    Rollout,
+    plot_rollout,
+    rollout,
+    skew_sine_reference,
+    step_reference,
+)
 from tdcr.io import write_json_atomic
 from tdcr.plant import TwinConfig
 from tdcr.plant.factory import build_plant
@@ -120,7 +127,8 @@ def lag_bound(reference_mm: np.ndarray, lag_steps: int = PLANT_LAG_STEPS) -> dic
     delayed = np.concatenate(
         [np.repeat(reference[:1], lag_steps, axis=0), reference[: len(reference) - lag_steps]]
     )
-    return Rollout(reference, delayed, np.zeros((len(reference), 2)), np.zeros(len(reference)), 200).metrics()
+    zeros = np.zeros(len(reference))
+    return Rollout(reference, delayed, np.zeros((len(reference), 2)), zeros, STEPS_PER_GOAL).metrics()
 
 
 def finish_sim_expert(

@@ -17,6 +17,7 @@ from typing import Literal
 import numpy as np
 
 from tdcr.plant import Plant, PlantError
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plant.coordinates import Workspace
 from tdcr.plant.safety import SafeStop, safe_plant
 from tdcr.sysid.narx import NarxModel, NarxSimulator, model_workspace, settled_history
@@ -54,7 +55,7 @@ class Backend(abc.ABC):
 
     workspace: Workspace
     tendon_limit_mm: float
-    rate_hz: float = 40.0
+    rate_hz: float = TRACKER_RATE_HZ
 
     def __init__(self, action_delay_steps: int) -> None:
         if action_delay_steps < 0:

@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from tdcr.envs.reach import FRAME, FRAME_HIGH, FRAME_LOW, observation_frames, rewards
 from tdcr.envs.tasks import GlobalTask, LocalTask
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plant.coordinates import Workspace
 from tdcr.sysid.narx import BatchNarxSimulator, NarxModel, model_workspace, settled_histories
 
@@ -98,7 +99,7 @@ class BatchReachEnv(VecEnv):
         self.history, self.motion_penalty, self.action_penalty = history, motion_penalty, action_penalty
         self.workspace = workspace or model_workspace(self.members[0])
         self.tendon_limit_mm = tendon_limit_mm(self.members[0])
-        self.settle_steps = round(settle_s * 40.0)
+        self.settle_steps = round(settle_s * TRACKER_RATE_HZ)
         self.episode_steps = task.episode_steps
         self._limits = np.array([tendon_limit_mm(m) for m in self.members])
         self._simulators = [BatchNarxSimulator(m, n_envs) for m in self.members]

@@ -18,6 +18,7 @@ import numpy as np
 from tdcr.envs.backends import Backend
 from tdcr.envs.reach import ReachEnv
 from tdcr.envs.tasks import TrackTask
+from tdcr.plant.config import TRACKER_RATE_HZ
 
 STEPS_PER_GOAL = 200
 SETTLE_WINDOW = 40
@@ -83,6 +84,8 @@ class Rollout:
     actions: np.ndarray
     rewards: np.ndarray
     steps_per_goal: int
+    rate_hz: float = TRACKER_RATE_HZ
+    """Samples per second (the backend's tracker rate): tip speeds and time axes."""
     safe_stops: int = 0
     """Safe stops of the plant's safety layer during the rollout: each reset the plant to
     neutral, and the rollout went on from there (what the tip really did)."""
@@ -107,7 +110,7 @@ class Rollout:
         n_goals = len(errors) // self.steps_per_goal
         slots = [slice(g * self.steps_per_goal, (g + 1) * self.steps_per_goal) for g in range(n_goals)]
         steady = [errors[s][-SETTLE_WINDOW:].mean() for s in slots]
-        speeds = np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1) * 40.0
+        speeds = np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1) * self.rate_hz
         oscillation = [np.sqrt(np.mean(speeds[s.stop - OSCILLATION_WINDOW : s.stop - 1] ** 2)) for s in slots]
         overshoot = []
         for g, s in enumerate(slots):
@@ -160,6 +163,7 @@ def rollout(
         np.array(actions),
         np.array(rewards),
         steps_per_goal,
+        backend.rate_hz,
         safe_stops,
     )
 
@@ -169,7 +173,7 @@ def plot_rollout(result: Rollout, path: Path, title: str) -> Path:
     from tdcr.plotting import new_figure, save_figure
 
     figure, axes = new_figure(4, 1, width_in=9, height_in=8)
-    t = np.arange(len(result.positions_mm)) / 40.0
+    t = np.arange(len(result.positions_mm)) / result.rate_hz
     for i, axis in enumerate("xyz"):
         axes[i].plot(t, result.reference_mm[:, i], "k--", lw=0.8, label="reference")
         axes[i].plot(t, result.positions_mm[:, i], lw=0.9, label="tip")

@@ -13,13 +13,16 @@ import numpy as np
 
 from tdcr.errors import TdcrError
 
+EPISODE_STEPS = 200
+"""Steps per training episode (thesis §3.5.1: 5 s at the 40 Hz tracker rate)."""
+
 
 class Task(abc.ABC):
     """Start and goals of an episode."""
 
     reward_weights: np.ndarray
     """Per-axis weights of the distance in the reward (1, 1, 1: plain −‖x − x_d‖)."""
-    episode_steps: int = 200
+    episode_steps: int = EPISODE_STEPS
     """Steps per episode (200 = 5 s at 40 Hz); the env truncates there (never terminates)."""
 
     @abc.abstractmethod
@@ -44,7 +47,7 @@ class LocalTask(Task):
 
     goal: np.ndarray
     reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
-    episode_steps: int = 200
+    episode_steps: int = EPISODE_STEPS
     start_command: np.ndarray | None = None
     """Tendon command to start from (``None``: neutral), e.g. to replay a demonstration."""
 
@@ -69,7 +72,7 @@ class GlobalTask(Task):
     commands_mm: np.ndarray
     positions_mm: np.ndarray
     reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
-    episode_steps: int = 200
+    episode_steps: int = EPISODE_STEPS
     _goal: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:

@@ -37,9 +37,11 @@ from scipy.stats import mannwhitneyu
 
 from tdcr.agents.config import SacConfig, WarmStartConfig, as_tuple
 from tdcr.agents.setup import RunSpec
+from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError
 from tdcr.experiments.trials import run_trials
 from tdcr.io import write_json_atomic
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plotting import new_figure, save_figure
 
 BOOTSTRAP_SAMPLES = 4000
@@ -138,7 +140,7 @@ class StudyConfig:
 
     @property
     def steps(self) -> int:
-        return 200 * self.episodes
+        return EPISODE_STEPS * self.episodes
 
     def to_dict(self) -> dict:
         return {
@@ -373,7 +375,7 @@ def fewer_steps_factor(baseline_median: float | str, arm_median: float | str) ->
     baseline gives a lower bound ("> x"); a censored arm gives None (no factor)."""
     if isinstance(arm_median, str):
         return None
-    arm_steps = max(float(arm_median), 200.0)
+    arm_steps = max(float(arm_median), float(EPISODE_STEPS))
     if isinstance(baseline_median, str):
         return f"> {_numeric_bound(baseline_median) / arm_steps:.3g}"
     return float(baseline_median) / arm_steps
@@ -439,7 +441,7 @@ def plot_rollouts(folder: Path, arms: dict[str, ArmSummary], path: Path, kind: s
         if rollout_file.exists():
             with np.load(rollout_file) as data:
                 error = np.linalg.norm(data["positions_mm"] - data["reference_mm"], axis=1)
-            ax.plot(np.arange(len(error)) / 40.0, error, **styles[name], label=name)
+            ax.plot(np.arange(len(error)) / TRACKER_RATE_HZ, error, **styles[name], label=name)
     ax.set(xlabel="time (s)", ylabel="distance to goal (mm)", yscale="log", title=title)
     _legend(ax, many)
     return save_figure(figure, path)

@@ -35,7 +35,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     from tdcr.agents.policy_file import PolicyFile
     from tdcr.agents.sac import BEST_POLICY, evaluation_schedule, train_sac
     from tdcr.agents.setup import RunSpec, assemble
-    from tdcr.envs.evaluation import plot_rollout, rollout, skew_sine_reference
+    from tdcr.envs.evaluation import STEPS_PER_GOAL, plot_rollout, rollout, skew_sine_reference
 
     torch.set_num_threads(1)
     folder = Path(trial["folder"])
@@ -62,7 +62,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     )
     goal = assembled.description.get("goal_mm")
     if goal is not None:  # the last rollout, for the thesis's fig. 4.14
-        reference = np.tile(goal, (200, 1))
+        reference = np.tile(goal, (STEPS_PER_GOAL, 1))
     else:  # a global policy follows the skew-sine reference (fig. 4.17)
         goals = np.array(assembled.description["evaluation_goals_mm"])
         reference = skew_sine_reference(goals, assembled.backend.reset(None).position_mm)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.experts.trajectories import ExpertSet
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plotting import new_figure, save_figure
 
 
@@ -32,7 +33,7 @@ def plot_pair(experts: ExpertSet, start: int, goal: int, path: Path) -> Path:
     """The trajectories of one pair (fig. 4.5): path in x–z and each coordinate over time."""
     chosen = np.nonzero((experts.start == start) & (experts.goal == goal))[0]
     figure, axes = new_figure(1, 2, width_in=11)
-    t = np.arange(1, experts.config.horizon + 1) / 40.0
+    t = np.arange(1, experts.config.horizon + 1) / TRACKER_RATE_HZ
     for k in chosen:
         label = f"trajectory {experts.round[k] + 1}: cost {experts.tracking_cost[k]:.2f}"
         axes[0].plot(experts.positions_mm[k, :, 0], experts.positions_mm[k, :, 2], marker=".", label=label)

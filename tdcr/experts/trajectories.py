@@ -29,6 +29,7 @@ from scipy.optimize import minimize
 from tdcr.errors import TdcrError
 from tdcr.experts.points import GRID_EXTENT, GRID_POINTS, command_grid
 from tdcr.io import write_bytes_atomic
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.sysid.narx import (
     DelayLine,
     NarxModel,
@@ -233,7 +234,7 @@ def generate_experts(
 ) -> ExpertSet:
     """Target points and ``per_pair`` trajectories for every (or the given) ordered pair."""
     limit = float(np.max(np.abs(np.concatenate([model.normaliser.u_min, model.normaliser.u_max]))))
-    settle_steps = round(config.settle_s * 40.0)
+    settle_steps = round(config.settle_s * TRACKER_RATE_HZ)
     commands = grid_commands(config, limit)
     points = steady_points(model, commands, settle_steps)
     n = len(commands)

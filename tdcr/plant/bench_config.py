@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from tdcr.plant.config import ConfigError
+from tdcr.plant.config import TRACKER_RATE_HZ, ConfigError
 from tdcr.plant.interface import PlantError
 
 
@@ -81,7 +81,7 @@ class BenchConfig:
     """Namespace of the topics and the service (module table)."""
     node_name: str = "tdcr_bench"
     """Name of tdcr's ROS node (one per process)."""
-    rate_hz: float = 40.0
+    rate_hz: float = TRACKER_RATE_HZ
     """Tracker rate (Hz); the plant acts once per reading."""
     tendon_limit_mm: float = 8.0
     """Largest displacement command per tendon pair, both directions (mm)."""

@@ -167,12 +167,13 @@ class StepResponse:
         peaks = _local_maxima(deviation)
         overshoot = float(deviation[peaks[0]] / abs(change)) if peaks.size else 0.0
         band = np.abs(deviation) > 0.05 * abs(change)
+        period_s = float(self.times_s[1] - self.times_s[0])
         return {
             "step_mm": self.step_mm,
             "overshoot_percent": 100 * overshoot,
-            "peak_time_s": float((peaks[0] + 1) / 40.0) if peaks.size else None,
-            **_ringing(deviation, peaks),
-            "settling_time_5pct_s": float(np.nonzero(band)[0].max() + 1) / 40.0 if band.any() else 0.0,
+            "peak_time_s": float((peaks[0] + 1) * period_s) if peaks.size else None,
+            **_ringing(deviation, peaks, period_s),
+            "settling_time_5pct_s": float(np.nonzero(band)[0].max() + 1) * period_s if band.any() else 0.0,
         }
 
 
@@ -182,14 +183,14 @@ def _local_maxima(signal: np.ndarray) -> np.ndarray:
     return np.nonzero(inner)[0] + 1
 
 
-def _ringing(deviation: np.ndarray, peaks: np.ndarray) -> dict:
+def _ringing(deviation: np.ndarray, peaks: np.ndarray, sample_period_s: float) -> dict:
     """Frequency and damping ratio of the ringing from the first two overshoot peaks.
 
     Logarithmic decrement δ = ln(p1/p2) gives ζ = δ / sqrt(4π² + δ²).
     """
     if peaks.size < 2:
         return {"oscillation_hz": None, "damping_ratio": None}
-    period_s = (peaks[1] - peaks[0]) / 40.0
+    period_s = (peaks[1] - peaks[0]) * sample_period_s
     decrement = float(np.log(deviation[peaks[0]] / deviation[peaks[1]]))
     return {
         "oscillation_hz": 1.0 / period_s,

@@ -21,6 +21,11 @@ from typing import Any
 
 from tdcr.errors import TdcrError, check_field_types
 
+TRACKER_RATE_HZ = 40.0
+"""The thesis's tracker rate (Hz): one tip reading every 25 ms, and one control step per
+reading. The default control rate of the twin, the bench and the backends; code without a
+plant at hand (a model rollout's speeds, plot time axes) uses it too."""
+
 
 class ConfigError(TdcrError):
     """A configuration value or key is invalid; the message names it and says what to do."""
@@ -132,7 +137,7 @@ class TwinConfig:
     # --- numerics and timing -------------------------------------------------------------
     physics_timestep_s: float = 0.0025
     """MuJoCo timestep (s); the control period must be an integer multiple of it."""
-    control_rate_hz: float = 40.0
+    control_rate_hz: float = TRACKER_RATE_HZ
     """Tracker rate (Hz); one `step` advances 1/rate seconds (thesis: 40 Hz)."""
     reset_tension_s: float = 3.0
     """Time the tension controller holds equal tension during a reset (s)."""

@@ -13,6 +13,7 @@ from typing import Literal
 import numpy as np
 
 from tdcr.errors import TdcrError
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plant.signals import random_square_wave
 
 ExcitationKind = Literal["square", "multisine", "step"]
@@ -76,7 +77,9 @@ def multisine(
     return np.stack(signals, axis=1)
 
 
-def excitation_commands(config: ExcitationConfig, n_samples: int, rate_hz: float = 40.0) -> np.ndarray:
+def excitation_commands(
+    config: ExcitationConfig, n_samples: int, rate_hz: float = TRACKER_RATE_HZ
+) -> np.ndarray:
     """The (n_samples, 2) command sequence in mm for ``config``."""
     rng = np.random.default_rng(config.seed)
     if config.kind == "square":

@@ -8,6 +8,7 @@ import numpy as np
 
 from tdcr.errors import TdcrError
 from tdcr.plant.characterise import StepResponse
+from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.sysid.narx import NarxModel
 from tdcr.sysid.recording import Recording
 
@@ -97,7 +98,7 @@ def step_comparison(model: NarxModel, step_run: Recording) -> StepComparison:
     predicted = model.free_run_mm(step_run.commands_mm, step_run.positions_mm[:seeds])
     step_mm, step_time = float(excitation["amplitude_mm"]), float(excitation["step_time_s"])
     # The command row t produces reading t + 1: the response to a step sent at t0 starts at t0 + 1 sample.
-    step_time += 1.0 / step_run.metadata.get("rate_hz", 40.0)
+    step_time += 1.0 / step_run.metadata.get("rate_hz", TRACKER_RATE_HZ)
     return StepComparison(
         StepResponse(times, step_run.positions_mm, step_mm, step_time),
         StepResponse(times, predicted, step_mm, step_time),
