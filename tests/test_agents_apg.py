@@ -13,12 +13,11 @@ from tdcr.agents.apg import (
     Bank,
     ModelRollout,
     make_actor,
-    mean_action,
     torch_frames,
     torch_rewards,
     train_apg,
 )
-from tdcr.agents.policy_file import PolicyFile, warm_start
+from tdcr.agents.policy_file import PolicyFile, mean_action, warm_start
 from tdcr.agents.setup import RunSpec
 from tdcr.agents.sim_expert import lag_bound, train_apg_sim_expert
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv

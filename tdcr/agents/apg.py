@@ -34,7 +34,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.sac.policies import Actor
 from tqdm import tqdm
 
-from tdcr.agents.policy_file import save_policy
+from tdcr.agents.policy_file import mean_action, save_policy
 from tdcr.agents.sac import BEST_POLICY
 from tdcr.envs.batched import tendon_limit_mm
 from tdcr.envs.reach import FRAME_HIGH, FRAME_LOW
@@ -133,11 +133,6 @@ def make_actor(config: ApgConfig) -> Actor:
         features_extractor=FlattenExtractor(observation_space),
         features_dim=int(low.size),
     )
-
-
-def mean_action(actor: Actor, observations: torch.Tensor) -> torch.Tensor:
-    """The deterministic (mean, tanh-squashed) action, differentiable: what a policy file runs."""
-    return torch.tanh(actor.mu(actor.latent_pi(observations.to(actor.mu.weight.dtype))))
 
 
 def torch_frames(

@@ -18,7 +18,7 @@ import torch
 
 from tdcr.agents.config import SacConfig
 from tdcr.agents.demonstrations import Demonstrations, TransitionRecorder
-from tdcr.agents.policy_file import PolicyFile, save_actor_of
+from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of
 from tdcr.agents.sac import TdcrSAC
 from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
 from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
@@ -101,20 +101,18 @@ def clone(demos: Demonstrations, env, sac_config: SacConfig, config: CloneConfig
         list(actor.latent_pi.parameters()) + list(actor.mu.parameters()), lr=config.learning_rate
     )
 
-    def mean_action(observations: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(
-            actor.mu(actor.latent_pi(actor.extract_features(observations, actor.features_extractor)))
-        )
+    def student(observations: torch.Tensor) -> torch.Tensor:
+        return mean_action(actor, actor.extract_features(observations, actor.features_extractor))
 
     def mse(indices: np.ndarray) -> float:
         with torch.no_grad():
-            predicted = mean_action(tensors["observation"][indices])
+            predicted = student(tensors["observation"][indices])
             return float(((predicted - tensors["action"][indices]) ** 2).mean())
 
     train_curve, val_curve, best, best_state, since = [], [], float("inf"), None, 0
     for _epoch in range(config.max_epochs):
         for batch in np.array_split(rng.permutation(train_idx), max(1, len(train_idx) // config.batch_size)):
-            loss = ((mean_action(tensors["observation"][batch]) - tensors["action"][batch]) ** 2).mean()
+            loss = ((student(tensors["observation"][batch]) - tensors["action"][batch]) ** 2).mean()
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()

@@ -15,15 +15,11 @@ environment checkers.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import gymnasium as gym
 import numpy as np
 
+from tdcr.envs.evaluation import Policy
 from tdcr.errors import TdcrError
-
-Policy = Callable[[np.ndarray], np.ndarray]
-"""Observation → action in [-1, 1]."""
 
 
 class ResidualAction(gym.Wrapper):

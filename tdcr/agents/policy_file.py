@@ -26,6 +26,15 @@ POLICY_FORMAT = "tdcr-policy"
 POLICY_FORMAT_VERSION = 1
 
 
+def mean_action(actor, observations: torch.Tensor) -> torch.Tensor:
+    """The deterministic action (mean, tanh-squashed, as SAC deploys it) of a SAC actor or a
+    policy file's network for a batch of flat observations (n, size); differentiable, so
+    training code can backpropagate through it (wrap in ``torch.no_grad`` to deploy). The
+    one definition of "what a policy does": behaviour cloning, the prior pull, analytic
+    policy gradients and :class:`PolicyFile` all call it."""
+    return torch.tanh(actor.mu(actor.latent_pi(observations.to(actor.mu.weight.dtype))))
+
+
 class PolicyFileError(TdcrError):
     """A policy file is unreadable, of another version, or does not fit the environment."""
 
@@ -181,7 +190,7 @@ class PolicyFile:
         """The network's own mean actions (tanh-squashed, as SAC does; a residual agent's
         correction alone) for a batch of observations, without gradients."""
         with torch.no_grad():
-            return torch.tanh(self.mu(self.latent_pi(observations.reshape(-1, self.observation_size))))
+            return mean_action(self, observations.reshape(-1, self.observation_size))
 
     def __call__(self, observation):
         """The deployed action for one observation: the mean action, or for a residual agent's

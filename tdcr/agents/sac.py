@@ -30,7 +30,7 @@ from tdcr.agents.env_state import (
     write_state_file,
 )
 from tdcr.agents.guides import JumpStart, Policy, ResidualAction, residual_policy
-from tdcr.agents.policy_file import PolicyFile, save_actor_of, warm_start
+from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of, warm_start
 from tdcr.agents.replay import MixedReplayBuffer
 from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError
@@ -98,8 +98,9 @@ class TdcrSAC(SAC):
 
     def _regularise_towards_prior(self, batch_size: int) -> None:
         observations = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env).observations
-        features = self.actor.extract_features(observations, self.actor.features_extractor)
-        mean = torch.tanh(self.actor.mu(self.actor.latent_pi(features)))
+        mean = mean_action(
+            self.actor, self.actor.extract_features(observations, self.actor.features_extractor)
+        )
         loss = (
             self.prior_regularisation
             * ((mean - self.prior_policy.mean_actions(observations)) ** 2).sum(1).mean()
