@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 
@@ -43,6 +43,17 @@ FIELD_TYPES: dict[str, tuple[Callable[[Any], bool], str]] = {
 }
 """Field annotation (as written, ``from __future__ import annotations``) → (check, what a value
 must be). Fields with other annotations are left to the class's own checks."""
+
+
+def refuse_unknown_keys(
+    keys: Iterable[str], known: Iterable[str], what: str, error: type[TdcrError] = TdcrError
+) -> None:
+    """Refuse keys of a config file or mapping that are not ``known``, naming them and listing
+    the known ones: ``"{what} [unknown]; known: [known]"``. The one check every config uses."""
+    known = sorted(known)
+    unknown = sorted(set(keys) - set(known))
+    if unknown:
+        raise error(f"{what} {unknown}; known: {known}")
 
 
 def check_field_types(config: Any, prefix: str = "", error: type[TdcrError] = TdcrError) -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import ClassVar, Literal
 
-from tdcr.errors import TdcrError, check_field_types
+from tdcr.errors import TdcrError, check_field_types, refuse_unknown_keys
 
 
 class JsonConfig:
@@ -31,10 +31,7 @@ class JsonConfig:
 
     @classmethod
     def from_dict(cls, data: dict):
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise TdcrError(f"unknown {cls.WHAT} key(s) {unknown}; known: {sorted(known)}")
+        refuse_unknown_keys(data, (f.name for f in fields(cls)), f"unknown {cls.WHAT} key(s)")
         values = dict(data)
         if cls.TUPLE_FIELD in values:
             values[cls.TUPLE_FIELD] = as_tuple(values[cls.TUPLE_FIELD], f"{cls.WHAT} {cls.TUPLE_FIELD}")

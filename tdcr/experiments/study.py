@@ -38,7 +38,7 @@ from scipy.stats import mannwhitneyu
 from tdcr.agents.config import SacConfig, WarmStartConfig, as_tuple
 from tdcr.agents.setup import RunSpec
 from tdcr.envs.tasks import EPISODE_STEPS
-from tdcr.errors import TdcrError
+from tdcr.errors import TdcrError, refuse_unknown_keys
 from tdcr.experiments.trials import run_trials
 from tdcr.io import write_json_atomic
 from tdcr.plant.config import TRACKER_RATE_HZ
@@ -90,9 +90,7 @@ class Arm:
             (self.sac, {f.name for f in fields(SacConfig)}, "SacConfig"),
             (self.spec, {f.name for f in fields(RunSpec)}, "RunSpec"),
         ):
-            unknown = sorted(set(overrides) - allowed)
-            if unknown:
-                raise TdcrError(f"unknown {what} field(s) {unknown} in an arm; known: {sorted(allowed)}")
+            refuse_unknown_keys(overrides, allowed, f"unknown {what} field(s) in an arm:")
 
     @classmethod
     def from_value(cls, value: Arm | dict | list | tuple | None) -> Arm:
@@ -103,10 +101,7 @@ class Arm:
             return cls(init=tuple(str(v) for v in value))
         if not isinstance(value, dict):
             raise TdcrError(f"an arm is an object of arm fields or a list of policy files. Got {value!r}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(value) - known)
-        if unknown:
-            raise TdcrError(f"unknown arm key(s) {unknown}; known: {sorted(known)}")
+        refuse_unknown_keys(value, (f.name for f in fields(cls)), "unknown arm key(s)")
         files = {
             name: None if value.get(name) is None else as_tuple(value[name], f"arm {name}")
             for name in ("init", "guide")

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from tdcr.errors import refuse_unknown_keys
 from tdcr.plant.config import TRACKER_RATE_HZ, ConfigError
 from tdcr.plant.interface import PlantError
 
@@ -137,10 +138,7 @@ class BenchConfig:
     def from_dict(cls, data: Mapping[str, Any], source: str = "bench config") -> BenchConfig:
         """Build from a mapping (``kind`` may be present); unknown keys are an error naming them."""
         values = {key: value for key, value in data.items() if key != "kind"}
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+        refuse_unknown_keys(values, (f.name for f in fields(cls)), f"{source}: unknown key(s)", ConfigError)
         if values.get("workspace_mm") is not None:
             values["workspace_mm"] = {axis: tuple(bounds) for axis, bounds in values["workspace_mm"].items()}
         if values.get("registration") is not None:

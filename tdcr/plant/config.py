@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from tdcr.errors import TdcrError, check_field_types
+from tdcr.errors import TdcrError, check_field_types, refuse_unknown_keys
 
 TRACKER_RATE_HZ = 40.0
 """The thesis's tracker rate (Hz): one tip reading every 25 ms, and one control step per
@@ -243,10 +243,7 @@ class TwinConfig:
 
 
 def _reject_unknown(cls: type, values: Mapping[str, Any], source: str) -> None:
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+    refuse_unknown_keys(values, (f.name for f in fields(cls)), f"{source}: unknown key(s)", ConfigError)
 
 
 _POSITIVE = (
