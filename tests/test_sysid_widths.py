@@ -11,7 +11,14 @@ import json
 import numpy as np
 import pytest
 
-from tdcr.sysid.narx import BatchNarxSimulator, NarxModel, NarxSimulator, NarxStructure, NarxWeights
+from tdcr.sysid.narx import (
+    BatchNarxSimulator,
+    NarxModel,
+    NarxSimulator,
+    NarxStructure,
+    NarxWeights,
+    Normaliser,
+)
 from tdcr.sysid.train import TrainConfig, TrainingError, identify_arrays
 
 SIGMA = 0.005
@@ -101,3 +108,36 @@ def test_plain_arrays_are_checked_before_fitting():
         identify_arrays(good, np.zeros((400, 3)), TrainConfig(), sample_time_s=-1.0)
     with pytest.raises(ValueError, match="n_inputs must be an integer >= 1"):
         NarxStructure(n_inputs=0)
+
+
+@pytest.mark.parametrize(("n_inputs", "n_outputs"), [(2, 3), (3, 2)])
+def test_every_narx_forward_pass_agrees_with_the_regressor_reference(n_inputs, n_outputs):
+    """The NARX forward pass has four implementations, each kept for its speed: the regressor
+    form :meth:`NarxWeights.forward` (training's reference), training's free run, the NumPy
+    delay-line simulators, and the differentiable Torch free run. All four give one free run."""
+    import torch
+
+    from tdcr.experts.trajectories import TorchNarx
+    from tdcr.sysid.train import free_run
+
+    rng = np.random.default_rng(5)
+    structure = NarxStructure((1, 3), (1, 2), hidden=6, n_inputs=n_inputs, n_outputs=n_outputs)
+    weights = NarxWeights.initial(structure, rng)
+    weights.w1[:, structure.n_inputs * 2 :] *= 0.3
+    u, y = rng.uniform(0, 1, (60, n_inputs)), rng.uniform(0, 1, (60, n_outputs))
+    normaliser = Normaliser(np.zeros(n_inputs), np.ones(n_inputs), np.zeros(n_outputs), np.ones(n_outputs))
+    model = NarxModel(structure, normaliser, weights)
+    depth = structure.max_delay
+    # The reference: regressors built from the model's own past predictions, one at a time.
+    reference = y.copy()
+    for t in range(depth, len(u)):
+        z = np.concatenate(
+            [u[t - d] for d in structure.input_delays] + [reference[t - d] for d in structure.feedback_delays]
+        )
+        reference[t] = weights.forward(z)
+    np.testing.assert_allclose(free_run(weights, structure, u, y), reference[depth:], atol=1e-12)
+    np.testing.assert_allclose(model.free_run_mm(u, y), reference, atol=1e-12)
+    narx = TorchNarx(model)
+    lines = narx.initial_lines([(u[: depth - 1], y[:depth])])
+    torch_run = narx.run(lines, torch.as_tensor(u[depth - 1 : -1])[None]).numpy()[0]
+    np.testing.assert_allclose(torch_run, reference[depth:], atol=1e-12)
