@@ -143,7 +143,7 @@ def test_normaliser_fit_refuses_non_finite_or_mismatched_data(commands, position
 
 @pytest.mark.parametrize(
     "commands, positions",
-    [(np.zeros((0, 2)), np.zeros((0, 3))), (np.zeros(2), np.zeros(3)), (np.zeros((4, 3)), np.zeros((4, 3)))],
+    [(np.zeros((0, 2)), np.zeros((0, 3))), (np.zeros(2), np.zeros(3)), (np.zeros((4, 0)), np.zeros((4, 3)))],
 )
 def test_normaliser_fit_refuses_empty_or_misshaped_data(commands, positions):
     with pytest.raises(ValueError, match="must be"):
@@ -172,7 +172,8 @@ def test_normaliser_from_dict_either_loads_the_field_or_refuses_it(field, value)
     try:
         norm = Normaliser.from_dict({**GOOD, field: value})
     except ValueError as error:
-        assert str(error).startswith(f"normaliser {field}") or "must exceed" in str(error)
+        # The message names the field (a width mismatch names both fields of the pair).
+        assert (str(error).startswith("normaliser") and field in str(error)) or "must exceed" in str(error)
         return
     np.testing.assert_array_equal(getattr(norm, field), value)
 
@@ -180,9 +181,9 @@ def test_normaliser_from_dict_either_loads_the_field_or_refuses_it(field, value)
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("u_min", [-8.0, float("nan")], "u_min must be 2 finite numbers"),
-        ("y_max", [70.0, 70.0], "y_max must be 3 finite numbers"),
-        ("u_max", "8", "u_max must be 2 finite numbers"),
+        ("u_min", [-8.0, float("nan")], "u_min must be a non-empty list of finite numbers"),
+        ("y_max", [70.0, 70.0], "y_min has 3 numbers and y_max 2"),
+        ("u_max", "8", "u_max must be a non-empty list of finite numbers"),
         ("u_max", ["a", "b"], "u_max must be numbers"),
         ("y_min", [-70.0, 70.0, -200.0], "y_max must exceed y_min"),
     ],

@@ -182,7 +182,8 @@ def test_every_figure_is_in_the_report_with_the_thesis_statement_and_our_numbers
             f"{expert['evaluations']} evaluations",
             f"{expert['first_evaluation']['score_mm']:.1f} mm at step 0",
             f"{expert['last_evaluation']['score_mm']:.1f} mm at step {expert['last_evaluation']['step']}",
-            f"highest return at evaluation 2 (step 300, {expert['best_evaluation']['score_mm']:.1f} mm)",
+            "the sim expert is the best by validation, evaluation 2 "
+            f"(step 300, {expert['best_evaluation']['score_mm']:.1f} mm)",
         ],
         "4.11": [
             "best policy (evaluation 2, step 300)",

@@ -353,7 +353,8 @@ def train_apg(
             result["seconds"] = time.perf_counter() - started
             evaluations.append(result)
             if result[config.select_by] < best[config.select_by]:
-                best, best_state = result, {k: v.clone() for k, v in actor.state_dict().items()}
+                best = {"index": len(evaluations) - 1, **result}
+                best_state = {k: v.clone() for k, v in actor.state_dict().items()}
 
         bar = tqdm(range(config.iterations), desc="apg", disable=not progress, unit="it")
         validate(0)

@@ -166,7 +166,7 @@ class Assembled:
 
 
 def assemble(spec: RunSpec, plant=None) -> Assembled:
-    """Backend, task, the (TimeLimit, Monitor) env and its evaluator for ``spec``."""
+    """Backend, task, the (Monitor-wrapped) env and its evaluator for ``spec``."""
     backend = make_backend(spec, plant)
     fixed = backend.nominal  # targets, goals and evaluations: the same every time
     weights = spec.reward_weights

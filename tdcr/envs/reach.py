@@ -99,8 +99,9 @@ class ReachEnv(gym.Env):
 
     ## Episode end
 
-    Never terminates; truncation after the task's ``episode_steps`` (200 = 5 s) through
-    ``TimeLimit`` when made with ``gymnasium.make("tdcr/Reach-v0", ...)``, and at once when
+    Never terminates; truncated by the env itself after the task's ``episode_steps`` (200 =
+    5 s; no ``TimeLimit`` wrapper, whose spec copy fails for a plant holding live
+    connections, as the bench over ROS does), and at once when
     the plant's safety layer made a safe stop (the plant was reset: over-tension, a
     non-finite reading, a lost tracker); ``info["safe_stop"]`` then names the reason and
     the observation is the reading that caused the stop, not the reset's.
@@ -208,5 +209,5 @@ class ReachEnv(gym.Env):
         self._action, self._position = action, result.position_mm
         # A safe stop reset the plant: the episode ends here (truncated), so no transition
         # spans the reset; the next one starts with reset().
-        truncated = result.safe_stop is not None
+        truncated = result.safe_stop is not None or self._step >= self.task.episode_steps
         return observation, reward, False, truncated, self._info(result, goal)

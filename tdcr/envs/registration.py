@@ -18,7 +18,7 @@ can use it. :func:`make_reach` is the entry point; every argument has a default:
   ``action_penalty``.
 
 The env is truncated after the task's ``episode_steps`` (200 for local and global, the
-reference's length for track) by a ``TimeLimit`` inside; it never terminates.
+reference's length for track) by :class:`~tdcr.envs.reach.ReachEnv` itself; it never terminates.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.wrappers import TimeLimit
 
 from tdcr.envs.backends import Backend, NarxBackend, PlantBackend
 from tdcr.envs.evaluation import evaluation_goals, skew_sine_reference
@@ -136,5 +135,4 @@ def make_reach(
     task's ``episode_steps``."""
     dynamics = backend_from(backend, model, twin_config, invalid_mode)
     chosen = task_from(task, dynamics, goal, reward_weights(reward_axes), grid, grid_extent)
-    env = ReachEnv(dynamics, chosen, history, motion_penalty, action_penalty)
-    return TimeLimit(env, max_episode_steps=chosen.episode_steps)
+    return ReachEnv(dynamics, chosen, history, motion_penalty, action_penalty)

@@ -363,8 +363,8 @@ def _training_line(expert: dict) -> str:
     )
     if best:
         line += (
-            f"; highest return at evaluation {best['index'] + 1} (step {best['step']}, "
-            f"{_fmt(best['score_mm'])} mm)"
+            f"; the sim expert is the best by validation, evaluation {best['index'] + 1} "
+            f"(step {best['step']}, {_fmt(best['score_mm'])} mm)"
         )
     return line
 

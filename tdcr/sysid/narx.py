@@ -120,8 +120,12 @@ class Normaliser:
                 )
             object.__setattr__(self, name, array)
         for low, high in (("u_min", "u_max"), ("y_min", "y_max")):
-            if getattr(self, low).shape != getattr(self, high).shape:
-                raise ValueError(f"normaliser {low} and {high} must have one number per channel each")
+            sizes = len(getattr(self, low)), len(getattr(self, high))
+            if sizes[0] != sizes[1]:
+                raise ValueError(
+                    f"normaliser {low}/{high}: {low} has {sizes[0]} numbers and {high} {sizes[1]}; "
+                    "give one per channel in both"
+                )
         for low, high in (("u_min", "u_max"), ("y_min", "y_max")):
             span = getattr(self, high) - getattr(self, low)
             if not np.all((span > 0) & np.isfinite(span)):
