@@ -270,10 +270,9 @@ def evaluate(policy, reference, out, force, as_json, **spec_options) -> None:
     from tdcr.agents.setup import assemble
     from tdcr.envs.evaluation import (
         STEPS_PER_GOAL,
+        global_reference,
         plot_rollout,
         rollout,
-        skew_sine_reference,
-        step_reference,
     )
 
     refuse_existing(out, force, "rollout.npz", "rollout.png")
@@ -288,7 +287,7 @@ def evaluate(policy, reference, out, force, as_json, **spec_options) -> None:
     else:
         goals = np.array(description["evaluation_goals_mm"])
         neutral = assembled.backend.reset(None).position_mm
-        target = step_reference(goals) if reference == "step" else skew_sine_reference(goals, neutral)
+        target = global_reference(reference, goals, neutral)
     result = rollout(actor, assembled.backend, target, spec.reward_weights, steps_per_goal=STEPS_PER_GOAL)
     out.mkdir(parents=True, exist_ok=True)
     plot = plot_rollout(result, out / "rollout.png", f"{policy.name} on the {spec.backend} ({reference})")

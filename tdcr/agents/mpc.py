@@ -20,8 +20,7 @@ import numpy as np
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control import MpcConfig, MpcController
 from tdcr.envs import Backend, PlantBackend
-from tdcr.envs.evaluation import Policy, plot_rollout, rollout, skew_sine_reference, step_reference
-from tdcr.errors import TdcrError
+from tdcr.envs.evaluation import Policy, global_reference, plot_rollout, rollout
 from tdcr.io import write_bytes_atomic
 from tdcr.sysid.narx import NarxModel
 
@@ -73,9 +72,7 @@ def protocol_rollouts(
     neutral = backend.reset(None).position_mm
     results: dict = {}
     for name in references:
-        if name not in REFERENCES:
-            raise TdcrError(f"reference must be one of {REFERENCES}. Got {name!r}")
-        reference = step_reference(goals) if name == "step" else skew_sine_reference(goals, neutral)
+        reference = global_reference(name, goals, neutral)
         policy = TimedPolicy(make_policy(backend))
         if isinstance(backend, PlantBackend):
             backend.realtime = realtime

@@ -27,10 +27,9 @@ from tdcr.envs import PlantBackend
 from tdcr.envs.evaluation import (
     STEPS_PER_GOAL,
     Rollout,
+    global_reference,
     plot_rollout,
     rollout,
-    skew_sine_reference,
-    step_reference,
 )
 from tdcr.io import write_json_atomic
 from tdcr.plant import TwinConfig
@@ -151,7 +150,7 @@ def finish_sim_expert(
     plain_model = assemble(nominal_spec(spec))
     goals = np.array(plain_model.description["evaluation_goals_mm"])
     neutral = plain_model.backend.reset(None).position_mm
-    references = {"step": step_reference(goals), "skew": skew_sine_reference(goals, neutral)}
+    references = {kind: global_reference(kind, goals, neutral) for kind in ("step", "skew")}
     rollouts = {}
     for name, reference in references.items():
         run = rollout(policy, plain_model.backend, reference)

@@ -18,6 +18,7 @@ import numpy as np
 from tdcr.envs.backends import Backend
 from tdcr.envs.reach import ReachEnv
 from tdcr.envs.tasks import TrackTask
+from tdcr.errors import TdcrError
 from tdcr.plant.config import TRACKER_RATE_HZ
 
 STEPS_PER_GOAL = 200
@@ -251,4 +252,4 @@ def global_reference(kind: Reference, goals_mm: np.ndarray, start_mm: np.ndarray
         return step_reference(goals_mm)
     if kind == "skew":
         return skew_sine_reference(goals_mm, start_mm)
-    raise ValueError(f"an evaluation reference is 'step' or 'skew'. Got {kind!r}")
+    raise TdcrError(f"an evaluation reference is 'step' or 'skew'. Got {kind!r}")
