@@ -172,7 +172,7 @@ def test_killed_training_resumes_from_its_checkpoint(tmp_path):
 
 
 def test_rng_states_round_trip_through_a_weights_only_file(tmp_path):
-    from tdcr.agents.sac import restore_rng_states, rng_states
+    from tdcr.agents.checkpoint import restore_rng_states, rng_states
 
     np.random.seed(3)
     np.random.normal()  # leaves a cached Gaussian in NumPy's state

@@ -14,7 +14,8 @@ from tdcr.agents.demonstrations import TransitionRecorder
 from tdcr.agents.guides import ResidualAction
 from tdcr.agents.mpc import controller_for
 from tdcr.agents.policy_file import PolicyFile
-from tdcr.agents.sac import build_model, deployed_policy, initialise
+from tdcr.agents.sac import build_model
+from tdcr.agents.warm_setup import deployed_policy, initialise
 from tdcr.cli import main
 from tdcr.control import MpcConfig
 from tdcr.envs import GlobalTask, LocalTask, NarxBackend, ReachEnv

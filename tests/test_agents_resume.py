@@ -156,8 +156,9 @@ def test_the_checkpointed_model_loads_without_unpickling(tmp_path):
     import base64
     import zipfile
 
+    from tdcr.agents.checkpoint import MODEL_STATE_KEYS, load_without_unpickling
     from tdcr.agents.config import WarmStartConfig
-    from tdcr.agents.sac import MODEL_STATE_KEYS, build_model, load_without_unpickling
+    from tdcr.agents.sac import build_model
 
     envs, _ = model_env_state(tmp_path)
     model = build_model(envs[0], SacConfig(seed=0), WarmStartConfig())

@@ -11,9 +11,10 @@ import pytest
 import torch
 from stable_baselines3.common.monitor import Monitor
 
+from tdcr.agents.callbacks import best_evaluation
 from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.policy_file import PolicyFile, save_actor_of
-from tdcr.agents.sac import BEST_POLICY, TdcrSAC, best_evaluation, train_sac
+from tdcr.agents.sac import BEST_POLICY, TdcrSAC, train_sac
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.sysid.synthetic import linear_narx

@@ -22,8 +22,9 @@ from tdcr.agents.demonstrations import TransitionRecorder
 from tdcr.agents.guides import JumpStart, ResidualAction
 from tdcr.agents.policy_file import PolicyFile, save_actor_of
 from tdcr.agents.replay import MixedReplayBuffer
-from tdcr.agents.sac import TdcrSAC, build_model, deployed_policy, initialise, set_action_std
+from tdcr.agents.sac import TdcrSAC, build_model
 from tdcr.agents.setup import RunSpec, make_backend
+from tdcr.agents.warm_setup import deployed_policy, initialise, set_action_std
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend, RandomisedNarxBackend, ReachEnv
 from tdcr.experiments.study import Arm, StudyConfig, fewer_steps_factor, run_study, trial_specs
 from tdcr.sysid.synthetic import linear_narx

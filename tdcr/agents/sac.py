@@ -1,44 +1,48 @@
-"""SAC training with evaluation on a schedule, checkpoints, resume and a progress bar."""
+"""SAC on the plant: the SB3 subclass with the warm-start hooks, the agent factory, and the
+training loop with evaluation on a schedule, checkpoints, resume and a progress bar.
+
+The loop's parts live beside it: :mod:`tdcr.agents.callbacks` (evaluation, progress),
+:mod:`tdcr.agents.checkpoint` (checkpoints resumed without unpickling) and
+:mod:`tdcr.agents.warm_setup` (the warm start of a fresh agent, the guide, the deployed policy).
+"""
 
 from __future__ import annotations
 
-import csv
 import json
 import time
-import zipfile
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-import torch
 from stable_baselines3 import SAC
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.logger import configure
-from tqdm import tqdm
 
-from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.critics import RegularisedCriticPolicy, critic_update, pretrain_critic
-from tdcr.agents.env_state import (
-    ENV_STATE_FILE,
-    EnvStateError,
-    load_env_state,
-    load_values,
-    save_env_state,
-    write_state_file,
+from tdcr.agents.callbacks import (
+    EvaluationCallback,
+    Evaluator,
+    ProgressCallback,
+    TrainState,
+    best_evaluation,
 )
-from tdcr.agents.guides import JumpStart, Policy, ResidualAction, residual_policy
-from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of, warm_start
+from tdcr.agents.checkpoint import CheckpointCallback
+from tdcr.agents.config import SacConfig, WarmStartConfig
+from tdcr.agents.critics import RegularisedCriticPolicy, critic_update
+from tdcr.agents.guides import JumpStart
+from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of
 from tdcr.agents.replay import MixedReplayBuffer
+from tdcr.agents.warm_setup import (
+    attach_prior_policy,
+    deployed_policy,
+    initialise,
+    policy_metadata,
+    wrap_with_guide,
+)
+from tdcr.envs.evaluation import Policy
 from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError
-from tdcr.io import atomic_path, write_json_atomic
-
-Evaluator = Callable[[Policy], dict[str, float]]
-"""Deterministic policy → metrics; must include ``score_mm`` (mm, lower is better) and ``return``
-(the sum of rewards, higher is better: it selects the best policy, :func:`best_evaluation`)."""
+from tdcr.io import write_json_atomic
 
 
 class TdcrSAC(SAC):
@@ -111,11 +115,6 @@ class TdcrSAC(SAC):
         self.logger.record("train/prior_regularisation_loss", float(loss.detach()))
 
 
-def deterministic(model: SAC) -> Policy:
-    """The mean action of ``model``'s policy."""
-    return lambda observation: model.predict(observation, deterministic=True)[0]
-
-
 def evaluation_schedule(
     total_steps: int, n_evaluations: int, episode_steps: int = EPISODE_STEPS, early: float = 2.0
 ) -> list[int]:
@@ -133,290 +132,8 @@ def evaluation_schedule(
     return sorted({int(min(s, total_steps)) for s in steps} | {int(total_steps)})
 
 
-@dataclass
-class TrainState:
-    """What a run has done so far (saved in checkpoints and at the end)."""
-
-    evaluations: list[dict[str, Any]] = field(default_factory=list)
-    wall_seconds: float = 0.0
-
-
 BEST_POLICY = "best_policy.pt"
 """The best evaluated policy of a run, beside the final ``policy.pt`` (same format)."""
-
-
-def best_evaluation(evaluations: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """The evaluation with the highest ``return`` (the earliest of equals), with its ``index``
-    in the run: the thesis's best rollout ("the highest return on the validation trajectory",
-    figs. 4.11, 4.12, 4.16). None before the first evaluation."""
-    if not evaluations:
-        return None
-    index = max(range(len(evaluations)), key=lambda k: (evaluations[k]["return"], -k))
-    return {"index": index, **evaluations[index]}
-
-
-class EvaluationCallback(BaseCallback):
-    """Evaluate the deterministic policy at the scheduled step counts; log CSV + TensorBoard.
-
-    ``on_best`` (optional) is called with :func:`best_evaluation` whenever an evaluation's
-    return beats every earlier one of the run (a resumed run's earlier ones included), so the
-    policy at that moment can be kept (:data:`BEST_POLICY`).
-    """
-
-    def __init__(
-        self,
-        evaluator: Evaluator,
-        policy: Policy,
-        schedule: list[int],
-        state: TrainState,
-        csv_path: Path,
-        reset_after: bool = True,
-        on_best: Callable[[dict[str, Any]], None] | None = None,
-    ) -> None:
-        super().__init__()
-        self.evaluator, self.policy, self.state, self.csv_path = evaluator, policy, state, csv_path
-        done = {e["step"] for e in state.evaluations}
-        self.pending = [s for s in schedule if s not in done]
-        self.reset_after = reset_after
-        self.on_best = on_best
-
-    def evaluate_now(self) -> dict[str, Any]:
-        metrics = {"step": int(self.num_timesteps), **self.evaluator(self.policy)}
-        self.state.evaluations.append(metrics)
-        best = best_evaluation(self.state.evaluations)
-        if self.on_best is not None and best["index"] == len(self.state.evaluations) - 1:
-            self.on_best(best)
-        for key, value in metrics.items():
-            if key != "step":
-                self.logger.record(f"eval/{key}", value)
-        self.logger.dump(self.num_timesteps)
-        new = not self.csv_path.exists()
-        with self.csv_path.open("a", newline="") as stream:
-            writer = csv.DictWriter(stream, fieldnames=list(metrics))
-            if new:
-                writer.writeheader()
-            writer.writerow(metrics)
-        if self.reset_after:
-            # The evaluation may have moved the (shared) plant: start the next episode afresh.
-            self.model._last_obs = self.training_env.reset()
-        return metrics
-
-    def _on_step(self) -> bool:
-        while self.pending and self.num_timesteps >= self.pending[0]:
-            self.pending.pop(0)
-            self.evaluate_now()
-        return True
-
-
-def rng_states(model: SAC | None = None) -> dict[str, Any]:
-    """PyTorch's and NumPy's global generators (SB3 samples its replay batches with NumPy's)
-    and, given ``model``, its action space's (random actions before ``learning_starts``), as
-    plain tensors, numbers and strings so that ``torch.load(weights_only=True)`` reads them."""
-    _, keys, position, has_gauss, gauss = np.random.get_state()
-    states = {
-        "torch": torch.get_rng_state(),
-        "numpy_keys": torch.from_numpy(keys.astype(np.int64)),
-        "numpy_position": int(position),
-        "numpy_has_gauss": int(has_gauss),
-        "numpy_gauss": float(gauss),
-    }
-    if model is not None:
-        states["action_space"] = json.dumps(model.action_space.np_random.bit_generator.state)
-    return states
-
-
-def restore_rng_states(states: dict[str, Any], model: SAC | None = None) -> None:
-    """Undo :func:`rng_states` (the action space's generator too, given ``model``)."""
-    torch.set_rng_state(states["torch"])
-    keys = states["numpy_keys"].numpy().astype(np.uint32)
-    np.random.set_state(
-        ("MT19937", keys, states["numpy_position"], states["numpy_has_gauss"], states["numpy_gauss"])
-    )
-    if model is not None and "action_space" in states:
-        model.action_space.np_random.bit_generator.state = json.loads(states["action_space"])
-
-
-MODEL_STATE_KEYS = (
-    "_last_obs",
-    "_last_episode_starts",
-    "_last_original_obs",
-    "ep_info_buffer",
-    "ep_success_buffer",
-)
-"""Entries of SB3's ``model.zip`` that change during a run and that SB3 pickles: a checkpoint
-keeps them in ``model_state.npz`` (arrays + JSON) instead."""
-BUFFER_FIELDS = (
-    "observations",
-    "next_observations",
-    "actions",
-    "rewards",
-    "dones",
-    "timeouts",
-    "pos",
-    "full",
-)
-"""What a checkpoint keeps of the (online) replay buffer, in ``replay_buffer.npz``."""
-
-
-def pickled_entries(model_zip: Path) -> list[str]:
-    """Keys of SB3's ``data`` document in ``model_zip`` that SB3 would unpickle on load."""
-    try:
-        with zipfile.ZipFile(model_zip) as archive:
-            data = json.loads(archive.read("data"))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
-        raise EnvStateError(f"{model_zip}: not a readable SB3 model ({error})") from error
-    if not isinstance(data, dict):
-        raise EnvStateError(f"{model_zip}: not an SB3 model (its data is not a JSON object)")
-    return [key for key, value in data.items() if isinstance(value, dict) and ":serialized:" in value]
-
-
-def load_without_unpickling(model_zip: Path, template: SAC, model_state: dict[str, Any]) -> SAC:
-    """The model in ``model_zip``, loaded without running any pickle: every entry SB3 pickled
-    is replaced (SB3's ``custom_objects``) by the fresh ``template``'s (classes, spaces,
-    schedules: built from the run's own options) or by ``model_state``'s (what changes
-    during a run); the networks and optimisers are read with ``torch.load(weights_only=True)``."""
-    pickled = pickled_entries(model_zip)
-    replacements = {
-        key: model_state[key] if key in MODEL_STATE_KEYS else getattr(template, key)
-        for key in pickled
-        if key in model_state or (key not in MODEL_STATE_KEYS and hasattr(template, key))
-    }
-    unknown = sorted(set(pickled) - replacements.keys())
-    if unknown:
-        raise EnvStateError(
-            f"{model_zip}: holds pickled entries {unknown} that a resume does not rebuild; it was not "
-            "written by this tdcr's checkpoints: delete the checkpoint to start afresh"
-        )
-    return type(template).load(model_zip, custom_objects=replacements, device="cpu")
-
-
-def restore_replay_buffer(buffer, saved: dict[str, Any], path: Path) -> None:
-    """Fill the fresh ``buffer`` with the arrays saved in ``path`` (shapes must match)."""
-    for name in BUFFER_FIELDS:
-        value, current = saved.get(name) if isinstance(saved, dict) else None, getattr(buffer, name)
-        if isinstance(current, np.ndarray):
-            if (
-                not isinstance(value, np.ndarray)
-                or value.shape != current.shape
-                or value.dtype != current.dtype
-            ):
-                raise EnvStateError(
-                    f"{path}: {name} is {getattr(value, 'shape', value)!r}, this run's buffer has shape "
-                    f"{current.shape} ({current.dtype}); resume with the options the run was started with"
-                )
-        elif type(value) is not type(current):
-            raise EnvStateError(f"{path}: {name} is {value!r}, expected a {type(current).__name__}")
-        setattr(buffer, name, value)
-
-
-class CheckpointCallback(BaseCallback):
-    """Every ``every`` steps, once the step's transition is stored and its gradient steps are
-    done (at the start of the next rollout), writes atomically into ``folder``: the model
-    (+ optimisers, entropy coefficient, counters; ``model.zip``), what of it changes during
-    the run (the last observation, episode statistics; ``model_state.npz``), the replay
-    buffer (``replay_buffer.npz``), the RNG states (``rng.pt``), the environment's state
-    (``environment.npz``) and the run state (``state.json``).
-
-    Nothing of a checkpoint is unpickled on resume (:meth:`load`): the npz files are read with
-    ``allow_pickle=False``, ``rng.pt`` and the networks with ``torch.load(weights_only=True)``,
-    and the entries SB3 pickles into ``model.zip`` are rebuilt from the run's own options.
-    The environment (every wrapper, the task, the backend and its plant: the twin's physics,
-    creep and tracker generator included) is saved as arrays and JSON
-    (:mod:`tdcr.agents.env_state`) when it can be; one that cannot (a bench behind a socket)
-    is reset on resume instead.
-    """
-
-    def __init__(self, folder: Path, every: int, state: TrainState) -> None:
-        super().__init__()
-        self.folder, self.every, self.state = folder, every, state
-        self._started_at = 0
-
-    def save(self) -> None:
-        self.folder.mkdir(parents=True, exist_ok=True)
-        with atomic_path(self.folder / "model.zip") as temporary:
-            self.model.save(temporary)
-        write_state_file(
-            self.folder / "model_state.npz", {k: getattr(self.model, k) for k in MODEL_STATE_KEYS}
-        )
-        buffer = self.model.replay_buffer
-        write_state_file(
-            self.folder / "replay_buffer.npz", {name: getattr(buffer, name) for name in BUFFER_FIELDS}
-        )
-        with atomic_path(self.folder / "rng.pt") as temporary:
-            torch.save(rng_states(self.model), temporary)
-        self._save_environment()
-        write_json_atomic(
-            self.folder / "state.json",
-            {"num_timesteps": int(self.model.num_timesteps), "evaluations": self.state.evaluations},
-        )
-
-    def _save_environment(self) -> None:
-        """Save the training envs' state, or remove a stale one if they cannot be saved."""
-        path = self.folder / ENV_STATE_FILE
-        if not save_env_state(self.training_env.envs, path):
-            path.unlink(missing_ok=True)
-
-    @staticmethod
-    def load(folder: Path, env: gym.Env, template: SAC) -> SAC:
-        """The model checkpointed in ``folder`` (``template``: a fresh model of the run's
-        options, for what SB3 would unpickle), set to continue on ``env`` where it stopped:
-        replay buffer, RNG states and the environment's state restored in place (the
-        evaluator shares the backend); without a saved state ``env`` is reset when training
-        continues. A file that does not fit gives :class:`EnvStateError` (one line)."""
-        model_state = load_values(folder / "model_state.npz")
-        if not isinstance(model_state, dict):
-            raise EnvStateError(f"{folder / 'model_state.npz'}: holds no model state; delete the checkpoint")
-        model = load_without_unpickling(folder / "model.zip", template, model_state)
-        saved = folder / ENV_STATE_FILE
-        model.set_env(env, force_reset=not saved.exists())
-        if saved.exists():
-            load_env_state(model.get_env().envs, saved)
-        restore_replay_buffer(
-            model.replay_buffer, load_values(folder / "replay_buffer.npz"), folder / "replay_buffer.npz"
-        )
-        restore_rng_states(torch.load(folder / "rng.pt", weights_only=True), model)
-        return model
-
-    def _on_training_start(self) -> None:
-        self._started_at = self.model.num_timesteps
-
-    def _on_rollout_start(self) -> None:
-        steps = self.model.num_timesteps
-        if self.every and steps % self.every == 0 and steps > self._started_at:
-            self.save()
-
-    def _on_step(self) -> bool:
-        return True
-
-
-class ProgressCallback(BaseCallback):
-    """A progress bar over environment steps with the latest evaluation score."""
-
-    def __init__(self, total: int, state: TrainState, enabled: bool) -> None:
-        super().__init__()
-        self.total, self.state, self.enabled = total, state, enabled
-        self.bar: tqdm | None = None
-
-    def _on_training_start(self) -> None:
-        self.bar = tqdm(
-            total=self.total,
-            initial=int(self.num_timesteps),
-            desc="SAC",
-            unit="step",
-            disable=not self.enabled,
-            mininterval=1.0,
-        )
-
-    def _on_step(self) -> bool:
-        assert self.bar is not None
-        self.bar.update(1)
-        if self.state.evaluations:
-            self.bar.set_postfix_str(f"eval {self.state.evaluations[-1]['score_mm']:.2f} mm", refresh=False)
-        return True
-
-    def _on_training_end(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 @dataclass
@@ -466,68 +183,40 @@ def build_model(env, config: SacConfig, warm: WarmStartConfig):
     )
 
 
-def set_action_std(actor, std: float) -> None:
-    """Make the actor's exploration std (before tanh) ``std`` everywhere."""
-    with torch.no_grad():
-        actor.log_std.weight.zero_()
-        actor.log_std.bias.fill_(float(np.log(std)))
+def resume_model(
+    checkpoint: Path, env, config: SacConfig, warm: WarmStartConfig, init_policy: Path | None
+) -> tuple[SAC, list[dict[str, Any]]]:
+    """The agent checkpointed in ``checkpoint``, set to continue on ``env``, and the run's
+    evaluations so far."""
+    if not (checkpoint / "model.zip").exists():
+        raise FileNotFoundError(f"{checkpoint / 'model.zip'}: no checkpoint to resume from")
+    model = CheckpointCallback.load(checkpoint, env, build_model(env, config, warm))
+    if isinstance(env, JumpStart):
+        env.total_steps = int(model.num_timesteps)
+    attach_prior_policy(model, warm, init_policy)
+    return model, json.loads((checkpoint / "state.json").read_text())["evaluations"]
 
 
-def zero_mean_action(actor) -> None:
-    """Make the actor's mean action 0 everywhere (a residual agent starts as its guide)."""
-    with torch.no_grad():
-        actor.mu.weight.zero_()
-        actor.mu.bias.zero_()
-
-
-def wrap_with_guide(env, warm: WarmStartConfig, guide: Policy | None):
-    """``env`` with the guide as residual base or jump-starter (unchanged without a guide)."""
-    if warm.guide == "none":
-        if guide is not None:
-            raise TdcrError("a guide policy was given but the warm start's guide mode is 'none'")
-        return env
-    if guide is None:
-        raise TdcrError(f"guide mode {warm.guide!r} needs a guide policy file")
-    if warm.guide == "residual":
-        return ResidualAction(env, guide, warm.residual_scale)
-    return JumpStart(env, guide, warm.jump_start_steps, warm.jump_start_until)
-
-
-def deployed_policy(model: SAC, warm: WarmStartConfig, guide: Policy | None) -> Policy:
-    """What the trained agent would run on the plant."""
-    agent = deterministic(model)
-    if warm.guide == "residual":
-        return residual_policy(guide, warm.residual_scale, agent)
-    return agent
-
-
-def _needs_init(init_policy: Path | None) -> Path:
-    if init_policy is None:
-        raise TdcrError("prior_regularisation needs a warm-start policy (init) to stay close to")
-    return init_policy
-
-
-def initialise(model, warm: WarmStartConfig, init_policy: Path | None) -> dict[str, Any]:
-    """Warm-start a fresh agent as ``warm`` says; returns what was done (for ``run.json``)."""
-    done: dict[str, Any] = {"init_metadata": warm_start(model, init_policy) if init_policy else None}
-    if warm.prior_regularisation:
-        model.prior_policy = PolicyFile(_needs_init(init_policy))
-    if warm.guide == "residual":
-        zero_mean_action(model.actor)
-    if warm.initial_action_std is not None:
-        set_action_std(model.actor, warm.initial_action_std)
-    if warm.critic_pretrain_steps:
-        started = time.perf_counter()
-        losses = pretrain_critic(
-            model, model.replay_buffer.prior, warm.critic_pretrain_steps, model.batch_size
+def start_model(
+    folder: Path,
+    env,
+    config: SacConfig,
+    warm: WarmStartConfig,
+    init_policy: Path | None,
+    record: dict[str, Any],
+    run_metadata: dict[str, Any],
+) -> SAC:
+    """A fresh, warm-started agent in a new run ``folder``, whose ``run.json`` is ``record``,
+    what the warm start did and ``run_metadata``."""
+    if (folder / "model.zip").exists() or (folder / "checkpoint" / "model.zip").exists():
+        raise FileExistsError(
+            f"{folder} already holds a run; pass --resume to continue it or choose another --out"
         )
-        done["critic_pretraining"] = {
-            "steps": warm.critic_pretrain_steps,
-            "first_loss": losses[0],
-            "last_loss": losses[-1],
-            "seconds": time.perf_counter() - started,
-        }
-    return done
+    folder.mkdir(parents=True, exist_ok=True)
+    model = build_model(env, config, warm)
+    initialised = initialise(model, warm, init_policy)
+    write_json_atomic(folder / "run.json", {**record, **initialised, **run_metadata})
+    return model
 
 
 def train_sac(
@@ -561,36 +250,18 @@ def train_sac(
     warm = warm or WarmStartConfig()
     guide = PolicyFile(guide_policy) if guide_policy else None
     env = wrap_with_guide(env, warm, guide)
-    if resume and (checkpoint / "model.zip").exists():
-        model = CheckpointCallback.load(checkpoint, env, build_model(env, config, warm))
-        state.evaluations = json.loads((checkpoint / "state.json").read_text())["evaluations"]
-        if isinstance(env, JumpStart):
-            env.total_steps = int(model.num_timesteps)
-        if warm.prior_regularisation:
-            model.prior_policy = PolicyFile(_needs_init(init_policy))
-    elif resume:
-        raise FileNotFoundError(f"{checkpoint / 'model.zip'}: no checkpoint to resume from")
+    if resume:
+        model, state.evaluations = resume_model(checkpoint, env, config, warm, init_policy)
     else:
-        if (folder / "model.zip").exists() or (checkpoint / "model.zip").exists():
-            raise FileExistsError(
-                f"{folder} already holds a run; pass --resume to continue it or choose another --out"
-            )
-        folder.mkdir(parents=True, exist_ok=True)
-        model = build_model(env, config, warm)
-        initialised = initialise(model, warm, init_policy)
-        write_json_atomic(
-            folder / "run.json",
-            {
-                "sac": config.to_dict(),
-                "warm_start": warm.to_dict(),
-                "total_steps": total_steps,
-                "schedule": schedule,
-                "init": str(init_policy or "random"),
-                "guide": str(guide_policy) if guide_policy else None,
-                **initialised,
-                **(run_metadata or {}),
-            },
-        )
+        record = {
+            "sac": config.to_dict(),
+            "warm_start": warm.to_dict(),
+            "total_steps": total_steps,
+            "schedule": schedule,
+            "init": str(init_policy or "random"),
+            "guide": str(guide_policy) if guide_policy else None,
+        }
+        model = start_model(folder, env, config, warm, init_policy, record, run_metadata or {})
     model.set_logger(configure(str(folder / "logs"), ["csv", "tensorboard"]))
     policy = deployed_policy(model, warm, guide)
 
@@ -635,15 +306,3 @@ def train_sac(
         },
     )
     return TrainResult(model, state, folder, policy)
-
-
-def policy_metadata(
-    model: SAC, warm: WarmStartConfig, guide_policy: Path | None, run_metadata: dict[str, Any] | None
-) -> dict[str, Any]:
-    """What a policy file of this run records: the steps trained so far, the run's metadata
-    and, for a residual agent, its guide and scale (so that the file deploys guide plus
-    correction, :class:`tdcr.agents.policy_file.PolicyFile`)."""
-    metadata = {"trained_steps": int(model.num_timesteps), **(run_metadata or {})}
-    if warm.guide == "residual":
-        metadata["residual_of"] = {"guide": str(guide_policy), "scale": warm.residual_scale}
-    return metadata
