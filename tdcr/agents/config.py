@@ -96,6 +96,10 @@ class SacConfig(JsonConfig):
     """Gradient steps per update: the update-to-data ratio (UTD)."""
     seed: int = 0
     """Seed of network initialisation, exploration noise and the environment."""
+    learner: Literal["sb3", "fused"] = "sb3"
+    """SAC's gradient steps: ``sb3``, Stable-Baselines3's ``SAC.train``; ``fused``, the same
+    update with less work per step (:mod:`tdcr.agents.fused`: same samples, same random
+    draws, equal to float rounding; measured in ``benchmarks/learner_speed.py``)."""
     fused_adam: bool = True
     """PyTorch's fused Adam for actor and critics (CPU: ~20 % less time per update than the
     default for-loop Adam; same algorithm)."""
@@ -114,6 +118,10 @@ class SacConfig(JsonConfig):
             raise TdcrError("gradient_steps and train_freq must be >= 1, learning_starts >= 0")
         if self.algorithm not in ("sac", "crossq"):
             raise TdcrError(f"algorithm must be 'sac' or 'crossq'. Got {self.algorithm!r}")
+        if self.learner not in ("sb3", "fused"):
+            raise TdcrError(f"learner must be 'sb3' or 'fused'. Got {self.learner!r}")
+        if self.learner == "fused" and self.algorithm != "sac":
+            raise TdcrError("learner 'fused' is SAC's update; CrossQ runs with learner 'sb3'")
         if not self.learning_rate > 0:
             raise TdcrError(f"learning_rate must be > 0. Got {self.learning_rate!r}")
         for name in ("ent_coef", "target_entropy"):
@@ -136,6 +144,7 @@ class SacConfig(JsonConfig):
             "gradient_steps": self.gradient_steps,
             "seed": self.seed,
             "policy_warmup": self.policy_warmup,
+            "learner": self.learner,
             "policy_kwargs": {
                 "net_arch": list(self.net_arch),
                 "optimizer_kwargs": {"fused": True} if self.fused_adam else {},
@@ -144,7 +153,7 @@ class SacConfig(JsonConfig):
             **self.extra,
         }
         if self.algorithm == "crossq":
-            del kwargs["tau"], kwargs["policy_warmup"]
+            del kwargs["tau"], kwargs["policy_warmup"], kwargs["learner"]
         return kwargs
 
 

@@ -29,6 +29,7 @@ from tdcr.agents.callbacks import (
 from tdcr.agents.checkpoint import CheckpointCallback
 from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.critics import RegularisedCriticPolicy, critic_update
+from tdcr.agents.fused import fused_train
 from tdcr.agents.guides import JumpStart
 from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of
 from tdcr.agents.replay import MixedReplayBuffer
@@ -46,7 +47,7 @@ from tdcr.io import write_json_atomic
 
 
 class TdcrSAC(SAC):
-    """SB3 SAC with four additions, all off by default:
+    """SB3 SAC with five additions, all off by default:
 
     * ``policy_warmup``: act with the (warm-started) policy before ``learning_starts``
       instead of uniformly at random;
@@ -55,7 +56,8 @@ class TdcrSAC(SAC):
       agent's own action in the replay buffer: the transition that really happened is stored;
     * ``prior_regularisation`` β with ``prior_policy`` μ₀ (set after construction, not saved):
       after each ``train()`` call (once per plant step, whatever the UTD: at UTD 4 one pull
-      per four actor steps), one actor step on β·‖μ(s) − μ₀(s)‖² over a replay batch.
+      per four actor steps), one actor step on β·‖μ(s) − μ₀(s)‖² over a replay batch;
+    * ``learner="fused"``: the gradient steps by :func:`tdcr.agents.fused.fused_train`.
     """
 
     def __init__(
@@ -64,8 +66,10 @@ class TdcrSAC(SAC):
         policy_warmup: bool = False,
         critic_only_steps: int = 0,
         prior_regularisation: float = 0.0,
+        learner: str = "sb3",
         **kwargs,
     ) -> None:
+        self.learner = learner
         self.policy_warmup = policy_warmup
         self.critic_only_steps = critic_only_steps
         self.prior_regularisation = prior_regularisation
@@ -88,7 +92,10 @@ class TdcrSAC(SAC):
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         if self.num_timesteps > self.critic_only_steps:
-            super().train(gradient_steps, batch_size)
+            if self.learner == "fused":
+                fused_train(self, gradient_steps, batch_size)
+            else:
+                super().train(gradient_steps, batch_size)
             if self.prior_regularisation and self.prior_policy is not None:
                 self._regularise_towards_prior(batch_size)
             return

@@ -1,0 +1,149 @@
+"""SAC learners side by side: ms per plant step (env step + UTD gradient steps, batch 256).
+
+For each network size and UTD, SB3's ``SAC.train`` (``learner="sb3"``) and the fused update
+(``learner="fused"``, :mod:`tdcr.agents.fused`) run ``model.learn`` on the NARX reach env in
+the same process, alternating, each repeat after a warm-up past ``learning_starts``; the
+median of the repeats is reported with the ratio SB3 / fused. Beside them, the arithmetic
+floor: the matmul FLOPs of one SAC update (:func:`update_flops`) over this CPU's measured
+matmul throughput (batch 256 × the layer width), times the UTD. The CPU model, core count
+and load average are recorded: the goal (UTD 10 with [256, 256] in ≤ 10 ms per plant step)
+is judged against the floor on this CPU.
+
+    python benchmarks/learner_speed.py [--json] [--updates 200] [--repeats 3] [--threads N]
+
+On a shared machine use ``--threads 1``: two PyTorch threads on two busy cores wait for
+each other in every small op.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.monitor import Monitor
+
+from tdcr.agents.config import SacConfig, WarmStartConfig
+from tdcr.agents.sac import build_model
+from tdcr.clitools import emit
+from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.sysid.synthetic import linear_narx
+
+NETS = ((64, 64), (256, 256))
+UTDS = (1, 10, 20)
+BATCH = 256
+LEARNERS = ("sb3", "fused")
+
+
+def make_env() -> gym.Env:
+    return Monitor(ReachEnv(NarxBackend(linear_narx()), LocalTask(np.array([35.0, 0.0, -180.0]))))
+
+
+def mlp_flops(sizes: list[int]) -> int:
+    """Multiply-add FLOPs of one sample's forward pass through linear layers of ``sizes``."""
+    return sum(2 * n_in * n_out for n_in, n_out in itertools.pairwise(sizes))
+
+
+def update_flops(observations: int, actions: int, net: tuple[int, ...], batch: int) -> dict[str, int]:
+    """Matmul FLOPs of one SAC update on ``batch`` samples (a backward pass costs two forward
+    passes: input and weight gradients). Per sample, with A one actor and C one critic forward:
+    actor on s (2A with its backward) and on s′ (A), the twin targets (2C), the twin critics
+    with backward (6C), the actor loss through the twin critics (2C forward; backward 2C for the
+    input gradients, and SB3 adds 2C of critic weight gradients it then drops)."""
+    actor = mlp_flops([observations, *net, 2 * actions])  # mean and log-std heads
+    critic = mlp_flops([observations + actions, *net, 1])
+    fused = 4 * actor + 12 * critic
+    return {"fused": batch * fused, "sb3": batch * (fused + 2 * critic)}
+
+
+def matmul_gflops(width: int, batch: int = BATCH, repeats: int = 200) -> float:
+    """Measured float32 throughput of (batch × width) @ (width × width), GFLOP/s (median of 5)."""
+    a, b = torch.randn(batch, width), torch.randn(width, width)
+    rates = []
+    for _ in range(5):
+        for _ in range(10):
+            a @ b
+        started = time.perf_counter()
+        for _ in range(repeats):
+            a @ b
+        rates.append(2 * batch * width * width * repeats / (time.perf_counter() - started) / 1e9)
+    return statistics.median(rates)
+
+
+def cpu_description() -> dict:
+    """CPU model (``lscpu``), cores and the 1-minute load average now."""
+    try:
+        lines = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout.splitlines()
+        model = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("Model name")), "")
+    except OSError:
+        model = ""
+    return {
+        "cpu": model or platform.processor(),
+        "nproc": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "load_1min": os.getloadavg()[0],
+    }
+
+
+def ms_per_step(model, steps: int) -> float:
+    started = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return 1000 * (time.perf_counter() - started) / steps
+
+
+def measure(net: tuple[int, ...], utd: int, updates: int, repeats: int) -> dict[str, float]:
+    """Median ms per plant step of each learner, its runs interleaved so load hits both alike."""
+    steps = max(5, updates // utd)
+    models = {}
+    for learner in LEARNERS:
+        config = SacConfig(
+            net_arch=net, batch_size=BATCH, gradient_steps=utd, learning_starts=BATCH, learner=learner
+        )
+        models[learner] = build_model(make_env(), config, WarmStartConfig())
+        models[learner].learn(BATCH + 2)  # past learning_starts: every step now updates
+    times: dict[str, list[float]] = {learner: [] for learner in LEARNERS}
+    for _ in range(repeats):
+        for learner, model in models.items():
+            times[learner].append(ms_per_step(model, steps))
+    return {learner: statistics.median(values) for learner, values in times.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--updates", type=int, default=200, help="gradient steps per timed repeat")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads(), help="PyTorch threads")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    env = make_env()
+    observations, actions = env.observation_space.shape[0], env.action_space.shape[0]
+    results: dict = {"before": cpu_description(), "batch": BATCH}
+    for net in NETS:
+        name = "x".join(map(str, net))
+        gflops = matmul_gflops(net[0])
+        flops = update_flops(observations, actions, net, BATCH)
+        results[f"{name}_matmul_gflops"] = gflops
+        results[f"{name}_update_mflop"] = flops["fused"] / 1e6
+        for utd in UTDS:
+            timed = measure(net, utd, args.updates, args.repeats)
+            key = f"{name}_utd{utd}"
+            results[f"{key}_sb3_ms"] = timed["sb3"]
+            results[f"{key}_fused_ms"] = timed["fused"]
+            results[f"{key}_sb3_over_fused"] = timed["sb3"] / timed["fused"]
+            results[f"{key}_floor_ms"] = 1000 * utd * flops["fused"] / (gflops * 1e9)
+            print(f"{key}: sb3 {timed['sb3']:.1f} ms, fused {timed['fused']:.1f} ms", file=sys.stderr)
+    results["after"] = cpu_description()
+    emit(results, args.json)
+
+
+if __name__ == "__main__":
+    main()

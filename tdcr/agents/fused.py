@@ -1,0 +1,125 @@
+"""SB3's SAC update with less work per gradient step, on SB3's own networks and optimisers.
+
+:func:`fused_train` does what ``stable_baselines3.SAC.train`` does, step for step and in the
+same order (entropy coefficient, critics, actor, target critics; the same replay samples and
+the same random draws, so a run is SB3's to float rounding), and skips what SB3 computes and
+throws away:
+
+* the squashed Gaussian's action and log-probability straight from the actor's mean and
+  log-std (SB3 builds a ``torch.distributions.Normal`` with argument validation twice per
+  step);
+* no critic weight gradients in the actor's backward pass (SB3 computes them and the next
+  ``zero_grad`` drops them): the critics' parameters are frozen for it;
+* the Polyak update of the target critics in one ``torch._foreach_lerp_`` (SB3: two ops per
+  tensor);
+* the losses stay tensors until the end of the call (SB3: one ``.item()`` per loss per step).
+
+The model stays an SB3 SAC, so the warm starts (prior data, prior regularisation, the guide
+wrappers, regularised critics), checkpoints and resume work unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from stable_baselines3 import SAC
+
+LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+SQUASH_EPSILON = 1e-6
+"""SB3's ``SquashedDiagGaussianDistribution`` epsilon in log(1 − tanh² + ε)."""
+
+
+def squashed_sample(actor, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A reparameterised action tanh(μ + σ·ε) of SB3's SAC ``actor`` and its log-probability
+    (shape (n, 1)), as ``actor.action_log_prob`` computes them (ε drawn from PyTorch's
+    generator the same way)."""
+    mean, log_std, _ = actor.get_action_dist_params(observations)
+    std = log_std.exp()
+    noise = torch.empty_like(mean).normal_()
+    gaussian = mean + noise * std
+    action = torch.tanh(gaussian)
+    log_prob = -((gaussian - mean) ** 2) / (2 * std**2) - log_std - LOG_SQRT_2PI
+    squash = torch.log(1 - action**2 + SQUASH_EPSILON)
+    return action, (log_prob - squash).sum(dim=1, keepdim=True)
+
+
+def minimum_q(critic, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """The smallest of the critics' Q-values, shape (n, 1)."""
+    values = critic(observations, actions)
+    smallest = values[0]
+    for value in values[1:]:
+        smallest = torch.minimum(smallest, value)
+    return smallest
+
+
+def sac_step(
+    model: SAC, batch, targets: list[torch.Tensor], sources: list[torch.Tensor]
+) -> tuple[torch.Tensor, ...]:
+    """One SAC gradient step on ``batch`` (SB3 ``ReplayBufferSamples``): entropy coefficient,
+    critics, actor and (each step, SB3's default interval) the target critics, whose
+    parameters ``targets`` move towards the critics' ``sources`` (same order). Returns the
+    detached entropy coefficient, its loss (0 when fixed), the critic loss and the actor loss."""
+    actor, critic = model.actor, model.critic
+    actions_pi, log_prob = squashed_sample(actor, batch.observations)
+    if model.log_ent_coef is not None:
+        ent_coef = torch.exp(model.log_ent_coef.detach())
+        ent_coef_loss = -(model.log_ent_coef * (log_prob + model.target_entropy).detach()).mean()
+        model.ent_coef_optimizer.zero_grad()
+        ent_coef_loss.backward()
+        model.ent_coef_optimizer.step()
+    else:
+        ent_coef, ent_coef_loss = model.ent_coef_tensor, torch.zeros(())
+    with torch.no_grad():
+        next_actions, next_log_prob = squashed_sample(actor, batch.next_observations)
+        next_q = minimum_q(model.critic_target, batch.next_observations, next_actions)
+        discounts = batch.discounts if batch.discounts is not None else model.gamma
+        target = batch.rewards + (1 - batch.dones) * discounts * (next_q - ent_coef * next_log_prob)
+    critic_loss = 0.5 * sum(F.mse_loss(q, target) for q in critic(batch.observations, batch.actions))
+    critic.optimizer.zero_grad()
+    critic_loss.backward()
+    critic.optimizer.step()
+    critic.requires_grad_(False)
+    try:
+        actor_loss = (ent_coef * log_prob - minimum_q(critic, batch.observations, actions_pi)).mean()
+        actor.optimizer.zero_grad()
+        actor_loss.backward()
+    finally:
+        critic.requires_grad_(True)
+    actor.optimizer.step()
+    with torch.no_grad():
+        torch._foreach_lerp_(targets, sources, model.tau)
+    return ent_coef, ent_coef_loss.detach(), critic_loss.detach(), actor_loss.detach()
+
+
+def fused_train(model: SAC, gradient_steps: int, batch_size: int) -> None:
+    """``model.train(gradient_steps, batch_size)`` of SB3's SAC done by :func:`sac_step`, with
+    the same logger records."""
+    if model.target_update_interval != 1 or model.use_sde or model.batch_norm_stats:
+        raise ValueError(
+            "the fused learner does SAC with a target update every step, no gSDE and no batch norm; "
+            "use learner 'sb3' for other settings"
+        )
+    model.policy.set_training_mode(True)
+    optimizers = [model.actor.optimizer, model.critic.optimizer]
+    if model.ent_coef_optimizer is not None:
+        optimizers.append(model.ent_coef_optimizer)
+    model._update_learning_rate(optimizers)
+    targets, sources = list(model.critic_target.parameters()), list(model.critic.parameters())
+    steps = [
+        sac_step(
+            model, model.replay_buffer.sample(batch_size, env=model._vec_normalize_env), targets, sources
+        )
+        for _ in range(gradient_steps)
+    ]
+    ent_coefs, ent_coef_losses, critic_losses, actor_losses = (
+        torch.stack(v).mean() for v in zip(*steps, strict=True)
+    )
+    model._n_updates += gradient_steps
+    model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")
+    model.logger.record("train/ent_coef", float(ent_coefs))
+    model.logger.record("train/actor_loss", float(actor_losses))
+    model.logger.record("train/critic_loss", float(critic_losses))
+    if model.log_ent_coef is not None:
+        model.logger.record("train/ent_coef_loss", float(ent_coef_losses))

@@ -1,0 +1,190 @@
+"""The fused SAC learner: SB3's update to float rounding, k critic updates at UTD k, the
+warm-start hooks on top of it, and resume bit for bit."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+
+from tdcr.agents.config import SacConfig, WarmStartConfig
+from tdcr.agents.fused import fused_train, squashed_sample
+from tdcr.agents.policy_file import save_actor_of
+from tdcr.agents.sac import build_model, train_sac
+from tdcr.agents.setup import RunSpec, assemble
+from tdcr.agents.warm_setup import initialise
+from tdcr.envs import ENV_ID, LocalTask, NarxBackend
+from tdcr.errors import TdcrError
+from tdcr.sysid.synthetic import linear_narx
+
+GOAL = np.array([35.0, -17.5, -180.0])
+FILLED = 150
+"""Plant steps taken before the compared updates (no update before them)."""
+NO_WARM = WarmStartConfig()
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def local_env() -> gym.Env:
+    return Monitor(gym.make(ENV_ID, backend=NarxBackend(linear_narx()), task=LocalTask(GOAL)))
+
+
+def filled_model(config: SacConfig, warm: WarmStartConfig = NO_WARM):
+    """A fresh agent whose replay buffer holds ``FILLED`` random transitions."""
+    model = build_model(local_env(), config, warm)
+    model.learning_starts = FILLED + 1
+    model.learn(FILLED)
+    model.set_logger(configure(None, []))
+    return model
+
+
+def every_tensor(model) -> dict[str, torch.Tensor]:
+    """Networks, target networks, log α and the optimisers' moments."""
+    tensors = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
+    if model.log_ent_coef is not None:
+        tensors["log_ent_coef"] = model.log_ent_coef.detach()
+    for name in ("actor", "critic"):
+        for index, state in getattr(model, name).optimizer.state_dict()["state"].items():
+            tensors.update({f"{name}.adam.{index}.{k}": v for k, v in state.items()})
+    return tensors
+
+
+def updated(config: SacConfig, learner: str, steps: int, warm: WarmStartConfig = NO_WARM):
+    """``steps`` gradient steps by ``learner`` from one filled state and one random state."""
+    model = filled_model(config, warm)
+    torch.manual_seed(11)
+    np.random.seed(11)
+    if learner == "fused":
+        fused_train(model, steps, config.batch_size)
+    else:
+        model.train(steps, config.batch_size)  # TdcrSAC → SB3's SAC.train (learner "sb3")
+    return model
+
+
+@pytest.mark.parametrize(
+    ("config", "warm"),
+    [
+        (SacConfig(seed=1, batch_size=32), WarmStartConfig()),
+        (SacConfig(seed=2, batch_size=32, ent_coef=0.05, net_arch=(32, 16)), WarmStartConfig()),
+        (SacConfig(seed=3, batch_size=32), WarmStartConfig(critic_dropout=0.1, critic_layer_norm=True)),
+    ],
+    ids=["auto_alpha", "fixed_alpha", "dropout_layer_norm"],
+)
+def test_fused_steps_equal_sb3s_sac_update_to_float_rounding(config, warm):
+    sb3, fused = updated(config, "sb3", 4, warm), updated(config, "fused", 4, warm)
+    expected, got, start = every_tensor(sb3), every_tensor(fused), every_tensor(filled_model(config, warm))
+    assert expected.keys() == got.keys()
+    assert len(expected) > 20
+    for name, value in expected.items():
+        torch.testing.assert_close(got[name], value, rtol=1e-5, atol=1e-6, msg=name)
+    moved = [name for name, value in start.items() if not torch.equal(value, expected[name])]
+    assert len(moved) > 10  # the networks did change in those four steps
+    for key in ("train/critic_loss", "train/actor_loss", "train/ent_coef"):
+        assert fused.logger.name_to_value[key] == pytest.approx(sb3.logger.name_to_value[key], rel=1e-5)
+    assert fused._n_updates == sb3._n_updates == 4
+
+
+def test_the_squashed_sample_is_sb3s_action_and_log_probability():
+    model = filled_model(SacConfig(seed=5))
+    observations = torch.as_tensor(model.replay_buffer.observations[:64, 0])
+    torch.manual_seed(3)
+    expected = model.actor.action_log_prob(observations)
+    torch.manual_seed(3)
+    action, log_prob = squashed_sample(model.actor, observations)
+    torch.testing.assert_close(action, expected[0])
+    torch.testing.assert_close(log_prob, expected[1].reshape(-1, 1), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("utd", [1, 3, 7])
+def test_utd_k_is_exactly_k_critic_actor_and_alpha_updates_on_k_batches(utd):
+    model = filled_model(SacConfig(seed=6, batch_size=16))
+    sampled = []
+    sample = model.replay_buffer.sample
+    model.replay_buffer.sample = lambda n, env=None: sampled.append(n) or sample(n, env=env)
+    fused_train(model, utd, 16)
+    assert sampled == [16] * utd
+    assert model._n_updates == utd
+    for optimizer in (model.critic.optimizer, model.actor.optimizer, model.ent_coef_optimizer):
+        steps = {float(s["step"]) for s in optimizer.state_dict()["state"].values()}
+        assert steps == {float(utd)}
+
+
+def test_the_target_critics_move_by_tau_towards_the_critics_each_step():
+    model = filled_model(SacConfig(seed=7, tau=0.25))
+    target_before = [p.detach().clone() for p in model.critic_target.parameters()]
+    fused_train(model, 1, 64)
+    for before, online, after in zip(
+        target_before, model.critic.parameters(), model.critic_target.parameters(), strict=True
+    ):
+        torch.testing.assert_close(after, 0.75 * before + 0.25 * online.detach())
+
+
+def test_the_fused_learner_runs_under_the_warm_start_hooks(tmp_path):
+    """Critic-only warm-up then SAC with the pull towards the prior, on the fused steps."""
+    prior = save_actor_of(build_model(local_env(), SacConfig(seed=8), WarmStartConfig()), tmp_path / "p.pt")
+    warm = WarmStartConfig(critic_only_steps=160, prior_regularisation=1.0)
+    model = build_model(local_env(), SacConfig(seed=8, learner="fused", learning_starts=100), warm)
+    initialise(model, warm, prior)
+    model.set_logger(configure(None, []))
+    actor_before = [p.detach().clone() for p in model.actor.parameters()]
+    model.learn(160)
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, model.actor.parameters(), strict=True))
+    model.learn(20, reset_num_timesteps=False)
+    assert "train/prior_regularisation_loss" in model.logger.name_to_value
+    assert model._n_updates == 180 - 100
+
+
+def test_a_fused_run_is_reproducible_and_resumes_bit_for_bit(tmp_path):
+    path = tmp_path / "linear.npz"
+    linear_narx().save(path)
+    spec = RunSpec(backend="model", model_path=str(path))
+    config = SacConfig(seed=4, learning_starts=100, gradient_steps=2, learner="fused")
+
+    def run(folder, resume=False):
+        assembled = assemble(spec)
+        return train_sac(
+            assembled.env,
+            config,
+            300,
+            folder,
+            assembled.evaluator,
+            [0, 300],
+            checkpoint_every=200,
+            resume=resume,
+        )
+
+    whole, again = run(tmp_path / "whole"), run(tmp_path / "again")
+    shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "resumed" / "checkpoint")
+    resumed = run(tmp_path / "resumed", resume=True)
+    assert whole.model._n_updates == resumed.model._n_updates == 2 * (300 - 100)
+    assert resumed.model.learner == "fused"
+    for other in (again, resumed):
+        parameters = other.model.get_parameters()
+        for group, tensors in whole.model.get_parameters().items():
+            for name, value in tensors.items():
+                if isinstance(value, torch.Tensor):
+                    assert torch.equal(value, parameters[group][name]), f"{group}.{name}"
+        assert other.state.evaluations == whole.state.evaluations
+
+
+def test_the_fused_learner_refuses_crossq():
+    with pytest.raises(TdcrError, match="CrossQ runs with learner 'sb3'"):
+        SacConfig(algorithm="crossq", learner="fused")
+    with pytest.raises(TdcrError, match="learner must be"):
+        SacConfig(learner="jax")
+
+
+def test_the_benchmarks_flop_count_of_one_update_matches_a_hand_count():
+    spec = importlib.util.spec_from_file_location("learner_speed", BENCHMARKS / "learner_speed.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    # 1 observation, 1 action, one hidden unit: actor 1→1→2 is 2·1 + 2·2 = 6 FLOPs, critic
+    # 2→1→1 is 2·2 + 2·1 = 6; an update is 4 actor + 12 critic passes (+2 critic in SB3).
+    assert module.update_flops(1, 1, (1,), 1) == {"fused": 96, "sb3": 108}
+    assert module.update_flops(1, 1, (1,), 256)["fused"] == 256 * 96
