@@ -15,7 +15,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
 from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.fused import fused_train, squashed_sample
+from tdcr.agents.fused import ActionSmoothness, fused_train, squashed_sample
 from tdcr.agents.policy_file import save_actor_of
 from tdcr.agents.sac import build_model, train_sac
 from tdcr.agents.setup import RunSpec, assemble
@@ -171,6 +171,59 @@ def test_a_fused_run_is_reproducible_and_resumes_bit_for_bit(tmp_path):
                 if isinstance(value, torch.Tensor):
                     assert torch.equal(value, parameters[group][name]), f"{group}.{name}"
         assert other.state.evaluations == whole.state.evaluations
+
+
+def consecutive_action_change(model) -> float:
+    """Mean ‖μ(s) − μ(s')‖ of the deterministic actions over the replay buffer's transitions."""
+    size = model.replay_buffer.size()
+    observations = torch.as_tensor(model.replay_buffer.observations[:size, 0])
+    next_observations = torch.as_tensor(model.replay_buffer.next_observations[:size, 0])
+    with torch.no_grad():
+        change = model.actor(observations, deterministic=True) - model.actor(
+            next_observations, deterministic=True
+        )
+    return float(change.norm(dim=1).mean())
+
+
+def test_the_smoothness_penalty_is_the_mean_distance_between_deterministic_actions():
+    model = filled_model(SacConfig(seed=9, learner="fused"))
+    batch = model.replay_buffer.sample(32)
+    temporal = ActionSmoothness(temporal=2.0)
+    with torch.no_grad():
+        expected = model.actor(batch.observations, deterministic=True) - model.actor(
+            batch.next_observations, deterministic=True
+        )
+        got = temporal.penalty(model.actor, batch.observations, batch.next_observations)
+        same = ActionSmoothness(temporal=1.0, spatial=0.0).penalty(
+            model.actor, batch.observations, batch.observations
+        )
+    assert float(got) == pytest.approx(2.0 * float(expected.norm(dim=1).mean()), rel=1e-5)
+    assert float(same) == 0.0
+    with torch.no_grad():  # a constant actor: every action equal, no penalty however the states differ
+        model.actor.mu.weight.zero_()
+        spread = ActionSmoothness(temporal=1.0, spatial=1.0, noise=0.5)
+        assert float(spread.penalty(model.actor, batch.observations, batch.next_observations)) == 0.0
+
+
+def test_temporal_smoothness_makes_consecutive_actions_closer():
+    """From one filled state, 40 fused steps with λ_T = 5 leave the actor's actions between
+    consecutive states closer than the same steps without it."""
+    changes = {}
+    for weight in (0.0, 5.0):
+        model = filled_model(SacConfig(seed=10, batch_size=32, learner="fused"))
+        torch.manual_seed(12)
+        fused_train(model, 40, 32, ActionSmoothness(temporal=weight))
+        changes[weight] = consecutive_action_change(model)
+    assert changes[5.0] < 0.5 * changes[0.0]
+
+
+def test_action_smoothness_needs_the_fused_learner_and_sane_weights():
+    with pytest.raises(TdcrError, match="set learner 'fused'"):
+        SacConfig(smoothness_temporal=0.1)
+    with pytest.raises(TdcrError, match="smoothness_noise > 0"):
+        SacConfig(learner="fused", smoothness_spatial=-1.0)
+    model = build_model(local_env(), SacConfig(learner="fused", smoothness_spatial=0.3), NO_WARM)
+    assert model.smoothness == ActionSmoothness(spatial=0.3, noise=0.02)
 
 
 def test_the_fused_learner_refuses_crossq():

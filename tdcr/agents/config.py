@@ -100,6 +100,16 @@ class SacConfig(JsonConfig):
     """SAC's gradient steps: ``sb3``, Stable-Baselines3's ``SAC.train``; ``fused``, the same
     update with less work per step (:mod:`tdcr.agents.fused`: same samples, same random
     draws, equal to float rounding; measured in ``benchmarks/learner_speed.py``)."""
+    smoothness_temporal: float = 0.0
+    """CAPS temporal smoothness λ_T (Mysore et al. 2021): the actor's loss gains
+    λ_T·E‖μ(s) − μ(s')‖ over the batch's transitions, μ the deterministic action in [−1, 1],
+    so an action that jumps from one step to the next costs. 0: off. Needs learner ``fused``."""
+    smoothness_spatial: float = 0.0
+    """CAPS spatial smoothness λ_S: the actor's loss gains λ_S·E‖μ(s) − μ(s + σε)‖ (σ =
+    ``smoothness_noise``), so nearly equal observations get nearly equal actions. 0: off."""
+    smoothness_noise: float = 0.02
+    """σ of the spatial smoothness term, in observation units (positions normalised to the
+    workspace: 0.02 ≈ 1.3 mm laterally)."""
     fused_adam: bool = True
     """PyTorch's fused Adam for actor and critics (CPU: ~20 % less time per update than the
     default for-loop Adam; same algorithm)."""
@@ -122,6 +132,12 @@ class SacConfig(JsonConfig):
             raise TdcrError(f"learner must be 'sb3' or 'fused'. Got {self.learner!r}")
         if self.learner == "fused" and self.algorithm != "sac":
             raise TdcrError("learner 'fused' is SAC's update; CrossQ runs with learner 'sb3'")
+        if min(self.smoothness_temporal, self.smoothness_spatial) < 0 or not self.smoothness_noise > 0:
+            raise TdcrError("smoothness_temporal and smoothness_spatial must be >= 0, smoothness_noise > 0")
+        if (self.smoothness_temporal or self.smoothness_spatial) and self.learner != "fused":
+            raise TdcrError(
+                "action smoothness is a term of the fused learner's actor loss: set learner 'fused'"
+            )
         if not self.learning_rate > 0:
             raise TdcrError(f"learning_rate must be > 0. Got {self.learning_rate!r}")
         for name in ("ent_coef", "target_entropy"):

@@ -14,6 +14,9 @@ throws away:
   tensor);
 * the losses stay tensors until the end of the call (SB3: one ``.item()`` per loss per step).
 
+On top of SB3's loss the actor can pay for non-smooth actions (:class:`ActionSmoothness`,
+CAPS): off by default, and with it off a run is still SB3's.
+
 The model stays an SB3 SAC, so the warm starts (prior data, prior regularisation, the guide
 wrappers, regularised critics), checkpoints and resume work unchanged.
 """
@@ -21,6 +24,7 @@ wrappers, regularised critics), checkpoints and resume work unchanged.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -45,6 +49,44 @@ def squashed_sample(actor, observations: torch.Tensor) -> tuple[torch.Tensor, to
     return action, (log_prob - squash).sum(dim=1, keepdim=True)
 
 
+@dataclass(frozen=True)
+class ActionSmoothness:
+    """CAPS (Mysore et al. 2021, "Regularizing action policies for smooth control"): terms
+    added to the actor's loss so that its deterministic action μ(s) = tanh(mean) neither
+    jumps between consecutive steps nor with small changes of the observation. SAC on the
+    plant otherwise learns a policy whose action jumps by about half its range every step
+    at the goal and rings there (``benchmarks/RESULTS.md``)."""
+
+    temporal: float = 0.0
+    """λ_T of λ_T·E‖μ(s) − μ(s')‖ over the batch's transitions (s, s')."""
+    spatial: float = 0.0
+    """λ_S of λ_S·E‖μ(s) − μ(s̃)‖, s̃ = s + σ·ε, ε ~ N(0, I)."""
+    noise: float = 0.02
+    """σ of the spatial term, in observation units."""
+
+    @property
+    def active(self) -> bool:
+        return self.temporal > 0 or self.spatial > 0
+
+    def penalty(self, actor, observations: torch.Tensor, next_observations: torch.Tensor) -> torch.Tensor:
+        """The added loss (a scalar) for a batch, differentiable in the actor's weights."""
+
+        def mean(states: torch.Tensor) -> torch.Tensor:
+            return torch.tanh(actor.get_action_dist_params(states)[0])
+
+        now = mean(observations)
+        loss = torch.zeros(())
+        if self.temporal > 0:
+            loss = loss + self.temporal * (now - mean(next_observations)).norm(dim=1).mean()
+        if self.spatial > 0:
+            nearby = observations + self.noise * torch.randn_like(observations)
+            loss = loss + self.spatial * (now - mean(nearby)).norm(dim=1).mean()
+        return loss
+
+
+NO_SMOOTHNESS = ActionSmoothness()
+
+
 def minimum_q(critic, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """The smallest of the critics' Q-values, shape (n, 1)."""
     values = critic(observations, actions)
@@ -55,11 +97,16 @@ def minimum_q(critic, observations: torch.Tensor, actions: torch.Tensor) -> torc
 
 
 def sac_step(
-    model: SAC, batch, targets: list[torch.Tensor], sources: list[torch.Tensor]
+    model: SAC,
+    batch,
+    targets: list[torch.Tensor],
+    sources: list[torch.Tensor],
+    smoothness: ActionSmoothness = NO_SMOOTHNESS,
 ) -> tuple[torch.Tensor, ...]:
     """One SAC gradient step on ``batch`` (SB3 ``ReplayBufferSamples``): entropy coefficient,
-    critics, actor and (each step, SB3's default interval) the target critics, whose
-    parameters ``targets`` move towards the critics' ``sources`` (same order). Returns the
+    critics, actor (with ``smoothness``'s terms if any) and (each step, SB3's default
+    interval) the target critics, whose parameters ``targets`` move towards the critics'
+    ``sources`` (same order). Returns the
     detached entropy coefficient, its loss (0 when fixed), the critic loss and the actor loss."""
     actor, critic = model.actor, model.critic
     actions_pi, log_prob = squashed_sample(actor, batch.observations)
@@ -83,6 +130,8 @@ def sac_step(
     critic.requires_grad_(False)
     try:
         actor_loss = (ent_coef * log_prob - minimum_q(critic, batch.observations, actions_pi)).mean()
+        if smoothness.active:
+            actor_loss = actor_loss + smoothness.penalty(actor, batch.observations, batch.next_observations)
         actor.optimizer.zero_grad()
         actor_loss.backward()
     finally:
@@ -93,9 +142,11 @@ def sac_step(
     return ent_coef, ent_coef_loss.detach(), critic_loss.detach(), actor_loss.detach()
 
 
-def fused_train(model: SAC, gradient_steps: int, batch_size: int) -> None:
-    """``model.train(gradient_steps, batch_size)`` of SB3's SAC done by :func:`sac_step`, with
-    the same logger records."""
+def fused_train(
+    model: SAC, gradient_steps: int, batch_size: int, smoothness: ActionSmoothness = NO_SMOOTHNESS
+) -> None:
+    """``model.train(gradient_steps, batch_size)`` of SB3's SAC done by :func:`sac_step` (with
+    ``smoothness``'s terms in the actor's loss), with the same logger records."""
     if model.target_update_interval != 1 or model.use_sde or model.batch_norm_stats:
         raise ValueError(
             "the fused learner does SAC with a target update every step, no gSDE and no batch norm; "
@@ -109,7 +160,11 @@ def fused_train(model: SAC, gradient_steps: int, batch_size: int) -> None:
     targets, sources = list(model.critic_target.parameters()), list(model.critic.parameters())
     steps = [
         sac_step(
-            model, model.replay_buffer.sample(batch_size, env=model._vec_normalize_env), targets, sources
+            model,
+            model.replay_buffer.sample(batch_size, env=model._vec_normalize_env),
+            targets,
+            sources,
+            smoothness,
         )
         for _ in range(gradient_steps)
     ]

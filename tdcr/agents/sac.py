@@ -29,7 +29,7 @@ from tdcr.agents.callbacks import (
 from tdcr.agents.checkpoint import CheckpointCallback
 from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.critics import RegularisedCriticPolicy, critic_update
-from tdcr.agents.fused import fused_train
+from tdcr.agents.fused import NO_SMOOTHNESS, ActionSmoothness, fused_train
 from tdcr.agents.guides import JumpStart
 from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of
 from tdcr.agents.replay import MixedReplayBuffer
@@ -57,7 +57,8 @@ class TdcrSAC(SAC):
     * ``prior_regularisation`` β with ``prior_policy`` μ₀ (set after construction, not saved):
       after each ``train()`` call (once per plant step, whatever the UTD: at UTD 4 one pull
       per four actor steps), one actor step on β·‖μ(s) − μ₀(s)‖² over a replay batch;
-    * ``learner="fused"``: the gradient steps by :func:`tdcr.agents.fused.fused_train`.
+    * ``learner="fused"``: the gradient steps by :func:`tdcr.agents.fused.fused_train`, with
+      the ``smoothness`` terms (CAPS) in the actor's loss if any.
     """
 
     def __init__(
@@ -67,9 +68,11 @@ class TdcrSAC(SAC):
         critic_only_steps: int = 0,
         prior_regularisation: float = 0.0,
         learner: str = "sb3",
+        smoothness: ActionSmoothness = NO_SMOOTHNESS,
         **kwargs,
     ) -> None:
         self.learner = learner
+        self.smoothness = smoothness
         self.policy_warmup = policy_warmup
         self.critic_only_steps = critic_only_steps
         self.prior_regularisation = prior_regularisation
@@ -93,7 +96,7 @@ class TdcrSAC(SAC):
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         if self.num_timesteps > self.critic_only_steps:
             if self.learner == "fused":
-                fused_train(self, gradient_steps, batch_size)
+                fused_train(self, gradient_steps, batch_size, self.smoothness)
             else:
                 super().train(gradient_steps, batch_size)
             if self.prior_regularisation and self.prior_policy is not None:
@@ -186,6 +189,9 @@ def build_model(env, config: SacConfig, warm: WarmStartConfig):
         env,
         critic_only_steps=warm.critic_only_steps,
         prior_regularisation=warm.prior_regularisation,
+        smoothness=ActionSmoothness(
+            config.smoothness_temporal, config.smoothness_spatial, config.smoothness_noise
+        ),
         **kwargs,
     )
 
