@@ -26,6 +26,7 @@ from tdcr.agents.sac import TdcrSAC, build_model
 from tdcr.agents.setup import RunSpec, make_backend
 from tdcr.agents.warm_setup import deployed_policy, initialise, set_action_std
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend, RandomisedNarxBackend, ReachEnv
+from tdcr.errors import TdcrError
 from tdcr.experiments.study import Arm, StudyConfig, fewer_steps_factor, run_study, trial_specs
 from tdcr.sysid.synthetic import linear_narx
 
@@ -174,6 +175,45 @@ def test_initial_action_std_sets_the_exploration_spread(student):
     set_action_std(model.actor, 0.5)
     _, log_std, _ = model.actor.get_action_dist_params(observations)
     np.testing.assert_allclose(log_std.detach().numpy(), np.log(0.5), atol=1e-6)
+
+
+def test_the_prior_pull_anneals_linearly_to_zero(student):
+    warm = WarmStartConfig(prior_regularisation=2.0, prior_anneal_steps=1000)
+    model = build_model(local_env(), SacConfig(seed=0), warm)
+    assert model.prior_weight() == 0.0  # no prior policy yet
+    initialise(model, warm, student)
+    weights = []
+    for step in (0, 250, 1000, 2000):
+        model.num_timesteps = step
+        weights.append(model.prior_weight())
+    assert weights == pytest.approx([2.0, 1.5, 0.0, 0.0])
+
+
+def test_the_pull_per_update_is_a_term_of_each_fused_actor_loss(student, tmp_path):
+    """With ``prior_pull="update"`` the fused actor loss gains β·E‖μ(s) − μ₀(s)‖² (checked against
+    the deployed actions of agent and prior file), and no extra actor step is taken."""
+    warm = WarmStartConfig(prior_regularisation=3.0, prior_pull="update")
+    with pytest.raises(TdcrError, match="set learner 'fused'"):
+        build_model(local_env(), SacConfig(seed=0), warm)
+    model = build_model(local_env(), SacConfig(seed=0, learner="fused"), warm)
+    initialise(model, warm, student)
+    with torch.no_grad():
+        for parameter in model.actor.mu.parameters():
+            parameter.add_(0.3)
+    observation = np.stack([model.observation_space.sample() for _ in range(64)])
+    for row in observation:
+        model.replay_buffer.add(row, row, np.zeros(2), np.zeros(1), np.array([False]), [{}])
+    batch = model.replay_buffer.sample(64)
+    ours = model.predict(batch.observations.numpy(), deterministic=True)[0]
+    prior = np.stack([PolicyFile(student)(o) for o in batch.observations.numpy()])
+    with torch.no_grad():
+        term = float(model._actor_terms()(model.actor, batch))
+    assert term == pytest.approx(3.0 * float(((ours - prior) ** 2).sum(1).mean()), rel=1e-4)
+    model.set_logger(configure(str(tmp_path / "logs"), ["csv"]))
+    model._regularise_towards_prior = lambda batch_size: pytest.fail("no extra actor step per plant step")
+    model.num_timesteps = 1
+    model.train(2, 32)
+    assert model._n_updates == 2
 
 
 def test_prior_regularisation_pulls_the_actor_back_to_the_prior(student, tmp_path):

@@ -211,6 +211,13 @@ class WarmStartConfig(JsonConfig):
     initial (warm-started) actor's, minimised in one extra actor step per plant step (after
     that step's ``gradient_steps`` SAC updates) on a replay batch (behaviour regularisation
     towards the prior, as in TD3+BC or kickstarting). 0: off."""
+    prior_pull: Literal["plant_step", "update"] = "plant_step"
+    """When the pull towards the prior acts: ``plant_step``, one extra actor step per plant
+    step (above); ``update``, a term of every actor update's loss (at UTD k, k pulls per plant
+    step; needs SAC's ``learner="fused"``)."""
+    prior_anneal_steps: int = 0
+    """β falls linearly from ``prior_regularisation`` to 0 over this many plant steps, so the
+    prior guides the start and SAC alone refines the end; 0: constant β."""
     guide: Literal["none", "residual", "jump_start"] = "none"
     """Use the guide policy as a base (``residual``: executed action = guide + scale·agent,
     the agent's mean starts at 0) or as a first actor (``jump_start``: the guide acts for the
@@ -230,8 +237,21 @@ class WarmStartConfig(JsonConfig):
             raise TdcrError(f"prior_fraction must lie in [0, 1]. Got {self.prior_fraction}")
         if not 0 <= self.critic_dropout < 1:
             raise TdcrError(f"critic_dropout must lie in [0, 1). Got {self.critic_dropout}")
-        if min(self.critic_pretrain_steps, self.critic_only_steps, self.jump_start_steps) < 0:
-            raise TdcrError("critic_pretrain_steps, critic_only_steps and jump_start_steps must be >= 0")
+        if (
+            min(
+                self.critic_pretrain_steps,
+                self.critic_only_steps,
+                self.jump_start_steps,
+                self.prior_anneal_steps,
+            )
+            < 0
+        ):
+            raise TdcrError(
+                "critic_pretrain_steps, critic_only_steps, jump_start_steps and prior_anneal_steps "
+                "must be >= 0"
+            )
+        if self.prior_pull not in ("plant_step", "update"):
+            raise TdcrError(f"prior_pull must be 'plant_step' or 'update'. Got {self.prior_pull!r}")
         if self.guide not in ("none", "residual", "jump_start"):
             raise TdcrError(f"guide must be 'none', 'residual' or 'jump_start'. Got {self.guide!r}")
         if not 0 < self.residual_scale <= 1 or self.jump_start_until < 1:

@@ -14,8 +14,9 @@ throws away:
   tensor);
 * the losses stay tensors until the end of the call (SB3: one ``.item()`` per loss per step).
 
-On top of SB3's loss the actor can pay for non-smooth actions (:class:`ActionSmoothness`,
-CAPS): off by default, and with it off a run is still SB3's.
+On top of SB3's loss the actor's loss can take extra terms (``actor_terms``: a callable of
+the actor and the batch), e.g. for non-smooth actions (:class:`ActionSmoothness`, CAPS) or the
+pull towards a prior policy once per update: off by default, and with none a run is still SB3's.
 
 The model stays an SB3 SAC, so the warm starts (prior data, prior regularisation, the guide
 wrappers, regularised critics), checkpoints and resume work unchanged.
@@ -24,7 +25,9 @@ wrappers, regularised critics), checkpoints and resume work unchanged.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -68,6 +71,10 @@ class ActionSmoothness:
     def active(self) -> bool:
         return self.temporal > 0 or self.spatial > 0
 
+    def __call__(self, actor, batch) -> torch.Tensor:
+        """The added loss for a replay batch (an ``actor_terms`` callable)."""
+        return self.penalty(actor, batch.observations, batch.next_observations)
+
     def penalty(self, actor, observations: torch.Tensor, next_observations: torch.Tensor) -> torch.Tensor:
         """The added loss (a scalar) for a batch, differentiable in the actor's weights."""
 
@@ -86,6 +93,9 @@ class ActionSmoothness:
 
 NO_SMOOTHNESS = ActionSmoothness()
 
+ActorTerms = Callable[[Any, Any], torch.Tensor]
+"""Extra loss terms of the actor: (actor, replay batch) → scalar tensor."""
+
 
 def minimum_q(critic, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """The smallest of the critics' Q-values, shape (n, 1)."""
@@ -101,10 +111,10 @@ def sac_step(
     batch,
     targets: list[torch.Tensor],
     sources: list[torch.Tensor],
-    smoothness: ActionSmoothness = NO_SMOOTHNESS,
+    actor_terms: ActorTerms | None = None,
 ) -> tuple[torch.Tensor, ...]:
     """One SAC gradient step on ``batch`` (SB3 ``ReplayBufferSamples``): entropy coefficient,
-    critics, actor (with ``smoothness``'s terms if any) and (each step, SB3's default
+    critics, actor (plus ``actor_terms`` if given) and (each step, SB3's default
     interval) the target critics, whose parameters ``targets`` move towards the critics'
     ``sources`` (same order). Returns the
     detached entropy coefficient, its loss (0 when fixed), the critic loss and the actor loss."""
@@ -130,8 +140,8 @@ def sac_step(
     critic.requires_grad_(False)
     try:
         actor_loss = (ent_coef * log_prob - minimum_q(critic, batch.observations, actions_pi)).mean()
-        if smoothness.active:
-            actor_loss = actor_loss + smoothness.penalty(actor, batch.observations, batch.next_observations)
+        if actor_terms is not None:
+            actor_loss = actor_loss + actor_terms(actor, batch)
         actor.optimizer.zero_grad()
         actor_loss.backward()
     finally:
@@ -143,10 +153,10 @@ def sac_step(
 
 
 def fused_train(
-    model: SAC, gradient_steps: int, batch_size: int, smoothness: ActionSmoothness = NO_SMOOTHNESS
+    model: SAC, gradient_steps: int, batch_size: int, actor_terms: ActorTerms | None = None
 ) -> None:
     """``model.train(gradient_steps, batch_size)`` of SB3's SAC done by :func:`sac_step` (with
-    ``smoothness``'s terms in the actor's loss), with the same logger records."""
+    ``actor_terms`` in the actor's loss), with the same logger records."""
     if model.target_update_interval != 1 or model.use_sde or model.batch_norm_stats:
         raise ValueError(
             "the fused learner does SAC with a target update every step, no gSDE and no batch norm; "
@@ -164,7 +174,7 @@ def fused_train(
             model.replay_buffer.sample(batch_size, env=model._vec_normalize_env),
             targets,
             sources,
-            smoothness,
+            actor_terms,
         )
         for _ in range(gradient_steps)
     ]

@@ -29,7 +29,7 @@ from tdcr.agents.callbacks import (
 from tdcr.agents.checkpoint import CheckpointCallback
 from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.critics import RegularisedCriticPolicy, critic_update
-from tdcr.agents.fused import NO_SMOOTHNESS, ActionSmoothness, fused_train
+from tdcr.agents.fused import NO_SMOOTHNESS, ActionSmoothness, ActorTerms, fused_train
 from tdcr.agents.guides import JumpStart
 from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of
 from tdcr.agents.replay import MixedReplayBuffer
@@ -56,7 +56,9 @@ class TdcrSAC(SAC):
       agent's own action in the replay buffer: the transition that really happened is stored;
     * ``prior_regularisation`` β with ``prior_policy`` μ₀ (set after construction, not saved):
       after each ``train()`` call (once per plant step, whatever the UTD: at UTD 4 one pull
-      per four actor steps), one actor step on β·‖μ(s) − μ₀(s)‖² over a replay batch;
+      per four actor steps), one actor step on β·‖μ(s) − μ₀(s)‖² over a replay batch; or,
+      with ``prior_pull="update"`` (fused learner), the term in every actor update's loss;
+      β falls linearly to 0 over ``prior_anneal_steps`` plant steps if that is set;
     * ``learner="fused"``: the gradient steps by :func:`tdcr.agents.fused.fused_train`, with
       the ``smoothness`` terms (CAPS) in the actor's loss if any.
     """
@@ -68,11 +70,19 @@ class TdcrSAC(SAC):
         critic_only_steps: int = 0,
         prior_regularisation: float = 0.0,
         learner: str = "sb3",
+        prior_pull: str = "plant_step",
+        prior_anneal_steps: int = 0,
         smoothness: ActionSmoothness = NO_SMOOTHNESS,
         **kwargs,
     ) -> None:
+        if prior_pull == "update" and learner != "fused":
+            raise TdcrError(
+                "prior_pull 'update' puts the pull in the fused learner's actor loss: set learner 'fused'"
+            )
         self.learner = learner
         self.smoothness = smoothness
+        self.prior_pull = prior_pull
+        self.prior_anneal_steps = prior_anneal_steps
         self.policy_warmup = policy_warmup
         self.critic_only_steps = critic_only_steps
         self.prior_regularisation = prior_regularisation
@@ -96,10 +106,10 @@ class TdcrSAC(SAC):
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         if self.num_timesteps > self.critic_only_steps:
             if self.learner == "fused":
-                fused_train(self, gradient_steps, batch_size, self.smoothness)
+                fused_train(self, gradient_steps, batch_size, self._actor_terms())
             else:
                 super().train(gradient_steps, batch_size)
-            if self.prior_regularisation and self.prior_policy is not None:
+            if self.prior_pull == "plant_step" and self.prior_weight() > 0:
                 self._regularise_towards_prior(batch_size)
             return
         self.policy.set_training_mode(True)
@@ -110,15 +120,36 @@ class TdcrSAC(SAC):
         self._n_updates += gradient_steps
         self.logger.record("train/critic_loss", float(np.mean(losses)))
 
+    def prior_weight(self) -> float:
+        """β now: ``prior_regularisation``, falling linearly to 0 over ``prior_anneal_steps``
+        plant steps if that is set; 0 without a prior policy."""
+        if self.prior_policy is None or not self.prior_regularisation:
+            return 0.0
+        if not self.prior_anneal_steps:
+            return self.prior_regularisation
+        return self.prior_regularisation * max(0.0, 1.0 - self.num_timesteps / self.prior_anneal_steps)
+
+    def _prior_distance(self, actor, observations):
+        """E‖μ(s) − μ₀(s)‖² over a batch of observations (differentiable in ``actor``)."""
+        mean = mean_action(actor, actor.extract_features(observations, actor.features_extractor))
+        return ((mean - self.prior_policy.mean_actions(observations)) ** 2).sum(1).mean()
+
+    def _actor_terms(self) -> ActorTerms | None:
+        """The fused learner's extra actor loss: CAPS smoothness and, with ``prior_pull="update"``,
+        the pull towards the prior at today's β; None if neither applies."""
+        weight = self.prior_weight() if self.prior_pull == "update" else 0.0
+        if not self.smoothness.active and not weight:
+            return None
+
+        def terms(actor, batch):
+            loss = self.smoothness(actor, batch) if self.smoothness.active else 0.0
+            return loss + weight * self._prior_distance(actor, batch.observations) if weight else loss
+
+        return terms
+
     def _regularise_towards_prior(self, batch_size: int) -> None:
         observations = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env).observations
-        mean = mean_action(
-            self.actor, self.actor.extract_features(observations, self.actor.features_extractor)
-        )
-        loss = (
-            self.prior_regularisation
-            * ((mean - self.prior_policy.mean_actions(observations)) ** 2).sum(1).mean()
-        )
+        loss = self.prior_weight() * self._prior_distance(self.actor, observations)
         self.actor.optimizer.zero_grad()
         loss.backward()
         self.actor.optimizer.step()
@@ -189,6 +220,8 @@ def build_model(env, config: SacConfig, warm: WarmStartConfig):
         env,
         critic_only_steps=warm.critic_only_steps,
         prior_regularisation=warm.prior_regularisation,
+        prior_pull=warm.prior_pull,
+        prior_anneal_steps=warm.prior_anneal_steps,
         smoothness=ActionSmoothness(
             config.smoothness_temporal, config.smoothness_spatial, config.smoothness_noise
         ),
