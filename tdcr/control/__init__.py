@@ -4,6 +4,7 @@ It sits after :mod:`tdcr.experts` (it uses the model and its simulators, no gymn
 the environments and agents use it as a policy (observation → action).
 """
 
-from tdcr.control.mpc import MpcConfig, MpcController, MpcStats
+from tdcr.control.config import MpcConfig, MpcStats
+from tdcr.control.mpc import MpcController
 
 __all__ = ["MpcConfig", "MpcController", "MpcStats"]

@@ -1,0 +1,93 @@
+"""The receding-horizon controller's settings (:class:`MpcConfig`) and its solve
+statistics (:class:`MpcStats`)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Knobs of the receding-horizon controller (units in the field docs)."""
+
+    horizon: int = 20
+    """Commands optimised per solve (H; 20 = 0.5 s). It must reach well past the plant's dead
+    time (the twin: 0.175 s transport delay + one step of action delay = 8 steps): with H = 10
+    only the last steps see a command's effect and MPC on the twin goes unstable."""
+    max_step_mm: float = 2.0
+    """Largest change of a command per step (mm), the safety layer's default rate limit."""
+    move_weight: float = 0.05
+    """Weight of the squared command change (normalised by the tendon limit) against the
+    squared tracking error (normalised coordinates): damps ringing."""
+    tracking_weights: tuple[float, float, float] = (1.0, 1.0, 0.2)
+    """Per-axis weights of the tracking error. Two tendon pairs cannot place three coordinates:
+    on the plant z follows from x and y, so x and y lead (z at 0.2). With equal weights the
+    model's z gain, wrong on the plant, sets the x–y trade-off (twin: steady-state error 5.3
+    instead of 2.7 mm on the step reference)."""
+    iterations: int = 6
+    """Levenberg–Marquardt iterations per solve at most."""
+    tolerance: float = 1e-9
+    """Stop when an iteration lowers the cost by less than this (relative)."""
+    initial_damping: float = 1e-3
+    """Levenberg–Marquardt damping at the first iteration (relative to the normal matrix's scale)."""
+    disturbance_gain: float = 0.3
+    """Observer gain of the state disturbance in (0, 1]; 0 switches offset-free tracking off."""
+    action_delay_steps: int = 0
+    """Steps between deciding and sending a command (0 on the model, 1 on the plant backend)."""
+    budget_s: float | None = None
+    """Wall-clock time per solve (s); None: no limit (deterministic)."""
+    difference_mm: float = 1e-4
+    """Step of the forward differences of the Jacobian (mm)."""
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1 or self.iterations < 1:
+            raise ValueError(f"horizon and iterations must be >= 1. Got {self.horizon}, {self.iterations}")
+        if not self.max_step_mm > 0 or self.move_weight < 0 or not self.difference_mm > 0:
+            raise ValueError("max_step_mm and difference_mm must be > 0 and move_weight >= 0")
+        if not 0 <= self.disturbance_gain <= 1:
+            raise ValueError(f"disturbance_gain must lie in [0, 1]. Got {self.disturbance_gain}")
+        if self.action_delay_steps not in (0, 1):
+            raise ValueError(
+                "action_delay_steps must be 0 (model) or 1 (plant backend): the observed frames "
+                f"hold no older commands. Got {self.action_delay_steps}"
+            )
+        if self.budget_s is not None and not self.budget_s > 0:
+            raise ValueError(f"budget_s must be > 0 or None. Got {self.budget_s}")
+        if len(self.tracking_weights) != 3 or min(self.tracking_weights) < 0:
+            raise ValueError(f"tracking_weights must be 3 numbers >= 0. Got {self.tracking_weights}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class MpcStats:
+    """What the solves cost and how they ended."""
+
+    solve_s: list[float] = field(default_factory=list)
+    """Wall-clock time per call of :meth:`MpcController.act_batch` (s)."""
+    cpu_s: list[float] = field(default_factory=list)
+    """CPU time of the calling thread per call (s): the solve's cost, whatever else the
+    machine runs (on a loaded machine the wall-clock time also holds the waits)."""
+    iterations: list[int] = field(default_factory=list)
+    """Accepted iterations per environment and solve."""
+    overruns: int = 0
+    """Solves that did not finish one iteration within the budget (warm start applied)."""
+    failures: int = 0
+    """Solves that failed numerically (warm start applied)."""
+
+    def summary(self) -> dict:
+        times = np.asarray(self.solve_s) * 1e3
+        return {
+            "solves": len(self.solve_s),
+            "solve_median_ms": float(np.median(times)) if len(times) else 0.0,
+            "solve_p99_ms": float(np.percentile(times, 99)) if len(times) else 0.0,
+            "solve_max_ms": float(times.max()) if len(times) else 0.0,
+            "solve_cpu_median_ms": float(np.median(self.cpu_s) * 1e3) if self.cpu_s else 0.0,
+            "solve_cpu_p99_ms": float(np.percentile(self.cpu_s, 99) * 1e3) if self.cpu_s else 0.0,
+            "mean_iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
+            "overruns": self.overruns,
+            "failures": self.failures,
+        }
