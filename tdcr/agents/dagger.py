@@ -27,7 +27,7 @@ from tqdm import tqdm
 from tdcr.agents.clone import CloneConfig, clone, save_student
 from tdcr.agents.config import SacConfig
 from tdcr.agents.demonstrations import Demonstrations, TransitionRecorder
-from tdcr.agents.mpc import controller_for, protocol_rollouts
+from tdcr.agents.mpc import controller_for, policy_rollouts
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control import MpcConfig
@@ -178,27 +178,6 @@ def train_dagger(
     return DaggerRun(final, rounds)
 
 
-def compare_students(
-    model_path: Path,
-    policies: dict[str, Path],
-    folder: Path,
-    twin_config: dict | None = None,
-    backends: tuple[str, ...] = ("model", "plant"),
-) -> dict:
-    """Policy files (e.g. the DAgger and the behaviour-cloned student) on the evaluation
-    protocol, on the model and on the plant: metrics and compute per step, per policy."""
-    results: dict = {}
-    for backend in backends:
-        spec = RunSpec(
-            backend=backend, model_path=str(model_path), twin_config=twin_config or {}, task="global"
-        )
-        for name, path in policies.items():
-            rollouts = protocol_rollouts(lambda _b, p=path: PolicyFile(p), spec, name, name, Path(folder))
-            results.setdefault(name, {})[backend] = rollouts
-    write_json_atomic(Path(folder) / "comparison.json", results)
-    return results
-
-
 def dagger_study(
     model_path: Path,
     folder: Path,
@@ -215,5 +194,6 @@ def dagger_study(
     run = train_dagger(model_path, folder, config, mpc_config)
     backends = ("model", "plant") if plant else ("model",)
     policies = {"dagger": run.policy, **(others or {})}
-    comparison = compare_students(model_path, policies, folder, twin_config, backends)
+    comparison = policy_rollouts(model_path, policies, folder, twin_config, backends)
+    write_json_atomic(Path(folder) / "comparison.json", comparison)
     return {"policy": str(run.policy), "rounds": run.rounds, "comparison": comparison}

@@ -4,7 +4,8 @@
 (the twin, through the plant backend, so the safety layer sits in front) over the
 12-goal step and skew-sine references of :mod:`tdcr.envs.evaluation`, with the same goals
 the learned policies are evaluated on (``tdcr evaluate --task global``), and reports the
-protocol's metrics with the compute per step.
+protocol's metrics with the compute per step; :func:`controllers_on_protocol` runs it beside
+policy files (the student, the sim experts) on the model and on the twin.
 """
 
 from __future__ import annotations
@@ -17,14 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
+from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control import MpcConfig, MpcController
 from tdcr.envs import Backend, PlantBackend
 from tdcr.envs.evaluation import Policy, global_reference, plot_rollout, rollout
-from tdcr.io import write_bytes_atomic
+from tdcr.io import write_bytes_atomic, write_json_atomic
 from tdcr.sysid.narx import NarxModel
 
 REFERENCES = ("step", "skew")
+BACKENDS = ("model", "plant")
 
 
 def controller_for(model: NarxModel, backend, config: MpcConfig) -> MpcController:
@@ -103,7 +106,7 @@ def protocol_rollouts(
     return results
 
 
-def evaluate_mpc(
+def mpc_rollouts(
     model_path: Path,
     config: MpcConfig,
     backend: str = "model",
@@ -131,6 +134,73 @@ def evaluate_mpc(
     results.update(
         protocol_rollouts(make, spec, "mpc", f"MPC (H = {config.horizon})", out, realtime, references)
     )
+    return results
+
+
+def evaluate_mpc(
+    model_path: Path,
+    config: MpcConfig,
+    backend: str = "model",
+    twin_config: dict | None = None,
+    out: Path | None = None,
+    realtime: bool = False,
+    references: tuple[str, ...] = REFERENCES,
+) -> dict:
+    """:func:`mpc_rollouts`, written to ``out/mpc.json`` (with ``out``)."""
+    results = mpc_rollouts(model_path, config, backend, twin_config, out, realtime, references)
     if out is not None:
         write_bytes_atomic(out / "mpc.json", json.dumps(results, indent=2).encode())
     return results
+
+
+def policy_rollouts(
+    model_path: Path,
+    policies: dict[str, Path],
+    folder: Path,
+    twin_config: dict | None = None,
+    backends: tuple[str, ...] = BACKENDS,
+) -> dict:
+    """Policy files (e.g. the students, the sim experts) on the evaluation protocol, on the
+    model and on the plant: metrics and compute per step, per policy and backend."""
+    results: dict = {}
+    for backend in backends:
+        spec = RunSpec(
+            backend=backend, model_path=str(model_path), twin_config=twin_config or {}, task="global"
+        )
+        for name, path in policies.items():
+            rollouts = protocol_rollouts(lambda _b, p=path: PolicyFile(p), spec, name, name, Path(folder))
+            results.setdefault(name, {})[backend] = rollouts
+    return results
+
+
+def controllers_on_protocol(
+    model_path: Path,
+    config: MpcConfig,
+    policies: dict[str, Path],
+    folder: Path,
+    twin_config: dict | None = None,
+) -> dict:
+    """MPC beside the learned controllers (``policies``: name → policy file) on the
+    evaluation protocol, on the model and on the twin, each with its compute per step:
+    the pipeline's ``mpc`` stage. Writes ``folder/mpc.json`` (``controllers``: name →
+    backend → reference → metrics) and a plot and rollout per run."""
+    folder = Path(folder)
+    controllers = {
+        "mpc": {
+            backend: {
+                name: entry
+                for name, entry in mpc_rollouts(model_path, config, backend, twin_config, folder).items()
+                if name in REFERENCES
+            }
+            for backend in BACKENDS
+        },
+        **policy_rollouts(model_path, policies, folder, twin_config),
+    }
+    payload = {
+        "mpc_config": config.to_dict(),
+        "model": str(model_path),
+        "policies": {name: str(path) for name, path in policies.items()},
+        "controllers": controllers,
+    }
+    write_json_atomic(folder / "mpc.json", payload)
+    return payload
