@@ -10,6 +10,7 @@ import pytest
 
 from tdcr.agents.setup import RunSpec
 from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
+from tdcr.experiments.runner import run_stages
 from tdcr.experiments.study import (
     ArmSummary,
     StudyConfig,
@@ -185,6 +186,8 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
         global_episodes=2,
         global_evaluations=2,
         beyond_episodes=1,
+        mpc_horizon=10,
+        mpc_iterations=1,
     )
     lines: list[str] = []
     first = run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
@@ -212,6 +215,52 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     assert study_arms["sim_expert"]["init"] == [expert["policy"]]
     global_trial = json.loads((tmp_path / "global/trials/random-seed0/trial.json").read_text())
     assert global_trial["description"]["evaluation_reference"] == "skew"
+    # MPC beside the learned controllers, both references on the model and on the twin, and the
+    # report's numbers are the stage's
+    mpc = json.loads((tmp_path / "mpc" / "mpc.json").read_text())
+    assert mpc["mpc_config"]["horizon"] == 10 and mpc["mpc_config"]["iterations"] == 1
+    assert set(summary["controllers"]) == {"mpc", "student", "sim_expert", "robust_sim_expert"}
+    for name, runs in mpc["controllers"].items():
+        for backend in ("model", "plant"):
+            for reference in ("step", "skew"):
+                run = runs[backend][reference]
+                assert summary["controllers"][name][backend][reference]["rms_error_mm"] == run["rms_error_mm"]
+    for backend in ("model", "plant"):  # MPC's own limits held (the learned ones rely on the safety layer)
+        for run in mpc["controllers"]["mpc"][backend].values():
+            assert run["max_rate_mm"] <= 2.0 + 1e-6 and run["max_command_mm"] <= 8.0 + 1e-6
+    assert mpc["controllers"]["mpc"]["plant"]["step"]["solves"] == 12 * 200
     lines.clear()
     run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
     assert all("up to date, skipped" in line for line in lines)
+    assert json.loads((tmp_path / "mpc" / "mpc.json").read_text()) == mpc  # not recomputed
+
+
+def test_the_mpc_stage_reruns_when_its_budget_changes_and_resumes_otherwise(tmp_path):
+    """The runner with the real stage declarations (reads, upstream, outputs) and recording
+    stand-ins for their work: an unchanged run skips everything, a new MPC horizon reruns MPC
+    and the report only, a deleted MPC output reruns MPC."""
+    ran: list[str] = []
+
+    def stand_in(stage):
+        def run(ctx):
+            ran.append(stage.name)
+            for output in stage.outputs:
+                ctx.path(output).parent.mkdir(parents=True, exist_ok=True)
+                ctx.path(output).write_text(stage.name)
+            return {}
+
+        return replace(stage, run=run)
+
+    stages = [stand_in(stage) for stage in STAGES]
+    quick, twin = PROFILES["quick"], TwinConfig()
+    run_stages(stages, tmp_path, quick, twin, log=lambda _: None)
+    assert ran == [stage.name for stage in STAGES]
+    ran.clear()
+    run_stages(stages, tmp_path, quick, twin, log=lambda _: None)
+    assert ran == []
+    run_stages(stages, tmp_path, replace(quick, mpc_horizon=30), twin, log=lambda _: None)
+    assert ran == ["mpc", "report"]
+    ran.clear()
+    (tmp_path / "mpc" / "mpc.json").unlink()
+    run_stages(stages, tmp_path, replace(quick, mpc_horizon=30), twin, log=lambda _: None)
+    assert ran == ["mpc", "report"]

@@ -1,105 +1,22 @@
 """The main job: every stage from an empty folder to the report, each skipped when done.
 
-A stage's outputs live in its own sub-folder of ``DIR``; ``DIR/pipeline.json`` records a
-fingerprint (hash of the profile values the stage reads and of its upstream fingerprints)
-per finished stage. A stage reruns when its fingerprint changes or an output is missing,
-so a killed pipeline resumes where it stopped and an unchanged one does nothing.
+The stages up to the model-based controllers are defined here (identification, the twin's
+fidelity report, experts, students, sim experts, MPC beside them); the stages on the plant
+are :mod:`tdcr.experiments.plant_stages`; the budgets are :mod:`tdcr.experiments.profiles`;
+the runner that fingerprints the stages and resumes a killed run is
+:mod:`tdcr.experiments.runner`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
 
-from tdcr.io import write_json_atomic
-from tdcr.plant import ConfigError, TwinConfig
+from tdcr.experiments import plant_stages
+from tdcr.experiments.profiles import PROFILES, Profile
+from tdcr.experiments.runner import Context, Stage, fingerprint, run_stages
+from tdcr.plant import TwinConfig
 
-
-@dataclass(frozen=True)
-class Profile:
-    """Budgets of one pipeline run (the stages read these by name; each stage's fingerprint
-    holds the fields it reads)."""
-
-    name: str
-    identification_samples: int
-    """Samples of the identification run (40 Hz: 36,000 = the thesis's 15 min)."""
-    validation_samples: int
-    """Samples of the separate validation run (thesis: 4,800 = 2 min)."""
-    br_epochs: int
-    """NARX stage 1 (Bayesian-regularised LM) epoch cap."""
-    lm_epochs: int
-    """NARX stage 2 (closed-loop LM) epoch cap."""
-    expert_iterations: int
-    """L-BFGS-B iterations per round of expert trajectory optimisation."""
-    clone_epochs: int
-    """Behaviour-cloning epoch cap."""
-    sim_expert_steps: int
-    """Simulated model steps of the sim expert's analytic-policy-gradient learner
-    (iterations × 256 episodes × 120 steps)."""
-    sim_expert_evaluations: int
-    """Validations of the sim expert over its training."""
-    seeds: int
-    """Seeds per arm of the sample-complexity study and the beyond-the-thesis arms."""
-    study_episodes: int
-    """Plant episodes (× 200 steps) per trial of the sample-complexity study (thesis: 300)."""
-    study_evaluations: int
-    """Evaluations per study trial (thesis: 13)."""
-    local_episodes: int
-    """Plant episodes of the from-scratch local policy (thesis: 500)."""
-    global_episodes: int
-    """Plant episodes of the from-scratch global policy (thesis: 500)."""
-    global_evaluations: int
-    """Evaluations of the global policy on the skew-sine reference (thesis: 20)."""
-    beyond_episodes: int
-    """Plant episodes per trial of the beyond-the-thesis arms."""
-
-
-PROFILES = {
-    "quick": Profile(
-        name="quick",
-        identification_samples=6_000,
-        validation_samples=1_200,
-        br_epochs=15,
-        lm_epochs=5,
-        expert_iterations=30,
-        clone_epochs=60,
-        sim_expert_steps=2_500_000,
-        sim_expert_evaluations=6,
-        seeds=2,
-        study_episodes=15,
-        study_evaluations=5,
-        local_episodes=20,
-        global_episodes=20,
-        global_evaluations=4,
-        beyond_episodes=5,
-    ),
-    "thesis": Profile(
-        name="thesis",
-        identification_samples=36_000,
-        validation_samples=4_800,
-        br_epochs=60,
-        lm_epochs=40,
-        expert_iterations=60,
-        clone_epochs=300,
-        sim_expert_steps=30_000_000,
-        sim_expert_evaluations=100,
-        seeds=5,
-        study_episodes=300,
-        study_evaluations=13,
-        local_episodes=500,
-        global_episodes=500,
-        global_evaluations=20,
-        beyond_episodes=40,
-    ),
-}
-"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers
-(its sim expert: 976 learner iterations; quick: 81)."""
-
+__all__ = ["PROFILES", "STAGES", "Profile", "fingerprint", "run_pipeline"]
 
 STEP_RUN_SAMPLES = 200
 """Samples of the step run that compares model and plant (fig. 4.4): 5 s at 40 Hz."""
@@ -109,30 +26,6 @@ CORRELATION_MAX_LAG = 40
 """Lags (samples) of the correlation analysis (fig. 3.8; as ``tdcr sysid analyze``)."""
 SWEEP_GRID = 5
 """Points per axis of the plant's steady-state sweep (fig. 3.10)."""
-
-
-@dataclass
-class Stage:
-    name: str
-    reads: tuple[str, ...]
-    """Profile fields the stage depends on."""
-    upstream: tuple[str, ...]
-    outputs: tuple[str, ...]
-    """Files (relative to DIR) that must exist for the stage to count as done."""
-    run: Callable[[Context], dict]
-
-
-@dataclass
-class Context:
-    folder: Path
-    profile: Profile
-    twin: TwinConfig
-    seed: int
-    executor: str = "local"
-    workers: int | None = None
-
-    def path(self, relative: str) -> Path:
-        return self.folder / relative
 
 
 def _collect(ctx: Context) -> dict:
@@ -309,93 +202,21 @@ def _robust_sim_expert(ctx: Context) -> dict:
     )
 
 
-def _beyond(ctx: Context) -> dict:
-    from tdcr.experiments.beyond import beyond_arms
-    from tdcr.experiments.study import run_study
+def _mpc(ctx: Context) -> dict:
+    """MPC on the identified model beside the student (seed 0) and the sim experts, on the
+    evaluation protocol, on the model and on the twin (the report's controller table)."""
+    from tdcr.agents.mpc import controllers_on_protocol
+    from tdcr.control import MpcConfig
 
-    arms = beyond_arms(
-        _students(ctx),
-        _prior_data(ctx),
-        str(ctx.path("sim_expert/best_policy.pt")),
-        str(ctx.path("robust_sim_expert/best_policy.pt")),
-    )
-    config = _study_config(
-        ctx, arms, ctx.profile.beyond_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
-    )
-    return run_study(config, ctx.path("beyond"), ctx.executor, ctx.workers)
-
-
-def _robustness(ctx: Context) -> dict:
-    from tdcr.agents.robustness import robustness_study
-    from tdcr.experts.trajectories import ExpertSet
-    from tdcr.plant.factory import build_plant
-    from tdcr.sysid.narx import NarxModel
-
-    experts = ExpertSet.load(ctx.path("experts/experts.npz"))
-    model = NarxModel.load(ctx.path("sysid/model.npz"))
-    return robustness_study(
-        model,
-        experts,
-        ctx.path("sim_expert/best_policy.pt"),
-        build_plant(ctx.twin),
-        ctx.path("robustness"),
-        repeats=5,
-    )
-
-
-def _study_config(ctx: Context, arms: dict, episodes: int, evaluations: int, seeds: int, **spec_changes):
-    from tdcr.agents.setup import RunSpec
-    from tdcr.experiments.study import StudyConfig
-
-    spec = replace(RunSpec(backend="plant", task="local", twin_config=ctx.twin.to_dict()), **spec_changes)
-    return StudyConfig(arms=arms, seeds=seeds, episodes=episodes, evaluations=evaluations, spec=spec)
-
-
-def _study(ctx: Context) -> dict:
-    from tdcr.experiments.study import run_study
-
-    arms = {
-        "random": None,
-        "student": _students(ctx),
-        "sim_expert": [str(ctx.path("sim_expert/best_policy.pt"))],
+    policies = {
+        "student": ctx.path("clone/student-seed0.pt"),
+        "sim_expert": ctx.path("sim_expert/best_policy.pt"),
+        "robust_sim_expert": ctx.path("robust_sim_expert/best_policy.pt"),
     }
-    config = _study_config(
-        ctx, arms, ctx.profile.study_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
+    config = MpcConfig(horizon=ctx.profile.mpc_horizon, iterations=ctx.profile.mpc_iterations)
+    return controllers_on_protocol(
+        ctx.path("sysid/model.npz"), config, policies, ctx.path("mpc"), ctx.twin.to_dict()
     )
-    return run_study(config, ctx.path("study"), ctx.executor, ctx.workers)
-
-
-def _local(ctx: Context) -> dict:
-    from tdcr.experiments.study import run_study
-
-    config = _study_config(
-        ctx, {"random": None}, ctx.profile.local_episodes, ctx.profile.study_evaluations, 1
-    )
-    return run_study(config, ctx.path("local"), ctx.executor, ctx.workers)
-
-
-def _prior_data(ctx: Context) -> list[str]:
-    return [str(ctx.path("clone/demos.parquet")), str(ctx.path("sim_expert/rollouts.parquet"))]
-
-
-def _students(ctx: Context) -> list[str]:
-    return [str(ctx.path(f"clone/student-seed{k}.pt")) for k in range(ctx.profile.seeds)]
-
-
-def _global(ctx: Context) -> dict:
-    from tdcr.experiments.beyond import global_arms
-    from tdcr.experiments.study import run_study
-
-    config = _study_config(
-        ctx,
-        global_arms(_students(ctx), _prior_data(ctx)),
-        ctx.profile.global_episodes,
-        ctx.profile.global_evaluations,
-        1,
-        task="global",
-        reward_axes="xz",
-    )
-    return run_study(config, ctx.path("global"), ctx.executor, ctx.workers)
 
 
 def _report(ctx: Context) -> dict:
@@ -431,7 +252,7 @@ STAGES = [
         ("seeds", "study_episodes", "study_evaluations"),
         ("clone", "sim_expert"),
         ("study/study.json",),
-        _study,
+        plant_stages.study_stage,
     ),
     Stage(
         "ensemble",
@@ -452,22 +273,35 @@ STAGES = [
         ("seeds", "beyond_episodes", "study_evaluations"),
         ("clone", "sim_expert", "robust_sim_expert"),
         ("beyond/study.json",),
-        _beyond,
+        plant_stages.beyond_stage,
     ),
-    Stage("robustness", (), ("experts", "sim_expert"), ("robustness/robustness.json",), _robustness),
+    Stage(
+        "mpc",
+        ("mpc_horizon", "mpc_iterations"),
+        ("identify", "clone", "sim_expert", "robust_sim_expert"),
+        ("mpc/mpc.json", "mpc/mpc_plant_step.png"),
+        _mpc,
+    ),
+    Stage(
+        "robustness",
+        (),
+        ("experts", "sim_expert"),
+        ("robustness/robustness.json",),
+        plant_stages.robustness_stage,
+    ),
     Stage(
         "local",
         ("local_episodes", "study_evaluations"),
         (),
         ("local/study.json", "local/best_rollouts.png"),
-        _local,
+        plant_stages.local_stage,
     ),
     Stage(
         "global",
         ("global_episodes", "global_evaluations", "seeds"),
         ("clone", "sim_expert"),
         ("global/trials/random-seed0/final_rollout.png",),
-        _global,
+        plant_stages.global_stage,
     ),
     Stage(
         "report",
@@ -484,25 +318,12 @@ STAGES = [
             "robustness",
             "robust_sim_expert",
             "beyond",
+            "mpc",
         ),
         ("report.html",),
         _report,
     ),
 ]
-
-
-def fingerprint(stage: Stage, profile: Profile, twin: TwinConfig, seed: int, done: dict[str, Any]) -> str:
-    payload = {
-        "stage": stage.name,
-        "profile": {k: getattr(profile, k) for k in stage.reads},
-        "twin": twin.to_dict(),
-        "seed": seed,
-        "upstream": {
-            name: [done.get(name, {}).get("fingerprint"), done.get(name, {}).get("finished")]
-            for name in stage.upstream
-        },
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def run_pipeline(
@@ -512,43 +333,7 @@ def run_pipeline(
     seed: int = 0,
     executor: str = "local",
     workers: int | None = None,
-    log: Callable[[str], None] = print,
+    log=print,
 ) -> dict:
-    """Run every stage that is not already done; returns the state of all stages."""
-    if not isinstance(twin, TwinConfig):
-        raise ConfigError(
-            "the pipeline's plant stage is the twin's fidelity report, so it runs on the twin only; "
-            "on the bench run the stages' own commands (README: Running on the bench)"
-        )
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    state_path = folder / "pipeline.json"
-    done = json.loads(state_path.read_text())["stages"] if state_path.exists() else {}
-    ctx = Context(folder, profile, twin, seed, executor, workers)
-    write_json_atomic(
-        folder / "pipeline_config.json", {"profile": asdict(profile), "twin": twin.to_dict(), "seed": seed}
-    )
-    started = time.perf_counter()
-    for number, stage in enumerate(STAGES, start=1):
-        key = fingerprint(stage, profile, twin, seed, done)
-        complete = all((folder / output).exists() for output in stage.outputs)
-        if done.get(stage.name, {}).get("fingerprint") == key and complete:
-            log(f"[{number}/{len(STAGES)}] {stage.name}: up to date, skipped")
-            continue
-        elapsed = time.perf_counter() - started
-        log(f"[{number}/{len(STAGES)}] {stage.name} ... (pipeline {elapsed:.0f} s so far)")
-        stage_started = time.perf_counter()
-        stage.run(ctx)
-        done[stage.name] = {
-            "fingerprint": key,
-            "seconds": time.perf_counter() - stage_started,
-            "finished": time.time(),
-        }
-        write_json_atomic(state_path, {"profile": profile.name, "stages": done})
-        log(f"[{number}/{len(STAGES)}] {stage.name} done in {done[stage.name]['seconds']:.0f} s")
-    return {
-        "folder": str(folder),
-        "profile": profile.name,
-        "stages": done,
-        "seconds": time.perf_counter() - started,
-    }
+    """Run every stage of :data:`STAGES` that is not already done; returns the state of all stages."""
+    return run_stages(STAGES, folder, profile, twin, seed, executor, workers, log)

@@ -1,0 +1,95 @@
+"""The pipeline's budgets: a :class:`Profile` per run size (``quick``, ``thesis``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Budgets of one pipeline run (the stages read these by name; each stage's fingerprint
+    holds the fields it reads)."""
+
+    name: str
+    identification_samples: int
+    """Samples of the identification run (40 Hz: 36,000 = the thesis's 15 min)."""
+    validation_samples: int
+    """Samples of the separate validation run (thesis: 4,800 = 2 min)."""
+    br_epochs: int
+    """NARX stage 1 (Bayesian-regularised LM) epoch cap."""
+    lm_epochs: int
+    """NARX stage 2 (closed-loop LM) epoch cap."""
+    expert_iterations: int
+    """L-BFGS-B iterations per round of expert trajectory optimisation."""
+    clone_epochs: int
+    """Behaviour-cloning epoch cap."""
+    sim_expert_steps: int
+    """Simulated model steps of the sim expert's analytic-policy-gradient learner
+    (iterations × 256 episodes × 120 steps)."""
+    sim_expert_evaluations: int
+    """Validations of the sim expert over its training."""
+    seeds: int
+    """Seeds per arm of the sample-complexity study and the beyond-the-thesis arms."""
+    study_episodes: int
+    """Plant episodes (× 200 steps) per trial of the sample-complexity study (thesis: 300)."""
+    study_evaluations: int
+    """Evaluations per study trial (thesis: 13)."""
+    local_episodes: int
+    """Plant episodes of the from-scratch local policy (thesis: 500)."""
+    global_episodes: int
+    """Plant episodes of the from-scratch global policy (thesis: 500)."""
+    global_evaluations: int
+    """Evaluations of the global policy on the skew-sine reference (thesis: 20)."""
+    beyond_episodes: int
+    """Plant episodes per trial of the beyond-the-thesis arms."""
+    mpc_horizon: int
+    """Commands MPC optimises per solve (25 ms each; it must reach well past the twin's
+    8-step dead time, :attr:`tdcr.control.MpcConfig.horizon`)."""
+    mpc_iterations: int
+    """Levenberg–Marquardt iterations per MPC solve at most."""
+
+
+PROFILES = {
+    "quick": Profile(
+        name="quick",
+        identification_samples=6_000,
+        validation_samples=1_200,
+        br_epochs=15,
+        lm_epochs=5,
+        expert_iterations=30,
+        clone_epochs=60,
+        sim_expert_steps=2_500_000,
+        sim_expert_evaluations=6,
+        seeds=2,
+        study_episodes=15,
+        study_evaluations=5,
+        local_episodes=20,
+        global_episodes=20,
+        global_evaluations=4,
+        beyond_episodes=5,
+        mpc_horizon=20,
+        mpc_iterations=3,
+    ),
+    "thesis": Profile(
+        name="thesis",
+        identification_samples=36_000,
+        validation_samples=4_800,
+        br_epochs=60,
+        lm_epochs=40,
+        expert_iterations=60,
+        clone_epochs=300,
+        sim_expert_steps=30_000_000,
+        sim_expert_evaluations=100,
+        seeds=5,
+        study_episodes=300,
+        study_evaluations=13,
+        local_episodes=500,
+        global_episodes=500,
+        global_evaluations=20,
+        beyond_episodes=40,
+        mpc_horizon=20,
+        mpc_iterations=6,
+    ),
+}
+"""``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers
+(its sim expert: 976 learner iterations; quick: 81)."""

@@ -1,0 +1,114 @@
+"""The pipeline's runner: stages, their fingerprints, and resuming where a run stopped.
+
+A stage's outputs live in its own sub-folder of ``DIR``; ``DIR/pipeline.json`` records a
+fingerprint (hash of the profile values the stage reads and of its upstream fingerprints)
+per finished stage. A stage reruns when its fingerprint changes or an output is missing,
+so a killed pipeline resumes where it stopped and an unchanged one does nothing. The
+stages themselves are :data:`tdcr.experiments.pipeline.STAGES`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from tdcr.experiments.profiles import Profile
+from tdcr.io import write_json_atomic
+from tdcr.plant import ConfigError, TwinConfig
+
+
+@dataclass
+class Stage:
+    """One step of the pipeline: what it reads, what it needs done first, what it writes."""
+
+    name: str
+    reads: tuple[str, ...]
+    """Profile fields the stage depends on."""
+    upstream: tuple[str, ...]
+    outputs: tuple[str, ...]
+    """Files (relative to DIR) that must exist for the stage to count as done."""
+    run: Callable[[Context], dict]
+
+
+@dataclass
+class Context:
+    """What a stage's function gets: the run's folder, budgets, twin, seed and trial executor."""
+
+    folder: Path
+    profile: Profile
+    twin: TwinConfig
+    seed: int
+    executor: str = "local"
+    workers: int | None = None
+
+    def path(self, relative: str) -> Path:
+        return self.folder / relative
+
+
+def fingerprint(stage: Stage, profile: Profile, twin: TwinConfig, seed: int, done: dict[str, Any]) -> str:
+    payload = {
+        "stage": stage.name,
+        "profile": {k: getattr(profile, k) for k in stage.reads},
+        "twin": twin.to_dict(),
+        "seed": seed,
+        "upstream": {
+            name: [done.get(name, {}).get("fingerprint"), done.get(name, {}).get("finished")]
+            for name in stage.upstream
+        },
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def run_stages(
+    stages: list[Stage],
+    folder: Path,
+    profile: Profile,
+    twin: TwinConfig,
+    seed: int = 0,
+    executor: str = "local",
+    workers: int | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Run every one of ``stages`` (in order) that is not already done; returns the state of all stages."""
+    if not isinstance(twin, TwinConfig):
+        raise ConfigError(
+            "the pipeline's plant stage is the twin's fidelity report, so it runs on the twin only; "
+            "on the bench run the stages' own commands (README: Running on the bench)"
+        )
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    state_path = folder / "pipeline.json"
+    done = json.loads(state_path.read_text())["stages"] if state_path.exists() else {}
+    ctx = Context(folder, profile, twin, seed, executor, workers)
+    write_json_atomic(
+        folder / "pipeline_config.json", {"profile": asdict(profile), "twin": twin.to_dict(), "seed": seed}
+    )
+    started = time.perf_counter()
+    for number, stage in enumerate(stages, start=1):
+        key = fingerprint(stage, profile, twin, seed, done)
+        complete = all((folder / output).exists() for output in stage.outputs)
+        if done.get(stage.name, {}).get("fingerprint") == key and complete:
+            log(f"[{number}/{len(stages)}] {stage.name}: up to date, skipped")
+            continue
+        elapsed = time.perf_counter() - started
+        log(f"[{number}/{len(stages)}] {stage.name} ... (pipeline {elapsed:.0f} s so far)")
+        stage_started = time.perf_counter()
+        stage.run(ctx)
+        done[stage.name] = {
+            "fingerprint": key,
+            "seconds": time.perf_counter() - stage_started,
+            "finished": time.time(),
+        }
+        write_json_atomic(state_path, {"profile": profile.name, "stages": done})
+        log(f"[{number}/{len(stages)}] {stage.name} done in {done[stage.name]['seconds']:.0f} s")
+    return {
+        "folder": str(folder),
+        "profile": profile.name,
+        "stages": done,
+        "seconds": time.perf_counter() - started,
+    }
