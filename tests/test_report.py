@@ -9,7 +9,8 @@ import re
 
 import pytest
 
-from tdcr.report.build import build_report, figures
+from tdcr.report.build import build_report
+from tdcr.report.figures import figures
 
 
 def metrics(rms, steady, overshoot, oscillation):
@@ -70,6 +71,35 @@ UNDECIDED = {
     "fewer_steps_factor": None,
     "auc_lower_than_random_p": 0.1667,
 }
+
+
+def timed(metrics_: dict, median: float, p99: float) -> dict:
+    return {**metrics_, "compute_median_ms": median, "compute_p99_ms": p99, "plot": "p.png"}
+
+
+MPC_RUN = {
+    "mpc_config": {"horizon": 20, "iterations": 3},
+    "controllers": {
+        "mpc": {
+            "model": {
+                "step": timed(metrics(8.56, 1.45, 3.1, 4.5), 2.58, 9.1),
+                "skew": timed(metrics(4.06, 1.42, 0.2, 2.7), 2.52, 8.8),
+            },
+            "plant": {
+                "step": {**timed(metrics(8.91, 1.33, 10.2, 10.1), 2.67, 7.2), "safety_interventions": {}},
+                "skew": timed(metrics(4.09, 1.41, 0.9, 9.7), 2.61, 8.0),
+            },
+        },
+        "student": {
+            backend: {
+                "step": timed(metrics(15.5, 9.87, 5.5, 32.6), 0.071, 0.2),
+                "skew": timed(metrics(12.9, 7.7, 1.1, 20.4), 0.069, 0.19),
+            }
+            for backend in ("model", "plant")
+        },
+    },
+}
+"""mpc/mpc.json as the pipeline's mpc stage writes it (MPC beside the student)."""
 
 
 @pytest.fixture
@@ -137,6 +167,7 @@ def pipeline(tmp_path):
     )
     write(tmp_path, "sim_expert/sim_expert.json", sim_expert(1, 33.1))
     write(tmp_path, "robust_sim_expert/sim_expert.json", sim_expert(2, 21.7))
+    write(tmp_path, "mpc/mpc.json", MPC_RUN)
     for figure in figures({}):
         image = tmp_path / figure.file
         image.parent.mkdir(parents=True, exist_ok=True)
@@ -155,7 +186,7 @@ def test_every_figure_is_in_the_report_with_the_thesis_statement_and_our_numbers
     listed = figures(summary)
     shown = captions((pipeline / "report.html").read_text())
     assert summary["missing_figures"] == []
-    assert len(shown) == len(listed) == 25
+    assert len(shown) == len(listed) == 27
     for figure in listed:
         caption = shown[figure.title]
         assert caption.startswith(f"Fig. {figure.thesis_id}: {figure.title}.")
@@ -225,3 +256,38 @@ def test_every_figure_is_in_the_report_with_the_thesis_statement_and_our_numbers
     for name in ("sim_expert", "robust_sim_expert"):
         assert f"{name}: RMS {zero_shot[name]['rms_error_mm']:.1f} mm" in beyond[1]
     assert "issue" not in (pipeline / "report.html").read_text().split("<h2>Summary</h2>")[0]
+
+
+def test_mpc_sits_beside_the_learned_controllers_with_the_stages_numbers(pipeline):
+    summary = build_report(pipeline)
+    report = (pipeline / "report.html").read_text()
+    controllers = MPC_RUN["controllers"]
+    for name, runs in controllers.items():  # the summary keeps the stage's numbers unchanged
+        for backend, references in runs.items():
+            for reference, run in references.items():
+                kept = summary["controllers"][name][backend][reference]
+                assert kept == {
+                    k: v for k, v in run.items() if k not in ("plot", "return", "safety_interventions")
+                }
+    shown = captions(report)
+    title = "MPC on the identified model, on the plant ({} reference)"
+    twin_step = shown[title.format("12-goal step")].split(" Ours: ")[1]
+    assert twin_step.startswith("MPC: steady state 1.3 mm, RMS 8.9 mm, oscillation 10.1 mm/s, 2.67 / 7.20 ms")
+    assert "student: steady state 9.9 mm, RMS 15.5 mm, oscillation 32.6 mm/s, 0.07 / 0.20 ms" in twin_step
+    twin_skew = shown[title.format("skew-sine")].split(" Ours: ")[1]
+    assert twin_skew.startswith("MPC: steady state 1.4 mm, RMS 4.1 mm, oscillation 9.7 mm/s")
+    beyond = shown["Warm starts beyond the thesis, all arms on the plant"]
+    assert beyond.endswith("MPC on the plant's 12-goal step reference: steady state 1.3 mm.")
+    table = report.split("<h2>Controllers on the evaluation protocol</h2>")[1].split("</table>")[0]
+    rows = [re.findall(r"<td>([^<]*)</td>", row) for row in re.findall(r"<tr>(.*?)</tr>", table)[1:]]
+    assert rows[0] == ["MPC", "model", "1.45", "8.56", "4.50", "4.06", "2.70", "2.580 / 9.100"]
+    assert rows[1] == ["MPC", "twin", "1.33", "8.91", "10.10", "4.09", "9.70", "2.670 / 7.200"]
+    assert [row[:2] for row in rows[2:]] == [["student", "model"], ["student", "twin"]]
+    assert rows[3][2:] == ["9.87", "15.50", "32.60", "12.90", "20.40", "0.071 / 0.200"]
+
+
+def test_the_report_leaves_the_controller_table_out_without_the_mpc_stage(pipeline):
+    (pipeline / "mpc" / "mpc.json").unlink()
+    summary = build_report(pipeline)
+    assert "controllers" not in summary
+    assert "Controllers on the evaluation protocol" not in (pipeline / "report.html").read_text()
