@@ -11,15 +11,14 @@ import pytest
 from tdcr.agents.setup import RunSpec
 from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
 from tdcr.experiments.runner import run_stages
-from tdcr.experiments.study import (
+from tdcr.experiments.statistics import (
     ArmSummary,
-    StudyConfig,
     area_under_curve,
     bootstrap_ci,
-    run_study,
     steps_to_threshold,
     verdicts,
 )
+from tdcr.experiments.study import StudyConfig, run_study
 from tdcr.experiments.trials import run_trials
 from tdcr.plant import TwinConfig
 from tdcr.sysid.synthetic import linear_narx

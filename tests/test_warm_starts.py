@@ -25,7 +25,8 @@ from tdcr.agents.replay import MixedReplayBuffer
 from tdcr.agents.sac import TdcrSAC, build_model, deployed_policy, initialise, set_action_std
 from tdcr.agents.setup import RunSpec, make_backend
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend, RandomisedNarxBackend, ReachEnv
-from tdcr.experiments.study import Arm, StudyConfig, fewer_steps_factor, run_study, trial_specs
+from tdcr.experiments.statistics import fewer_steps_factor
+from tdcr.experiments.study import Arm, StudyConfig, run_study, trial_specs
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, -17.5, -180.0])

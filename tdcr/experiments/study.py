@@ -30,21 +30,16 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-import matplotlib
 import numpy as np
-from scipy import stats
-from scipy.stats import mannwhitneyu
 
 from tdcr.agents.config import SacConfig, WarmStartConfig, as_tuple
 from tdcr.agents.setup import RunSpec
 from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError, refuse_unknown_keys
+from tdcr.experiments.statistics import ArmSummary, area_under_curve, steps_to_threshold, verdicts
+from tdcr.experiments.study_plots import plot_learning_curves, plot_rollouts
 from tdcr.experiments.trials import run_trials
 from tdcr.io import write_json_atomic
-from tdcr.plant.config import TRACKER_RATE_HZ
-from tdcr.plotting import new_figure, save_figure
-
-BOOTSTRAP_SAMPLES = 4000
 
 
 @dataclass(frozen=True)
@@ -187,95 +182,6 @@ def trial_specs(config: StudyConfig, folder: Path) -> list[dict[str, Any]]:
     return trials
 
 
-def bootstrap_ci(
-    values: np.ndarray, statistic, rng: np.random.Generator, level: float = 0.95
-) -> tuple[float, float]:
-    """Bias-corrected and accelerated (BCa) bootstrap CI of ``statistic`` over the first axis
-    (:func:`scipy.stats.bootstrap`; BCa suits the 5–10 seeds of a study). One value, or values
-    that are all equal, give the point itself; where BCa is undefined (e.g. 2 values whose
-    jackknife is degenerate) the percentile interval is used."""
-    values = np.asarray(values, dtype=float)
-    if len(values) == 1 or np.all(values == values[0]):
-        point = float(statistic(values, axis=0))
-        return point, point
-    for method in ("BCa", "percentile"):
-        interval = stats.bootstrap(
-            (values,),
-            statistic,
-            n_resamples=BOOTSTRAP_SAMPLES,
-            confidence_level=level,
-            method=method,
-            rng=rng,
-        ).confidence_interval
-        if np.isfinite(interval.low) and np.isfinite(interval.high):
-            break
-    return float(interval.low), float(interval.high)
-
-
-def steps_to_threshold(evaluations: list[dict], threshold_mm: float) -> float:
-    """First evaluated step from which the score stays below the threshold (inf if never).
-
-    "Stays": a warm start that begins below the threshold and is then washed out by the
-    first updates has not reached it.
-    """
-    reached = float("inf")
-    for evaluation in reversed(evaluations):
-        if evaluation["score_mm"] >= threshold_mm:
-            break
-        reached = float(evaluation["step"])
-    return reached
-
-
-def area_under_curve(evaluations: list[dict]) -> float:
-    """Mean score over the run (trapezoid over steps / span), mm."""
-    steps = np.array([e["step"] for e in evaluations], dtype=float)
-    scores = np.array([e["score_mm"] for e in evaluations])
-    return (
-        float(np.trapezoid(scores, steps) / (steps[-1] - steps[0]))
-        if steps[-1] > steps[0]
-        else float(scores[0])
-    )
-
-
-@dataclass
-class ArmSummary:
-    name: str
-    steps: np.ndarray
-    scores: np.ndarray
-    """(seeds, evaluations) steady-state errors, mm."""
-    to_threshold: np.ndarray
-    auc: np.ndarray
-    final: np.ndarray
-    compute_seconds_per_step: float
-    final_rollouts: list[dict]
-    """Metrics of each seed's last rollout (RMS error, oscillation index, ...)."""
-
-    def metrics(self, rng: np.random.Generator, budget: int) -> dict:
-        finite = np.where(np.isfinite(self.to_threshold), self.to_threshold, 2 * budget)
-        low, high = bootstrap_ci(finite, np.median, rng)
-        return {
-            "seeds": len(self.scores),
-            "steps_to_threshold_median": _censored(float(np.median(finite)), budget),
-            "steps_to_threshold_ci95": [_censored(low, budget), _censored(high, budget)],
-            "seeds_reaching_threshold": int(np.isfinite(self.to_threshold).sum()),
-            "final_error_mm_mean": float(self.final.mean()),
-            "final_error_mm_ci95": list(bootstrap_ci(self.final, np.mean, rng)),
-            "auc_mm_mean": float(self.auc.mean()),
-            "auc_mm_ci95": list(bootstrap_ci(self.auc, np.mean, rng)),
-            "initial_error_mm_mean": float(self.scores[:, 0].mean()),
-            "compute_ms_per_plant_step": 1000 * self.compute_seconds_per_step,
-            **{
-                f"last_rollout_{key}_mean": float(np.mean([r[key] for r in self.final_rollouts]))
-                for key in ("rms_error_mm", "oscillation_index_mm_s")
-                if self.final_rollouts and all(key in r for r in self.final_rollouts)
-            },
-        }
-
-
-def _censored(value: float, budget: int) -> float | str:
-    return f"> {budget}" if value > budget else value
-
-
 def summarise(results: list[dict], config: StudyConfig) -> dict[str, ArmSummary]:
     """Group trial results by arm."""
     arms: dict[str, ArmSummary] = {}
@@ -297,151 +203,6 @@ def summarise(results: list[dict], config: StudyConfig) -> dict[str, ArmSummary]
     return arms
 
 
-MIN_SEEDS_FOR_VERDICT = 3
-"""Fewest seeds per arm for a verdict: with n seeds per arm the one-sided Mann–Whitney U
-test's smallest possible p-value is 1/C(2n, n), 1/6 ≈ 0.17 for 2 seeds and 0.05 for 3."""
-UNDECIDED = "budget too small to decide"
-
-
-def undecided_reason(arm: dict, baseline: dict, baseline_name: str = "random") -> str | None:
-    """Why a budget is too small to decide against the baseline, or None if it is not.
-
-    Deciding needs at least :data:`MIN_SEEDS_FOR_VERDICT` seeds in both arms and the
-    baseline's own steps to the threshold measured: both ends of its 95 % CI within the
-    budget. A baseline that has not stayed below the threshold within the budget makes every
-    arm that has look "reduced", however it does later (a warm start that begins below the
-    threshold and is washed out after the budget).
-    """
-    seeds = min(arm["seeds"], baseline["seeds"])
-    if seeds < MIN_SEEDS_FOR_VERDICT:
-        return f"{seeds} seeds, a verdict needs at least {MIN_SEEDS_FOR_VERDICT}"
-    if any(isinstance(v, str) for v in baseline["steps_to_threshold_ci95"]):
-        low, high = baseline["steps_to_threshold_ci95"]
-        return f"{baseline_name}'s steps to the threshold not measured within the budget (CI {low} to {high})"
-    return None
-
-
-def verdicts(
-    arms: dict[str, ArmSummary], figures: dict[str, dict], baseline: str = "random"
-) -> dict[str, dict]:
-    """Does each warm start reduce sample complexity against ``baseline``? (Or is the budget
-    too small to decide, :func:`undecided_reason`.)"""
-    if baseline not in arms:
-        return {}
-    base_low, base_high = (_numeric(v) for v in figures[baseline]["steps_to_threshold_ci95"])
-    out = {}
-    for name, arm in arms.items():
-        if name == baseline:
-            continue
-        low, high = (_numeric(v) for v in figures[name]["steps_to_threshold_ci95"])
-        reason = undecided_reason(figures[name], figures[baseline], baseline)
-        verdict = (
-            UNDECIDED
-            if reason
-            else "reduced"
-            if high < base_low
-            else "increased"
-            if low > base_high
-            else "no evidence"
-        )
-        p_value = (
-            float(mannwhitneyu(arm.auc, arms[baseline].auc, alternative="less").pvalue)
-            if len(arm.auc) > 1
-            else None
-        )
-        out[name] = {
-            "sample_complexity": verdict,
-            **({"undecided_because": reason} if reason else {}),
-            "fewer_steps_factor": None
-            if reason
-            else fewer_steps_factor(
-                figures[baseline]["steps_to_threshold_median"], figures[name]["steps_to_threshold_median"]
-            ),
-            "auc_lower_than_random_p": p_value,
-            "steps_to_threshold_ci95": figures[name]["steps_to_threshold_ci95"],
-            "random_steps_to_threshold_ci95": figures[baseline]["steps_to_threshold_ci95"],
-        }
-    return out
-
-
-def fewer_steps_factor(baseline_median: float | str, arm_median: float | str) -> float | str | None:
-    """How many times fewer plant steps the arm needed than the baseline (medians); the arm's
-    count is taken as at least one episode (200 steps, the evaluation resolution). A censored
-    baseline gives a lower bound ("> x"); a censored arm gives None (no factor)."""
-    if isinstance(arm_median, str):
-        return None
-    arm_steps = max(float(arm_median), float(EPISODE_STEPS))
-    if isinstance(baseline_median, str):
-        return f"> {_numeric_bound(baseline_median) / arm_steps:.3g}"
-    return float(baseline_median) / arm_steps
-
-
-def _numeric_bound(censored: str) -> float:
-    return float(censored.removeprefix("> "))
-
-
-def _numeric(value: float | str) -> float:
-    return float("inf") if isinstance(value, str) else float(value)
-
-
-def _figure_for(arms: dict) -> tuple:
-    """A wider figure when the legend must sit beside many arms."""
-    many = len(arms) > 6
-    return (*new_figure(width_in=9.5 if many else 6.4, height_in=5.0 if many else 4.0), many)
-
-
-def arm_styles(names: list[str]) -> dict[str, dict]:
-    """A distinct colour (and, past ten arms, a dashed line) per arm, the same in every plot."""
-    colours = matplotlib.colormaps["tab10" if len(names) <= 10 else "tab20"]
-    return {
-        name: {"color": colours(k % colours.N), "ls": "-" if k < 10 else "--"} for k, name in enumerate(names)
-    }
-
-
-def plot_learning_curves(arms: dict[str, ArmSummary], path: Path, threshold_mm: float, rng) -> Path:
-    """Mean ± 95 % bootstrap CI of the evaluation error per arm (fig. 4.13)."""
-    figure, ax, many = _figure_for(arms)
-    styles = arm_styles(list(arms))
-    for arm in arms.values():
-        mean = arm.scores.mean(axis=0)
-        bands = np.array([bootstrap_ci(arm.scores[:, j], np.mean, rng) for j in range(arm.scores.shape[1])])
-        style = styles[arm.name]
-        ax.plot(arm.steps, mean, marker="o", ms=3, **style, label=f"{arm.name} ({len(arm.scores)} seeds)")
-        ax.fill_between(arm.steps, bands[:, 0], bands[:, 1], color=style["color"], alpha=0.12)
-    ax.axhline(threshold_mm, color="k", ls=":", lw=0.8, label=f"{threshold_mm:g} mm")
-    ax.set(
-        xlabel="plant steps",
-        ylabel="steady-state error (mm)",
-        yscale="log",
-        title="Sample complexity: evaluation error vs plant steps (fig. 4.13)",
-    )
-    _legend(ax, many)
-    return save_figure(figure, path)
-
-
-ROLLOUT_PLOTS = {
-    "last": ("last_rollout.npz", "Last rollouts (fig. 4.14)"),
-    "best": ("best_rollout.npz", "Rollouts of the best evaluated policies (fig. 4.16)"),
-}
-"""Which rollout of a trial a plot shows: the final policy's, or the best evaluated one's."""
-
-
-def plot_rollouts(folder: Path, arms: dict[str, ArmSummary], path: Path, kind: str = "last") -> Path:
-    """Distance to the goal during each arm's ``kind`` rollout (:data:`ROLLOUT_PLOTS`), seed 0."""
-    file_name, title = ROLLOUT_PLOTS[kind]
-    figure, ax, many = _figure_for(arms)
-    styles = arm_styles(list(arms))
-    for name in arms:
-        rollout_file = folder / "trials" / f"{name}-seed0" / file_name
-        if rollout_file.exists():
-            with np.load(rollout_file) as data:
-                error = np.linalg.norm(data["positions_mm"] - data["reference_mm"], axis=1)
-            ax.plot(np.arange(len(error)) / TRACKER_RATE_HZ, error, **styles[name], label=name)
-    ax.set(xlabel="time (s)", ylabel="distance to goal (mm)", yscale="log", title=title)
-    _legend(ax, many)
-    return save_figure(figure, path)
-
-
 def shown_rollouts(results: list[dict]) -> dict[str, dict]:
     """Per arm, what the rollout plots show (seed 0): its last rollout's metrics, its best
     rollout's and the evaluation the best policy came from (the report's captions)."""
@@ -450,15 +211,6 @@ def shown_rollouts(results: list[dict]) -> dict[str, dict]:
         for r in results
         if r["seed"] == 0
     }
-
-
-def _legend(ax, many: bool) -> None:
-    """Legend inside for a few arms, beside the axes for many; a light grid."""
-    if many:
-        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    else:
-        ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
 
 
 def run_study(
