@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.dagger import DaggerConfig, collect_round, train_dagger
+from tdcr.agents.dagger import DaggerConfig, collect_round, train_dagger, with_random_goals
 from tdcr.agents.demonstrations import TransitionRecorder
 from tdcr.agents.guides import ResidualAction
 from tdcr.agents.mpc import controller_for
@@ -93,11 +93,25 @@ def test_the_dagger_policy_warm_starts_sac_and_serves_as_a_residual_guide(dagger
     )
 
 
+def test_random_goals_are_settled_points_within_the_grids_command_range():
+    """On the linear model a command c settles at (70 c / 8, -180) mm: every drawn pair is one."""
+    commands, points = with_random_goals(
+        NarxBackend(linear_narx()), COMMANDS, POINTS, 50, np.random.default_rng(3)
+    )
+    assert commands.shape == (53, 2) and points.shape == (53, 3)
+    np.testing.assert_array_equal(commands[:3], COMMANDS)  # the grid's pairs come first, unchanged
+    drawn = commands[3:]
+    assert drawn.min() >= -4.0 and drawn.max() <= 4.0 and drawn.std() > 1.5  # spread over the range
+    np.testing.assert_allclose(points[3:], np.column_stack([70 * drawn / 8, np.full(50, -180.0)]), atol=1e-6)
+
+
 def test_refuses_bad_configs():
     with pytest.raises(ValueError, match="beta_decay"):
         DaggerConfig(beta_decay=1.5)
     with pytest.raises(ValueError, match="rounds"):
         DaggerConfig(parallel_envs=0)
+    with pytest.raises(ValueError, match="goal_commands"):
+        DaggerConfig(goal_commands=-1)
 
 
 @pytest.mark.slow

@@ -32,6 +32,7 @@ from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control import MpcConfig
 from tdcr.envs import GlobalTask, NarxBackend, ReachEnv
+from tdcr.envs.registration import settled_position
 from tdcr.errors import TdcrError
 from tdcr.io import write_bytes_atomic, write_json_atomic
 from tdcr.sysid.narx import NarxModel
@@ -50,6 +51,12 @@ class DaggerConfig:
     """Environments stepped together (one batched MPC solve per step)."""
     beta_decay: float = 0.5
     """Round i executes MPC's action with probability beta_decay**i (round 0: always)."""
+    goal_commands: int = 0
+    """Start/goal pairs besides the 3 × 3 grid's: this many random commands, uniform within
+    the grid's command range, and where the model settles at them. The protocol's 12 goals
+    lie between the grid's points (:func:`tdcr.envs.evaluation.evaluation_goals`), so a
+    student that saw only the grid's 9 goals must interpolate its steady-state commands
+    (0: the grid only, as the sim expert trains)."""
     max_epochs: int = 200
     """Epoch cap of each re-fit (early stopping on held-out episodes as in cloning)."""
     seed: int = 0
@@ -57,6 +64,8 @@ class DaggerConfig:
     def __post_init__(self) -> None:
         if min(self.rounds + 1, self.episodes_per_round, self.episode_steps, self.parallel_envs) < 1:
             raise TdcrError("rounds must be >= 0; episodes_per_round, episode_steps, parallel_envs >= 1")
+        if self.goal_commands < 0:
+            raise TdcrError(f"goal_commands must be >= 0. Got {self.goal_commands}")
         if not 0 <= self.beta_decay <= 1 or self.max_epochs < 1:
             raise TdcrError("beta_decay must lie in [0, 1] and max_epochs be >= 1")
 
@@ -68,6 +77,16 @@ class DaggerRun:
     policy: Path
     rounds: list[dict]
     """Per round: β, transitions aggregated, the fit's summary, MPC's label cost."""
+
+
+def with_random_goals(
+    backend: NarxBackend, commands: np.ndarray, points: np.ndarray, extra: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """The grid's (command, settled position) pairs and ``extra`` more: random commands,
+    uniform within the grid's command range, with where ``backend`` settles at them."""
+    drawn = rng.uniform(commands.min(axis=0), commands.max(axis=0), (extra, commands.shape[1]))
+    settled = np.array([settled_position(backend, command) for command in drawn]).reshape(extra, -1)
+    return np.vstack([commands, drawn]), np.vstack([points, settled])
 
 
 def collect_round(
@@ -123,12 +142,13 @@ def train_dagger(
     assembled = assemble(RunSpec(backend="model", model_path=str(model_path), task="global"))
     description = assembled.description
     commands, points = np.array(description["points_commands_mm"]), np.array(description["points_mm"])
+    rng = np.random.default_rng(config.seed)
+    commands, points = with_random_goals(NarxBackend(model), commands, points, config.goal_commands, rng)
     envs = [
         ReachEnv(NarxBackend(model), GlobalTask(commands, points, episode_steps=config.episode_steps))
         for _ in range(config.parallel_envs)
     ]
     mpc = controller_for(model, envs[0].backend, mpc_config)
-    rng = np.random.default_rng(config.seed)
     recorder = TransitionRecorder()
     student: PolicyFile | None = None
     rounds: list[dict] = []

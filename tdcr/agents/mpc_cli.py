@@ -108,6 +108,13 @@ def evaluate(
 @click.option("--horizon", type=click.IntRange(min=1), default=20, show_default=True, help="MPC's horizon.")
 @click.option("--max-epochs", type=click.IntRange(min=1), default=200, show_default=True)
 @click.option(
+    "--goal-commands",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Random start/goal pairs (settled on the model) besides the 3 x 3 grid's.",
+)
+@click.option(
     "--compare",
     "others",
     multiple=True,
@@ -127,6 +134,7 @@ def dagger(
     steps,
     horizon,
     max_epochs,
+    goal_commands,
     others,
     plant,
     config_path,
@@ -141,7 +149,12 @@ def dagger(
 
     folder = prepare_output(out, force, "dagger.pt")
     config = DaggerConfig(
-        rounds=rounds, episodes_per_round=episodes, episode_steps=steps, max_epochs=max_epochs, seed=seed
+        rounds=rounds,
+        episodes_per_round=episodes,
+        episode_steps=steps,
+        max_epochs=max_epochs,
+        goal_commands=goal_commands,
+        seed=seed,
     )
     twin = load_config(config_path, None).to_dict() if plant else {}
     named = {path.stem: path for path in others}
