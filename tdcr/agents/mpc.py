@@ -106,7 +106,7 @@ def protocol_rollouts(
     return results
 
 
-def mpc_rollouts(
+def evaluate_mpc(
     model_path: Path,
     config: MpcConfig,
     backend: str = "model",
@@ -114,12 +114,14 @@ def mpc_rollouts(
     out: Path | None = None,
     realtime: bool = False,
     references: tuple[str, ...] = REFERENCES,
+    record: bool = True,
 ) -> dict:
     """MPC on the evaluation protocol; metrics per reference, solve times, safety interventions.
 
     On the plant the safety layer's rate limit is set to the controller's own
     (``max_step_mm``), so any rate-limit intervention would show a violated constraint.
-    ``realtime`` paces the plant backend at 40 Hz and counts missed deadlines.
+    ``realtime`` paces the plant backend at 40 Hz and counts missed deadlines. Plots and
+    rollouts go to ``out``, and with ``record`` the results to ``out/mpc.json``.
     """
     spec = RunSpec(
         backend=backend,
@@ -134,21 +136,7 @@ def mpc_rollouts(
     results.update(
         protocol_rollouts(make, spec, "mpc", f"MPC (H = {config.horizon})", out, realtime, references)
     )
-    return results
-
-
-def evaluate_mpc(
-    model_path: Path,
-    config: MpcConfig,
-    backend: str = "model",
-    twin_config: dict | None = None,
-    out: Path | None = None,
-    realtime: bool = False,
-    references: tuple[str, ...] = REFERENCES,
-) -> dict:
-    """:func:`mpc_rollouts`, written to ``out/mpc.json`` (with ``out``)."""
-    results = mpc_rollouts(model_path, config, backend, twin_config, out, realtime, references)
-    if out is not None:
+    if out is not None and record:
         write_bytes_atomic(out / "mpc.json", json.dumps(results, indent=2).encode())
     return results
 
@@ -189,7 +177,9 @@ def controllers_on_protocol(
         "mpc": {
             backend: {
                 name: entry
-                for name, entry in mpc_rollouts(model_path, config, backend, twin_config, folder).items()
+                for name, entry in evaluate_mpc(
+                    model_path, config, backend, twin_config, folder, record=False
+                ).items()
                 if name in REFERENCES
             }
             for backend in BACKENDS

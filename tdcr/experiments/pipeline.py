@@ -326,14 +326,7 @@ STAGES = [
 ]
 
 
-def run_pipeline(
-    folder: Path,
-    profile: Profile,
-    twin: TwinConfig,
-    seed: int = 0,
-    executor: str = "local",
-    workers: int | None = None,
-    log=print,
-) -> dict:
-    """Run every stage of :data:`STAGES` that is not already done; returns the state of all stages."""
-    return run_stages(STAGES, folder, profile, twin, seed, executor, workers, log)
+def run_pipeline(folder: Path, profile: Profile, twin: TwinConfig, **options) -> dict:
+    """Run every stage of :data:`STAGES` that is not already done; returns the state of all
+    stages (``options``: :func:`tdcr.experiments.runner.run_stages`'s seed, executor, workers, log)."""
+    return run_stages(STAGES, folder, profile, twin, **options)
