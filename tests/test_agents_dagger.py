@@ -130,3 +130,17 @@ def test_cli_trains_and_compares_the_dagger_student(tmp_path, capsys, dagger_run
     assert step["compute_median_ms"] > 0 and np.isfinite(step["steady_state_error_mm"])
     assert (out / "dagger.pt").exists() and (out / "comparison.json").exists()
     PolicyFile(out / "dagger.pt")  # loads
+
+
+def test_the_cli_defaults_are_the_configs():
+    from tdcr.agents.mpc_cli import dagger
+
+    defaults = {option.name: option.default for option in dagger.params}
+    config = DaggerConfig()
+    assert defaults["goal_commands"] == config.goal_commands
+    assert (defaults["rounds"], defaults["episodes"], defaults["steps"], defaults["max_epochs"]) == (
+        config.rounds,
+        config.episodes_per_round,
+        config.episode_steps,
+        config.max_epochs,
+    )

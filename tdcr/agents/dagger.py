@@ -51,12 +51,13 @@ class DaggerConfig:
     """Environments stepped together (one batched MPC solve per step)."""
     beta_decay: float = 0.5
     """Round i executes MPC's action with probability beta_decay**i (round 0: always)."""
-    goal_commands: int = 0
+    goal_commands: int = 64
     """Start/goal pairs besides the 3 × 3 grid's: this many random commands, uniform within
     the grid's command range, and where the model settles at them. The protocol's 12 goals
     lie between the grid's points (:func:`tdcr.envs.evaluation.evaluation_goals`), so a
     student that saw only the grid's 9 goals must interpolate its steady-state commands
-    (0: the grid only, as the sim expert trains)."""
+    (0: the grid only, as the sim expert trains; quick model: 64 instead of 0 took the
+    steady-state error on the twin from 8.5 to 6.1 mm, benchmarks/RESULTS.md)."""
     max_epochs: int = 200
     """Epoch cap of each re-fit (early stopping on held-out episodes as in cloning)."""
     seed: int = 0

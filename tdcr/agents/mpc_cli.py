@@ -110,7 +110,7 @@ def evaluate(
 @click.option(
     "--goal-commands",
     type=click.IntRange(min=0),
-    default=0,
+    default=64,
     show_default=True,
     help="Random start/goal pairs (settled on the model) besides the 3 x 3 grid's.",
 )
