@@ -327,6 +327,45 @@ def test_a_sweep_on_the_bench_finds_the_twins_steady_states(tmp_path, roscore, t
     np.testing.assert_allclose(on_bench[:, 2:5], direct.positions_mm, atol=0.5)
 
 
+PIPELINE_PLANT_STAGE = """
+import sys
+from dataclasses import replace
+from pathlib import Path
+from tdcr.experiments.pipeline import PROFILES, STAGES
+from tdcr.experiments.runner import run_stages
+from tdcr.plant.factory import load_plant_config
+
+profile = replace(PROFILES["quick"], name="bench", sweep_grid=2)
+plant_stage = [stage for stage in STAGES if stage.name == "plant"]
+run_stages(plant_stage, Path(sys.argv[2]), profile, load_plant_config(Path(sys.argv[1])))
+"""
+
+
+def test_the_pipelines_plant_stage_runs_on_the_bench_without_the_twins_ground_truth(
+    tmp_path, roscore, twin_node
+):
+    """``tdcr pipeline --config bench.json``'s plant stage: the sweep on the bench, the fidelity
+    report (which reads the twin's true tip) skipped and saying why, the bench config recorded."""
+    config = bench_config(tmp_path, roscore)
+    out = tmp_path / "pipeline"
+    command = [sys.executable, "-c", PIPELINE_PLANT_STAGE, str(config), str(out)]
+    process = subprocess.Popen(
+        command,
+        env=roscore.env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    code, _, err = finish(process)
+    assert code == 0, err
+    on_bench = np.loadtxt(out / "plant" / "sweep.csv", delimiter=",", skiprows=1)
+    assert on_bench.shape[0] == 4
+    assert "ground truth" in json.loads((out / "plant" / "characterisation.json").read_text())["skipped"]
+    assert json.loads((out / "pipeline_config.json").read_text())["twin"]["kind"] == "bench"
+    assert list(json.loads((out / "pipeline.json").read_text())["stages"]) == ["plant"]
+
+
 NDI_CLIENT = """
 import json, sys, time
 import numpy as np

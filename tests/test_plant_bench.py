@@ -110,13 +110,14 @@ def test_frame_counter_gaps_count_as_skipped_samples():
     assert [source.next_sample(1.0)[1] for _ in range(3)] == [0, 0, 2]
 
 
-def test_the_pipeline_refuses_a_bench_before_it_starts(tmp_path, capsys):
+def test_the_pipeline_refuses_parallel_trials_on_a_bench_before_it_starts(tmp_path, capsys):
     from tdcr.cli import main
 
     config = tmp_path / "bench.json"
     config.write_text(json.dumps({"kind": "bench"}))
-    assert main(["pipeline", "--config", str(config), "--out", str(tmp_path / "run")]) == 2
-    assert "runs on the twin only" in capsys.readouterr().err
+    args = ["pipeline", "--config", str(config), "--executor", "ray", "--out", str(tmp_path / "run")]
+    assert main(args) == 2
+    assert "a bench is one robot" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
 

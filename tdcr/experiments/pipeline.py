@@ -14,7 +14,9 @@ from pathlib import Path
 from tdcr.experiments import plant_stages
 from tdcr.experiments.profiles import PROFILES, Profile
 from tdcr.experiments.runner import Context, Stage, fingerprint, run_stages
+from tdcr.io import write_json_atomic
 from tdcr.plant import TwinConfig
+from tdcr.plant.factory import PlantConfig
 
 __all__ = ["PROFILES", "STAGES", "Profile", "fingerprint", "run_pipeline"]
 
@@ -24,7 +26,10 @@ MAX_INVALID_FRACTION = 0.5
 """Repair refuses runs with more invalid samples than this (as ``tdcr sysid repair``)."""
 CORRELATION_MAX_LAG = 40
 """Lags (samples) of the correlation analysis (fig. 3.8; as ``tdcr sysid analyze``)."""
-SWEEP_GRID = 5
+CHARACTERISATION_ON_A_BENCH = (
+    "the fidelity report compares what the tracker reports with the twin's true tip position; "
+    "a bench has no ground truth, so only the sweep ran"
+)
 """Points per axis of the plant's steady-state sweep (fig. 3.10)."""
 
 
@@ -88,13 +93,21 @@ def _validate(ctx: Context) -> dict:
 
 
 def _plant(ctx: Context) -> dict:
+    """The plant's steady-state sweep and, on the twin, its fidelity report. On a bench the
+    report is skipped (it reads the twin's ground truth, which a bench does not have) and
+    ``characterisation.json`` says so."""
     from tdcr.plant.workflow import plant_info_payload, run_characterise, run_sweep
 
     folder = ctx.path("plant")
     folder.mkdir(parents=True, exist_ok=True)
+    sweep = run_sweep(ctx.twin, folder, grid=ctx.profile.sweep_grid, extent=1.0)
+    if not isinstance(ctx.twin, TwinConfig):
+        skipped = {"skipped": CHARACTERISATION_ON_A_BENCH}
+        write_json_atomic(folder / "characterisation.json", skipped)
+        return {"info": ctx.twin.to_dict(), "sweep": sweep, "characterisation": skipped}
     return {
         "info": plant_info_payload(ctx.twin),
-        "sweep": run_sweep(ctx.twin, folder, grid=SWEEP_GRID, extent=1.0),
+        "sweep": sweep,
         "characterisation": run_characterise(ctx.twin, folder),
     }
 
@@ -237,7 +250,7 @@ STAGES = [
     Stage("analyze", (), ("repair",), ("sysid/correlation.json",), _analyze),
     Stage("identify", ("br_epochs", "lm_epochs"), ("repair",), ("sysid/model.npz",), _identify),
     Stage("validate", (), ("identify",), ("sysid/validation.json",), _validate),
-    Stage("plant", (), (), ("plant/characterisation.json", "plant/sweep.csv"), _plant),
+    Stage("plant", ("sweep_grid",), (), ("plant/characterisation.json", "plant/sweep.csv"), _plant),
     Stage("experts", ("expert_iterations",), ("identify", "plant"), ("experts/experts.npz",), _experts),
     Stage("clone", ("clone_epochs", "seeds"), ("experts",), ("clone/student-seed0.pt",), _clone),
     Stage(
@@ -326,7 +339,7 @@ STAGES = [
 ]
 
 
-def run_pipeline(folder: Path, profile: Profile, twin: TwinConfig, **options) -> dict:
+def run_pipeline(folder: Path, profile: Profile, twin: PlantConfig, **options) -> dict:
     """Run every stage of :data:`STAGES` that is not already done; returns the state of all
     stages (``options``: :func:`tdcr.experiments.runner.run_stages`'s seed, executor, workers, log)."""
     return run_stages(STAGES, folder, profile, twin, **options)

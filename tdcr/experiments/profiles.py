@@ -47,6 +47,9 @@ class Profile:
     8-step dead time, :attr:`tdcr.control.MpcConfig.horizon`)."""
     mpc_iterations: int
     """Levenberg–Marquardt iterations per MPC solve at most."""
+    sweep_grid: int
+    """Points per axis of the plant's steady-state sweep (fig. 3.10); each point holds ≥ 3 s,
+    in real time on a bench."""
 
 
 PROFILES = {
@@ -69,6 +72,7 @@ PROFILES = {
         beyond_episodes=5,
         mpc_horizon=20,
         mpc_iterations=3,
+        sweep_grid=5,
     ),
     "thesis": Profile(
         name="thesis",
@@ -89,6 +93,7 @@ PROFILES = {
         beyond_episodes=40,
         mpc_horizon=20,
         mpc_iterations=6,
+        sweep_grid=5,
     ),
 }
 """``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers

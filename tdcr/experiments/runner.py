@@ -20,6 +20,7 @@ from typing import Any
 from tdcr.experiments.profiles import Profile
 from tdcr.io import write_json_atomic
 from tdcr.plant import ConfigError, TwinConfig
+from tdcr.plant.factory import PlantConfig
 
 
 @dataclass
@@ -41,7 +42,7 @@ class Context:
 
     folder: Path
     profile: Profile
-    twin: TwinConfig
+    twin: PlantConfig
     seed: int
     executor: str = "local"
     workers: int | None = None
@@ -50,7 +51,7 @@ class Context:
         return self.folder / relative
 
 
-def fingerprint(stage: Stage, profile: Profile, twin: TwinConfig, seed: int, done: dict[str, Any]) -> str:
+def fingerprint(stage: Stage, profile: Profile, twin: PlantConfig, seed: int, done: dict[str, Any]) -> str:
     payload = {
         "stage": stage.name,
         "profile": {k: getattr(profile, k) for k in stage.reads},
@@ -68,7 +69,7 @@ def run_stages(
     stages: list[Stage],
     folder: Path,
     profile: Profile,
-    twin: TwinConfig,
+    twin: PlantConfig,
     seed: int = 0,
     executor: str = "local",
     workers: int | None = None,
@@ -76,10 +77,12 @@ def run_stages(
 ) -> dict:
     """Run every one of ``stages`` (in order) that is not already done; returns the state of all stages."""
     if not isinstance(twin, TwinConfig):
-        raise ConfigError(
-            "the pipeline's plant stage is the twin's fidelity report, so it runs on the twin only; "
-            "on the bench run the stages' own commands (README: Running on the bench)"
-        )
+        if executor != "local":
+            raise ConfigError(
+                f"a bench is one robot: its trials run one after another here, not on {executor!r}; "
+                "drop --executor (README: Running on the bench)"
+            )
+        workers = 1
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     state_path = folder / "pipeline.json"
