@@ -23,10 +23,10 @@ from pathlib import Path
 
 import torch
 
-from tdcr.agents.clone import clone_students
 from tdcr.agents.setup import RunSpec
 from tdcr.agents.sim_expert import train_sim_expert
 from tdcr.experiments.beyond import beyond_arms, global_arms
+from tdcr.experiments.students import clone_students
 from tdcr.experiments.study import StudyConfig, run_study
 from tdcr.plant import TwinConfig
 

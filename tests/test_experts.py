@@ -7,9 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tdcr.agents.clone import CloneConfig, clone, replay_experts
+from tdcr.agents.clone import CloneConfig, clone
 from tdcr.agents.config import SacConfig
 from tdcr.agents.demonstrations import Demonstrations
+from tdcr.agents.expert_replay import replay_experts
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.experts.trajectories import ExpertConfig, ExpertSet, generate_experts

@@ -21,7 +21,6 @@ from tdcr.clitools import (
     refuse_changed_resume,
     refuse_existing,
 )
-from tdcr.io import write_json_atomic
 
 backend_option = click.option(
     "--backend",
@@ -328,23 +327,11 @@ def clone_command(
     model_path, experts_path, out, on_plant, config_path, seed, max_epochs, force, as_json
 ) -> None:
     """Replay the experts in the model env (demos.parquet) and clone them into a SAC actor (student.pt)."""
-    from tdcr.agents.clone import clone_students
+    from tdcr.experiments.students import clone_one_student
 
     refuse_existing(out, force, "demos.parquet", "student.pt", "clone.json")
     plant_config = load_config(config_path, None) if on_plant else None
-    run = clone_students(
-        model_path, experts_path, out, [seed], max_epochs, plant_config, pattern="student.pt"
-    )
-    payload = {
-        "demos": str(run.demos_path),
-        "transitions": run.transitions,
-        "student": str(run.students[seed]),
-        **run.summaries[seed],
-        "curve": str(run.curve),
-        "evaluation": run.evaluation,
-    }
-    write_json_atomic(out / "clone.json", payload)
-    emit(payload, as_json)
+    emit(clone_one_student(model_path, experts_path, out, seed, max_epochs, plant_config), as_json)
 
 
 @click.command("robustness")

@@ -1,11 +1,10 @@
-"""Demonstrations and behaviour cloning (thesis §3.4.2, eq. 2.33).
+"""Behaviour cloning (thesis §3.4.2, eq. 2.33) of demonstrations in the schema of
+:mod:`tdcr.agents.demonstrations` (e.g. the experts replayed by :mod:`tdcr.agents.expert_replay`).
 
-Each expert input sequence is replayed in the model environment, so the observations are
-exactly the ones the environment defines; the demonstrations are stored in the schema of
-:mod:`tdcr.agents.demonstrations`. The student is the SAC actor of the agent it will
-warm-start (same layers, same tanh squashing), trained by supervised learning on its mean
-action (MSE to the expert's action), with trajectories held out for validation and early
-stopping; it is saved as a policy file that ``tdcr train --init`` accepts.
+The student is the SAC actor of the agent it will warm-start (same layers, same tanh
+squashing), trained by supervised learning on its mean action (MSE to the expert's action),
+with trajectories held out for validation and early stopping; it is saved as a policy file
+that ``tdcr train --init`` accepts. :func:`plot_clone_curve` draws its learning curve.
 """
 
 from __future__ import annotations
@@ -17,39 +16,10 @@ import numpy as np
 import torch
 
 from tdcr.agents.config import SacConfig
-from tdcr.agents.demonstrations import Demonstrations, TransitionRecorder
-from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of
+from tdcr.agents.demonstrations import Demonstrations
+from tdcr.agents.policy_file import mean_action, save_actor_of
 from tdcr.agents.sac import TdcrSAC
-from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
-from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
-from tdcr.experts.trajectories import ExpertSet
-from tdcr.plant import TwinConfig
-from tdcr.plant.config import TRACKER_RATE_HZ
-from tdcr.plant.factory import build_plant
-from tdcr.plant.safety import SafePlant
 from tdcr.plotting import new_figure, save_figure
-from tdcr.sysid.narx import NarxModel
-
-
-def replay_experts(model: NarxModel, experts: ExpertSet) -> Demonstrations:
-    """Run every expert input sequence in the model env from its start point."""
-    settle_s = experts.metadata.get("settle_steps", 120) / TRACKER_RATE_HZ
-    backend = NarxBackend(model, settle_s=settle_s)
-    recorder = TransitionRecorder()
-    for index in range(len(experts)):
-        start = experts.points_commands_mm[experts.start[index]]
-        goal = experts.points_mm[experts.goal[index]]
-        env = ReachEnv(backend, LocalTask(goal, start_command=start))
-        observation, _ = env.reset(seed=index)
-        inputs = experts.inputs_mm[index]
-        for step, command in enumerate(inputs):
-            action = command / backend.tendon_limit_mm
-            next_observation, reward, _, _, info = env.step(action)
-            recorder.add(
-                index, step, observation, action, reward, next_observation, info, step == len(inputs) - 1
-            )
-            observation = next_observation
-    return recorder.demonstrations()
 
 
 @dataclass(frozen=True)
@@ -143,73 +113,3 @@ def plot_clone_curve(result: CloneResult, path: Path) -> Path:
     ax.legend()
     ax.grid(alpha=0.3)
     return save_figure(figure, path)
-
-
-def student_rollouts(student_path: Path, model_path: Path, experts_set, folder: Path, plant_config) -> dict:
-    """The student closed loop on the 12-goal step reference, on the model and on the plant (fig. 4.8)."""
-    policy = PolicyFile(student_path)
-    reference = step_reference(evaluation_goals(experts_set.points_mm))
-    backends = {"model": NarxBackend(NarxModel.load(model_path))}
-    if plant_config is not None:
-        backends["plant"] = PlantBackend(SafePlant(build_plant(plant_config)))
-    results = {}
-    for name, backend in backends.items():
-        result = rollout(policy, backend, reference)
-        plot = plot_rollout(result, folder / f"student_{name}.png", f"Student on the {name}")
-        results[name] = {**result.metrics(), "plot": str(plot)}
-    return results
-
-
-@dataclass
-class CloneRun:
-    """What :func:`clone_students` produced."""
-
-    demos_path: Path
-    transitions: int
-    students: dict[int, Path]
-    summaries: dict[int, dict]
-    curve: Path
-    """Learning curve of the first seed's student."""
-    evaluation: dict
-    """The first seed's student closed loop on the model (and the plant)."""
-
-
-def clone_students(
-    model_path: Path,
-    experts_path: Path,
-    folder: Path,
-    seeds: list[int],
-    max_epochs: int,
-    plant_config: TwinConfig | None,
-    pattern: str = "student-seed{seed}.pt",
-) -> CloneRun:
-    """Replay the experts into ``demos.parquet`` once, clone one student per seed (the student
-    of seed k starts from SAC's seed-k actor), plot and evaluate the first one."""
-    model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    demos = replay_experts(model, experts)
-    demos_path = folder / "demos.parquet"
-    demos.to_parquet(
-        demos_path,
-        {
-            "env_id": "tdcr/Reach-v0",
-            "model": str(model_path),
-            "experts": str(experts_path),
-            "observation": "ReachEnv: 10 frames x 9",
-        },
-    )
-    students, summaries, curve = {}, {}, folder / "clone_curve.png"
-    for seed in seeds:
-        env = ReachEnv(NarxBackend(model), LocalTask(experts.points_mm[0]))
-        result = clone(demos, env, SacConfig(seed=seed), CloneConfig(seed=seed, max_epochs=max_epochs))
-        students[seed] = save_student(
-            result,
-            folder / pattern.format(seed=seed),
-            {"seed": seed, "experts": str(experts_path), "model": str(model_path)},
-        )
-        summaries[seed] = result.summary()
-        if seed == seeds[0]:
-            plot_clone_curve(result, curve)
-    evaluation = student_rollouts(students[seeds[0]], model_path, experts, folder, plant_config)
-    return CloneRun(demos_path, len(demos.step), students, summaries, curve, evaluation)

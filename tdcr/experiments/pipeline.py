@@ -217,7 +217,7 @@ def _experts(ctx: Context) -> dict:
 
 
 def _clone(ctx: Context) -> dict:
-    from tdcr.agents.clone import clone_students
+    from tdcr.experiments.students import clone_students
 
     run = clone_students(
         ctx.path("sysid/model.npz"),
