@@ -9,8 +9,11 @@ from typing import Any
 import click
 
 from tdcr.errors import TdcrError
-from tdcr.plant import ConfigError, TwinConfig
-from tdcr.plant.factory import PlantConfig, load_plant_config
+from tdcr.plant.factory import plant_config_from
+
+load_config = plant_config_from
+"""The plant-config loader under its former name, for ``agents/mpc_cli.py`` until it imports
+:func:`tdcr.plant.factory.plant_config_from` itself."""
 
 
 def flatten(payload: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
@@ -42,25 +45,6 @@ def emit(payload: dict[str, Any], as_json: bool) -> None:
     width = max((len(key) for key, _ in rows), default=0)
     for key, value in rows:
         click.echo(f"{key:<{width}}  {format_value(value)}")
-
-
-def load_config(path: Path | None, seed: int | None) -> PlantConfig:
-    """The plant config from ``path`` (the default twin if none), with ``seed`` overriding.
-
-    A JSON object with ``"kind": "bench"`` is the real bench (:class:`BenchConfig`).
-    """
-    config = load_plant_config(path) if path else TwinConfig()
-    if seed is not None:
-        config = type(config).from_dict({**config.to_dict(), "seed": seed})
-    return config
-
-
-def load_twin_config(path: Path | None, seed: int | None) -> TwinConfig:
-    """:func:`load_config` for commands that study the twin itself; a bench config is refused."""
-    config = load_config(path, seed)
-    if not isinstance(config, TwinConfig):
-        raise ConfigError(f"{path}: this command studies the MuJoCo twin; it does not run on a bench config")
-    return config
 
 
 def load_json_object(path: Path) -> dict[str, Any]:

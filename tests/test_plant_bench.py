@@ -4,15 +4,15 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
 from sksurgerynditracker.nditracker import NDITracker
 
-from tdcr.clitools import load_config
 from tdcr.plant import ConfigError, MujocoTwin, TwinConfig
 from tdcr.plant.bench_config import BenchConfig, BenchTimeoutError, topic_names
-from tdcr.plant.factory import build_plant, plant_config_from_dict
+from tdcr.plant.factory import build_plant, plant_config_from, plant_config_from_dict, twin_config_from
 from tdcr.plant.ndi import NdiPoseSource, frame_position_mm, registration_matrix
 
 
@@ -23,8 +23,8 @@ def test_a_bench_config_round_trips_through_json_and_the_cli_loader(tmp_path):
     path = tmp_path / "bench.json"
     config.save(path)
     assert json.loads(path.read_text())["kind"] == "bench"
-    assert load_config(path, None) == config
-    assert load_config(path, 7) == BenchConfig.from_dict({**config.to_dict(), "seed": 7})
+    assert plant_config_from(path) == config
+    assert plant_config_from(path, 7) == BenchConfig.from_dict({**config.to_dict(), "seed": 7})
     assert plant_config_from_dict(config.to_dict()) == config
 
 
@@ -32,6 +32,29 @@ def test_twin_configs_load_with_or_without_kind_and_build_the_twin():
     assert plant_config_from_dict({"seed": 2}) == TwinConfig(seed=2)
     assert plant_config_from_dict({"kind": "twin", "seed": 2}) == TwinConfig(seed=2)
     assert isinstance(build_plant(TwinConfig()), MujocoTwin)
+
+
+def test_every_form_of_plant_choice_gives_the_same_config(tmp_path):
+    path = tmp_path / "twin.json"
+    path.write_text(json.dumps({"seed": 4}))
+    expected = TwinConfig(seed=4)
+    for choice in (expected, {"seed": 4}, path, str(path)):
+        assert plant_config_from(choice) == expected
+        assert twin_config_from(choice) == expected
+    assert plant_config_from(None) == TwinConfig()
+    assert plant_config_from({"seed": 4}, seed=9) == TwinConfig(seed=9)
+
+
+def test_a_plant_choice_of_another_type_or_a_bench_for_the_twin_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match=r"a plant config is a TwinConfig.*Got int"):
+        plant_config_from(3)
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps({"kind": "bench"}))
+    refusal = re.escape(f"{path}: sweeps need the twin, not a bench config; give a twin")
+    with pytest.raises(ConfigError, match=refusal):
+        twin_config_from(path, needs="sweeps need the twin")
+    with pytest.raises(ConfigError, match="plant config: this command studies the MuJoCo twin, not a bench"):
+        twin_config_from(BenchConfig())
 
 
 @pytest.mark.parametrize(

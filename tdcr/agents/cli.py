@@ -15,12 +15,12 @@ from tdcr.clitools import (
     force_option,
     given,
     json_option,
-    load_config,
     load_json_object,
     out_option,
     refuse_changed_resume,
     refuse_existing,
 )
+from tdcr.plant.factory import plant_config_from
 
 backend_option = click.option(
     "--backend",
@@ -65,7 +65,7 @@ invalid_option = click.option(
 def make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode, **extra):
     from tdcr.agents.setup import RunSpec
 
-    twin = load_config(config_path, None).to_dict() if backend == "plant" else {}
+    twin = plant_config_from(config_path).to_dict() if backend == "plant" else {}
     return RunSpec(
         backend=backend,
         model_path=model_path,
@@ -330,7 +330,7 @@ def clone_command(
     from tdcr.experiments.students import clone_one_student
 
     refuse_existing(out, force, "demos.parquet", "student.pt", "clone.json")
-    plant_config = load_config(config_path, None) if on_plant else None
+    plant_config = plant_config_from(config_path) if on_plant else None
     emit(clone_one_student(model_path, experts_path, out, seed, max_epochs, plant_config), as_json)
 
 
@@ -360,6 +360,6 @@ def robustness(model_path, experts_path, policy_path, config_path, repeats, out,
     refuse_existing(out, force, "robustness.json")
     model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
     PolicyFile(policy_path)  # refuse a bad policy file before anything is written
-    plant = build_plant(load_config(config_path, None))
+    plant = build_plant(plant_config_from(config_path))
     payload = robustness_study(model, experts, policy_path, plant, out, repeats)
     emit(payload, as_json)

@@ -23,7 +23,7 @@ reference's length for track) by :class:`~tdcr.envs.reach.ReachEnv` itself; it n
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import gymnasium as gym
@@ -35,8 +35,7 @@ from tdcr.envs.reach import ReachEnv
 from tdcr.envs.tasks import GlobalTask, LocalTask, Task, TrackTask
 from tdcr.errors import TdcrError
 from tdcr.experts.points import GRID_EXTENT, GRID_POINTS, command_grid
-from tdcr.plant import TwinConfig
-from tdcr.plant.factory import PlantConfig, build_plant, load_plant_config, plant_config_from_dict
+from tdcr.plant.factory import PlantChoice, build_plant, plant_config_from
 from tdcr.sysid.narx import NarxModel
 
 DEFAULT_LOCAL_COMMAND_MM = (4.0, 4.0)
@@ -62,19 +61,10 @@ def reward_weights(axes: str) -> np.ndarray:
     return np.array([1.0 if axis in axes else 0.0 for axis in "xyz"])
 
 
-def plant_config_from(config: Mapping | str | Path | None) -> PlantConfig:
-    """A plant config from a dict of fields, a JSON file's path, or None (the default twin)."""
-    if config is None:
-        return TwinConfig()
-    if isinstance(config, Mapping):
-        return plant_config_from_dict(config, source="twin_config")
-    return load_plant_config(Path(config))
-
-
 def backend_from(
     backend: Backend | str,
     model: str | Path | None,
-    twin_config: Mapping | str | Path | None,
+    twin_config: PlantChoice,
     invalid_mode: str,
 ) -> Backend:
     """The backend object for a ``backend`` name (or the object itself)."""
@@ -122,7 +112,7 @@ def make_reach(
     *,
     model: str | Path | None = None,
     goal: Sequence[float] | None = None,
-    twin_config: Mapping | str | Path | None = None,
+    twin_config: PlantChoice = None,
     invalid_mode: str = "extrapolate",
     reward_axes: str = "xyz",
     grid: int = GRID_POINTS,

@@ -12,13 +12,12 @@ from tdcr.clitools import (
     config_option,
     emit,
     json_option,
-    load_config,
     load_json_object,
-    load_twin_config,
     out_option,
     seed_option,
 )
 from tdcr.errors import TdcrError
+from tdcr.plant.factory import plant_config_from, twin_config_from
 
 executor_option = click.option(
     "--executor",
@@ -47,7 +46,7 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
     """collect → repair → analyze → identify → validate → experts → clone → sim expert → study → report."""
     from tdcr.experiments.pipeline import PROFILES, run_pipeline
 
-    twin = load_config(config_path, seed)
+    twin = plant_config_from(config_path, seed)
     log = (lambda line: click.echo(line, err=True)) if as_json else click.echo
     result = run_pipeline(
         out, PROFILES[profile], twin, seed=twin.seed, executor=executor, workers=workers, log=log
@@ -112,13 +111,13 @@ def study(
     from tdcr.agents.setup import RunSpec
     from tdcr.experiments.study import StudyConfig, run_study
 
-    twin = load_config(config_path, None)
+    twin = plant_config_from(config_path)
     out = out or Path("runs/study") / name
     if name == "hysteresis":
         from tdcr.plant.characterise import creep_experiment
         from tdcr.plant.figures import plot_creep
 
-        result = creep_experiment(load_twin_config(config_path, None))
+        result = creep_experiment(twin_config_from(config_path))
         out.mkdir(parents=True, exist_ok=True)
         emit({**result.metrics(), "plot": str(plot_creep(result, out / "hysteresis.png"))}, as_json)
         return

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import click
 
-from tdcr.clitools import config_option, load_config, seed_option
-from tdcr.plant.config import ConfigError, TwinConfig
+from tdcr.clitools import config_option, seed_option
+from tdcr.plant.factory import twin_config_from
 
 
 @click.group()
@@ -33,9 +33,7 @@ def serve_twin_command(config_path, seed, namespace, master_uri, log_path) -> No
     """Serve the twin behind the bench's topics and service, in real time, until Ctrl-C or SIGTERM."""
     from tdcr.plant.bench_twin import serve_twin
 
-    config = load_config(config_path, seed)
-    if not isinstance(config, TwinConfig):
-        raise ConfigError(f"{config_path}: serve-twin needs a twin config, not a bench config")
+    config = twin_config_from(config_path, seed, needs="serve-twin needs a twin config")
     stop = threading.Event()
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, lambda *_: stop.set())

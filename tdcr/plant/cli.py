@@ -11,13 +11,12 @@ from tdcr.clitools import (
     emit,
     force_option,
     json_option,
-    load_config,
-    load_twin_config,
     out_option,
     prepare_output,
     seed_option,
 )
 from tdcr.io import write_json_atomic, write_text_atomic
+from tdcr.plant.factory import plant_config_from, twin_config_from
 from tdcr.plant.workflow import plant_info_payload, run_characterise, run_sweep
 
 
@@ -32,7 +31,7 @@ def plant() -> None:
 @json_option
 def plant_info(config_path: Path | None, seed: int | None, as_json: bool) -> None:
     """Parameters, limits and the measured workspace (mm ranges at ±limit)."""
-    emit(plant_info_payload(load_twin_config(config_path, seed)), as_json)
+    emit(plant_info_payload(twin_config_from(config_path, seed)), as_json)
 
 
 @plant.command("export")
@@ -51,7 +50,7 @@ def plant_export(config_path: Path | None, out: Path, force: bool) -> None:
 
     if out.exists() and not force:
         raise FileExistsError(f"{out} exists; pass --force to overwrite")
-    write_text_atomic(out, build_mjcf(load_twin_config(config_path, None)))
+    write_text_atomic(out, build_mjcf(twin_config_from(config_path, None)))
     click.echo(f"wrote {out}")
 
 
@@ -72,7 +71,7 @@ def plant_export(config_path: Path | None, out: Path, force: bool) -> None:
 def plant_sweep(config_path, seed, grid, extent, out, force, as_json) -> None:
     """Steady states over a grid of tendon displacements (thesis fig. 3.10): CSV + plot."""
     folder = prepare_output(out, force, "sweep.csv")
-    emit(run_sweep(load_config(config_path, seed), folder, grid, extent), as_json)
+    emit(run_sweep(plant_config_from(config_path, seed), folder, grid, extent), as_json)
 
 
 @plant.command("characterise")
@@ -83,7 +82,7 @@ def plant_sweep(config_path, seed, grid, extent, out, force, as_json) -> None:
 @json_option
 def plant_characterise(config_path, seed, out, force, as_json) -> None:
     """The twin's fidelity report: delay, ringing, stiction loop, creep, dropouts (plots + JSON)."""
-    config = load_twin_config(config_path, seed)
+    config = twin_config_from(config_path, seed)
     emit(run_characterise(config, prepare_output(out, force, "characterisation.json")), as_json)
 
 
@@ -94,7 +93,7 @@ def plant_characterise(config_path, seed, out, force, as_json) -> None:
 @json_option
 def plant_demo(config_path, seed, out, as_json) -> None:
     """Info, a 5×5 sweep and the fidelity report into --out (what `make demo` runs)."""
-    config = load_twin_config(config_path, seed)
+    config = twin_config_from(config_path, seed)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     payload = {

@@ -1,8 +1,12 @@
-"""One place that turns a plant config into a plant: the MuJoCo twin or the bench over ROS.
+"""One place that turns a user's plant choice into a plant config, and a plant config into a
+plant: the MuJoCo twin or the bench over ROS.
 
-A plant config is a :class:`TwinConfig` or a :class:`BenchConfig`. In JSON (``--config
-FILE``, ``RunSpec.twin_config``) a bench is an object with ``"kind": "bench"``; anything
-else (``"kind": "twin"`` or no ``kind``) is a twin config.
+A plant config is a :class:`TwinConfig` or a :class:`BenchConfig`. A user chooses one as a
+config object, a JSON object of its fields (``RunSpec.twin_config``, ``make_reach(twin_config=...)``),
+the path of a JSON file of them (``--config FILE``), or nothing (the default twin):
+:func:`plant_config_from` reads all four, :func:`twin_config_from` for the commands that run
+the twin only. In JSON a bench is an object with ``"kind": "bench"``; anything else
+(``"kind": "twin"`` or no ``kind``) is a twin config.
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ from tdcr.plant.interface import Plant
 
 PlantConfig = TwinConfig | BenchConfig
 """What :func:`build_plant` accepts."""
+PlantChoice = PlantConfig | Mapping[str, Any] | str | Path | None
+"""What a user may give for a plant config (see the module docstring)."""
 
 
 def plant_config_from_dict(data: Mapping[str, Any], source: str = "plant config") -> PlantConfig:
@@ -39,6 +45,41 @@ def load_plant_config(path: Path) -> PlantConfig:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a JSON object of twin or bench parameters")
     return plant_config_from_dict(data, source=str(path))
+
+
+def plant_config_from(choice: PlantChoice = None, seed: int | None = None) -> PlantConfig:
+    """The plant config a user chose (see the module docstring), with ``seed`` overriding its
+    seed when given."""
+    if choice is None:
+        config: PlantConfig = TwinConfig()
+    elif isinstance(choice, TwinConfig | BenchConfig):
+        config = choice
+    elif isinstance(choice, Mapping):
+        config = plant_config_from_dict(choice, source="twin_config")
+    elif isinstance(choice, str | Path):
+        config = load_plant_config(Path(choice))
+    else:
+        raise ConfigError(
+            "a plant config is a TwinConfig, a BenchConfig, a dict of their fields or a JSON file's path. "
+            f"Got {type(choice).__name__}"
+        )
+    if seed is not None:
+        config = type(config).from_dict({**config.to_dict(), "seed": seed})
+    return config
+
+
+def twin_config_from(
+    choice: PlantChoice = None, seed: int | None = None, needs: str = "this command studies the MuJoCo twin"
+) -> TwinConfig:
+    """:func:`plant_config_from` for work that runs the twin only (``needs`` says which, for
+    the message): a bench config is refused."""
+    config = plant_config_from(choice, seed)
+    if not isinstance(config, TwinConfig):
+        raise ConfigError(
+            f"{choice if isinstance(choice, str | Path) else 'plant config'}: {needs}, not a bench config; "
+            'give a twin config (no "kind", or "kind": "twin")'
+        )
+    return config
 
 
 def build_plant(config: PlantConfig) -> Plant:

@@ -12,12 +12,12 @@ from tdcr.clitools import (
     emit,
     force_option,
     json_option,
-    load_config,
     out_option,
     prepare_output,
     refuse_existing,
     seed_option,
 )
+from tdcr.plant.factory import plant_config_from
 from tdcr.sysid.workflow import (
     run_analyze,
     run_collect,
@@ -71,7 +71,7 @@ def collect(
     """Record identification, validation and step runs on the twin (Parquet, crash-safe)."""
     if resume and force:
         raise click.UsageError("--resume continues the runs in --out, --force overwrites them: pick one")
-    config = load_config(config_path, seed)
+    config = plant_config_from(config_path, seed)
     folder = prepare_output(out, force or resume, "identification.parquet")
     emit(
         run_collect(
