@@ -85,30 +85,6 @@ def given(context: click.Context, name: str) -> bool:
     return source not in (None, click.core.ParameterSource.DEFAULT)
 
 
-def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
-    """Dotted names of the fields where two JSON values differ, with both values."""
-    if isinstance(recorded, dict) and isinstance(given_value, dict):
-        return [
-            difference
-            for key in sorted(recorded.keys() | given_value.keys())
-            for difference in json_differences(recorded.get(key), given_value.get(key), f"{name}.{key}")
-        ]
-    return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]
-
-
-def refuse_changed_resume(run_file: Path, defining: dict[str, Any]) -> None:
-    """Refuse to resume the run described by ``run_file`` with other run-defining values,
-    naming every field that differs (``defining``: top-level keys of ``run_file``)."""
-    recorded = json.loads(Path(run_file).read_text())
-    now = json.loads(json.dumps(defining))
-    differences = [d for key, value in now.items() for d in json_differences(recorded.get(key), value, key)]
-    if differences:
-        raise TdcrError(
-            f"{run_file}: cannot resume with other options: {'; '.join(differences)}; "
-            "repeat the run's options, or start a new run in another --out"
-        )
-
-
 EXISTING_FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 """A file argument/option that must exist."""
 OUT_DIR = click.Path(file_okay=False, path_type=Path)

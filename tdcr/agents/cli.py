@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import click
-import numpy as np
 
 from tdcr.clitools import (
     EXISTING_FILE,
@@ -17,7 +15,6 @@ from tdcr.clitools import (
     json_option,
     load_json_object,
     out_option,
-    refuse_changed_resume,
     refuse_existing,
 )
 from tdcr.plant.factory import plant_config_from
@@ -180,9 +177,8 @@ def train(
     from dataclasses import replace
 
     from tdcr.agents.config import SacConfig, WarmStartConfig
-    from tdcr.agents.policy_file import check_policy_file
-    from tdcr.agents.sac import evaluation_schedule, train_sac
-    from tdcr.agents.setup import assemble
+    from tdcr.agents.sac import evaluation_schedule
+    from tdcr.agents.training import TrainRun, train_run
 
     spec = make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode)
     config = SacConfig.from_dict(load_json_object(sac_config)) if sac_config else SacConfig()
@@ -193,54 +189,16 @@ def train(
     warm = (
         WarmStartConfig.from_dict(load_json_object(warm_start_path)) if warm_start_path else WarmStartConfig()
     )
-    init_policy = None if init == "random" else Path(init)
-    schedule = evaluation_schedule(steps, evaluations, early=eval_early)
-    metadata = {"spec": spec.to_dict()}
-    if resume and (out / "run.json").exists():
-        refuse_changed_resume(
-            out / "run.json",
-            {
-                "sac": config.to_dict(),
-                "warm_start": warm.to_dict(),
-                "total_steps": steps,
-                "schedule": schedule,
-                "init": str(init_policy or "random"),
-                "guide": str(guide) if guide else None,
-                **metadata,
-            },
-        )
-    assembled = assemble(spec)
-    observations = int(assembled.env.observation_space.shape[0])
-    for path, layers in ((init_policy, list(config.net_arch)), (guide, None)):
-        if path is not None:  # before the run folder is made
-            check_policy_file(path, observations, 2, layers)
-    result = train_sac(
-        assembled.env,
-        config,
-        steps,
-        out,
-        assembled.evaluator,
-        schedule,
-        init_policy=init_policy,
-        checkpoint_every=checkpoint_every,
-        resume=resume,
-        progress=True,
-        run_metadata={**metadata, "task_description": assembled.description},
+    run = TrainRun(
+        spec=spec,
+        sac=config,
         warm=warm,
-        guide_policy=guide,
+        total_steps=steps,
+        schedule=evaluation_schedule(steps, evaluations, early=eval_early),
+        init_policy=None if init == "random" else Path(init),
+        guide=guide,
     )
-    evaluations_done = result.state.evaluations
-    emit(
-        {
-            "out": str(out),
-            "steps": int(result.model.num_timesteps),
-            "wall_seconds": result.state.wall_seconds,
-            "initial_score_mm": evaluations_done[0]["score_mm"] if evaluations_done else None,
-            "final_score_mm": evaluations_done[-1]["score_mm"] if evaluations_done else None,
-            "policy": str(out / "policy.pt"),
-        },
-        as_json,
-    )
+    emit(train_run(run, out, resume, checkpoint_every), as_json)
 
 
 @click.command("evaluate")
@@ -264,41 +222,10 @@ def train(
 @json_option
 def evaluate(policy, reference, out, force, as_json, **spec_options) -> None:
     """Run a policy file deterministically: metrics (mm) and a plot like thesis figs. 4.11/4.12."""
-
-    from tdcr.agents.policy_file import PolicyFile, check_fits
-    from tdcr.agents.setup import assemble
-    from tdcr.envs.evaluation import (
-        STEPS_PER_GOAL,
-        global_reference,
-        plot_rollout,
-        rollout,
-    )
+    from tdcr.agents.evaluate import evaluate_policy
 
     refuse_existing(out, force, "rollout.npz", "rollout.png")
-    spec = make_spec(**spec_options)
-    actor = PolicyFile(policy)
-    assembled = assemble(spec)
-    fits = {"observation_size": actor.observation_size, "action_size": actor.action_size}
-    check_fits(fits, int(assembled.env.observation_space.shape[0]), 2, None, str(policy))
-    description = assembled.description
-    if spec.task == "local":
-        target = np.tile(description["goal_mm"], (STEPS_PER_GOAL, 1))
-    else:
-        goals = np.array(description["evaluation_goals_mm"])
-        neutral = assembled.backend.reset(None).position_mm
-        target = global_reference(reference, goals, neutral)
-    result = rollout(actor, assembled.backend, target, spec.reward_weights, steps_per_goal=STEPS_PER_GOAL)
-    out.mkdir(parents=True, exist_ok=True)
-    plot = plot_rollout(result, out / "rollout.png", f"{policy.name} on the {spec.backend} ({reference})")
-    payload: dict[str, Any] = {"policy": str(policy), **result.metrics(), "plot": str(plot)}
-    np.savez(
-        out / "rollout.npz",
-        reference_mm=result.reference_mm,
-        positions_mm=result.positions_mm,
-        actions=result.actions,
-        rewards=result.rewards,
-    )
-    emit(payload, as_json)
+    emit(evaluate_policy(policy, make_spec(**spec_options), reference, out), as_json)
 
 
 @click.command("clone")
@@ -351,15 +278,8 @@ def clone_command(
 @json_option
 def robustness(model_path, experts_path, policy_path, config_path, repeats, out, force, as_json) -> None:
     """Open-loop replay on the plant of an expert and a sim-expert trajectory, N× each (figs. 4.6, 4.7)."""
-    from tdcr.agents.policy_file import PolicyFile
-    from tdcr.agents.robustness import robustness_study
-    from tdcr.experts.trajectories import ExpertSet
-    from tdcr.plant.factory import build_plant
-    from tdcr.sysid.narx import NarxModel
+    from tdcr.agents.robustness import run_robustness
 
     refuse_existing(out, force, "robustness.json")
-    model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
-    PolicyFile(policy_path)  # refuse a bad policy file before anything is written
-    plant = build_plant(plant_config_from(config_path))
-    payload = robustness_study(model, experts, policy_path, plant, out, repeats)
-    emit(payload, as_json)
+    plant_config = plant_config_from(config_path)
+    emit(run_robustness(model_path, experts_path, policy_path, plant_config, out, repeats), as_json)

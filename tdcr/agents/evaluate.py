@@ -1,13 +1,24 @@
-"""A policy file's closed loop on the evaluation protocol (thesis §4.4): a student's
-rollouts on the model and on the plant (fig. 4.8)."""
+"""A policy file's closed loop on the evaluation protocol (thesis §4.4): ``tdcr evaluate``
+on a run spec, and a student's rollouts on the model and on the plant (fig. 4.8)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from tdcr.agents.policy_file import PolicyFile
+import numpy as np
+
+from tdcr.agents.policy_file import PolicyFile, check_fits
+from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs import NarxBackend, PlantBackend
-from tdcr.envs.evaluation import evaluation_goals, plot_rollout, rollout, step_reference
+from tdcr.envs.evaluation import (
+    STEPS_PER_GOAL,
+    Reference,
+    evaluation_goals,
+    global_reference,
+    plot_rollout,
+    rollout,
+    step_reference,
+)
 from tdcr.experts.trajectories import ExpertSet
 from tdcr.plant.factory import PlantConfig, build_plant
 from tdcr.plant.safety import SafePlant
@@ -30,3 +41,31 @@ def student_rollouts(
         plot = plot_rollout(result, folder / f"student_{name}.png", f"Student on the {name}")
         results[name] = {**result.metrics(), "plot": str(plot)}
     return results
+
+
+def evaluate_policy(policy_path: Path, spec: RunSpec, reference: Reference, out: Path) -> dict:
+    """``tdcr evaluate``: ``policy_path`` deterministically on ``spec`` (the local goal held, or
+    the global ``reference``): metrics (mm), ``rollout.png`` and ``rollout.npz`` in ``out``."""
+    policy = PolicyFile(policy_path)
+    assembled = assemble(spec)
+    fits = {"observation_size": policy.observation_size, "action_size": policy.action_size}
+    check_fits(fits, int(assembled.env.observation_space.shape[0]), 2, None, str(policy_path))
+    description = assembled.description
+    if spec.task == "local":
+        target = np.tile(description["goal_mm"], (STEPS_PER_GOAL, 1))
+    else:
+        goals = np.array(description["evaluation_goals_mm"])
+        target = global_reference(reference, goals, assembled.backend.reset(None).position_mm)
+    result = rollout(policy, assembled.backend, target, spec.reward_weights, steps_per_goal=STEPS_PER_GOAL)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    title = f"{Path(policy_path).name} on the {spec.backend} ({reference})"
+    plot = plot_rollout(result, out / "rollout.png", title)
+    np.savez(
+        out / "rollout.npz",
+        reference_mm=result.reference_mm,
+        positions_mm=result.positions_mm,
+        actions=result.actions,
+        rewards=result.rewards,
+    )
+    return {"policy": str(policy_path), **result.metrics(), "plot": str(plot)}

@@ -14,10 +14,13 @@ import numpy as np
 
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.experts.trajectories import ExpertSet
 from tdcr.io import write_json_atomic
 from tdcr.plant import Plant
+from tdcr.plant.factory import PlantConfig, build_plant
 from tdcr.plant.safety import safe_plant
 from tdcr.plotting import new_figure, save_figure
+from tdcr.sysid.narx import NarxModel
 
 
 @dataclass
@@ -121,3 +124,18 @@ def robustness_study(model, experts, policy_path: Path, plant: Plant, folder: Pa
     payload["safety"] = plant.description()
     write_json_atomic(folder / "robustness.json", payload)
     return payload
+
+
+def run_robustness(
+    model_path: Path,
+    experts_path: Path,
+    policy_path: Path,
+    plant_config: PlantConfig,
+    folder: Path,
+    repeats: int = 5,
+) -> dict:
+    """``tdcr robustness``: :func:`robustness_study` from files, a bad policy file refused
+    before the plant is built or anything is written."""
+    model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
+    PolicyFile(policy_path)
+    return robustness_study(model, experts, policy_path, build_plant(plant_config), folder, repeats)

@@ -1,0 +1,103 @@
+"""The ``tdcr train`` run: SAC on a run spec, with every check a run makes before it writes
+anything (a resume with other options, a policy file that does not fit) and its summary."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tdcr.agents.config import SacConfig, WarmStartConfig
+from tdcr.agents.policy_file import check_policy_file
+from tdcr.agents.sac import train_sac
+from tdcr.agents.setup import RunSpec, assemble
+from tdcr.errors import TdcrError
+
+
+def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
+    """Dotted names of the fields where two JSON values differ, with both values."""
+    if isinstance(recorded, dict) and isinstance(given_value, dict):
+        return [
+            difference
+            for key in sorted(recorded.keys() | given_value.keys())
+            for difference in json_differences(recorded.get(key), given_value.get(key), f"{name}.{key}")
+        ]
+    return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]
+
+
+def refuse_changed_resume(run_file: Path, defining: dict[str, Any]) -> None:
+    """Refuse to resume the run described by ``run_file`` with other run-defining values,
+    naming every field that differs (``defining``: top-level keys of ``run_file``)."""
+    recorded = json.loads(Path(run_file).read_text())
+    now = json.loads(json.dumps(defining))
+    differences = [d for key, value in now.items() for d in json_differences(recorded.get(key), value, key)]
+    if differences:
+        raise TdcrError(
+            f"{run_file}: cannot resume with other options: {'; '.join(differences)}; "
+            "repeat the run's options, or start a new run in another --out"
+        )
+
+
+@dataclass(frozen=True)
+class TrainRun:
+    """What defines a training run (what a resume must repeat)."""
+
+    spec: RunSpec
+    sac: SacConfig
+    warm: WarmStartConfig
+    total_steps: int
+    schedule: list[int]
+    """Environment steps of the deterministic evaluations."""
+    init_policy: Path | None = None
+    """Policy file whose weights initialise the actor (None: random)."""
+    guide: Path | None = None
+    """Policy file of the residual base or jump-start guide."""
+
+    def defining(self) -> dict[str, Any]:
+        """The run-defining values as ``run.json`` records them."""
+        return {
+            "sac": self.sac.to_dict(),
+            "warm_start": self.warm.to_dict(),
+            "total_steps": self.total_steps,
+            "schedule": self.schedule,
+            "init": str(self.init_policy or "random"),
+            "guide": str(self.guide) if self.guide else None,
+            "spec": self.spec.to_dict(),
+        }
+
+
+def train_run(run: TrainRun, out: Path, resume: bool, checkpoint_every: int = 2000) -> dict[str, Any]:
+    """Train (or resume) ``run`` into ``out``; the steps, time and first/last evaluation scores."""
+    out = Path(out)
+    if resume and (out / "run.json").exists():
+        refuse_changed_resume(out / "run.json", run.defining())
+    assembled = assemble(run.spec)
+    observations = int(assembled.env.observation_space.shape[0])
+    for path, layers in ((run.init_policy, list(run.sac.net_arch)), (run.guide, None)):
+        if path is not None:  # before the run folder is made
+            check_policy_file(path, observations, 2, layers)
+    result = train_sac(
+        assembled.env,
+        run.sac,
+        run.total_steps,
+        out,
+        assembled.evaluator,
+        run.schedule,
+        init_policy=run.init_policy,
+        checkpoint_every=checkpoint_every,
+        resume=resume,
+        progress=True,
+        run_metadata={"spec": run.spec.to_dict(), "task_description": assembled.description},
+        warm=run.warm,
+        guide_policy=run.guide,
+    )
+    evaluations = result.state.evaluations
+    return {
+        "out": str(out),
+        "steps": int(result.model.num_timesteps),
+        "wall_seconds": result.state.wall_seconds,
+        "initial_score_mm": evaluations[0]["score_mm"] if evaluations else None,
+        "final_score_mm": evaluations[-1]["score_mm"] if evaluations else None,
+        "policy": str(out / "policy.pt"),
+    }
