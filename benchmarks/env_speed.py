@@ -20,7 +20,8 @@ from tdcr.clitools import emit
 from tdcr.envs import GlobalTask, LocalTask, NarxBackend, PlantBackend, ReachEnv
 from tdcr.envs.batched import BatchReachEnv
 from tdcr.plant import MujocoTwin
-from tdcr.sysid.narx import NarxModel, NarxStructure
+from tdcr.sysid.narx import NarxModel
+from tdcr.sysid.network import NarxStructure
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, 0.0, -185.0])
@@ -28,7 +29,7 @@ GOAL = np.array([35.0, 0.0, -185.0])
 
 def thesis_sized(model: NarxModel) -> NarxModel:
     """The test model's behaviour does not matter for speed; use the thesis's structure."""
-    from tdcr.sysid.narx import NarxWeights
+    from tdcr.sysid.network import NarxWeights
 
     structure = NarxStructure()
     weights = NarxWeights.initial(structure, np.random.default_rng(0))

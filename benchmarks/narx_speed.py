@@ -15,14 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.clitools import emit
-from tdcr.sysid.narx import (
-    BatchNarxSimulator,
-    NarxModel,
-    NarxSimulator,
-    NarxStructure,
-    NarxWeights,
-    Normaliser,
-)
+from tdcr.sysid.narx import BatchNarxSimulator, NarxModel, NarxSimulator
+from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser
 
 
 def default_model() -> NarxModel:

@@ -18,7 +18,7 @@ from hypothesis.extra import numpy as hnp
 from tdcr.envs import LocalTask, NarxBackend, PlantBackend, ReachEnv
 from tdcr.plant import MujocoTwin
 from tdcr.plant.safety import SafePlant
-from tdcr.sysid.narx import Normaliser
+from tdcr.sysid.network import Normaliser
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([20.0, -10.0, -185.0])

@@ -8,16 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr.sysid.narx import (
-    BatchNarxSimulator,
-    ModelFileError,
-    NarxModel,
-    NarxSimulator,
-    NarxStructure,
-    NarxWeights,
-    Normaliser,
-    regressor_matrix,
-)
+from tdcr.sysid.narx import BatchNarxSimulator, ModelFileError, NarxModel, NarxSimulator
+from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser, regressor_matrix
 from tdcr.sysid.recording import Recording
 from tdcr.sysid.train import (
     TrainConfig,

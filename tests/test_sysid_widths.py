@@ -11,14 +11,8 @@ import json
 import numpy as np
 import pytest
 
-from tdcr.sysid.narx import (
-    BatchNarxSimulator,
-    NarxModel,
-    NarxSimulator,
-    NarxStructure,
-    NarxWeights,
-    Normaliser,
-)
+from tdcr.sysid.narx import BatchNarxSimulator, NarxModel, NarxSimulator
+from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser
 from tdcr.sysid.train import TrainConfig, TrainingError, identify_arrays
 
 SIGMA = 0.005

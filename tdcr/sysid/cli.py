@@ -162,7 +162,7 @@ def analyze(source, out, max_lag, force, as_json) -> None:
 @json_option
 def identify_command(source, out, delays, hidden, br_epochs, lm_epochs, seed, force, as_json) -> None:
     """Fit the NARX model in two stages (series-parallel trainbr, then closed-loop trainlm)."""
-    from tdcr.sysid.narx import NarxStructure
+    from tdcr.sysid.network import NarxStructure
     from tdcr.sysid.train import TrainConfig
 
     if out.exists() and not force:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tdcr.sysid.narx import NarxModel, NarxStructure, NarxWeights, Normaliser
+from tdcr.sysid.narx import NarxModel
+from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser
 
 WORKSPACE_MM = {"x": [-70.0, 70.0], "y": [-70.0, 70.0], "z": [-200.0, -160.0]}
 

@@ -26,7 +26,8 @@ import numpy as np
 from scipy.linalg import blas
 from tqdm import tqdm
 
-from tdcr.sysid.narx import NarxModel, NarxStructure, NarxWeights, Normaliser, regressor_matrix
+from tdcr.sysid.narx import NarxModel
+from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser, regressor_matrix
 from tdcr.sysid.recording import Recording
 
 CHUNK = 2000
