@@ -20,9 +20,10 @@ from pathlib import Path
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.sysid.collect import collect_run
 from tdcr.sysid.excitation import ExcitationConfig
+from tdcr.sysid.jacobians import free_run_normal_equations
 from tdcr.sysid.recording import read_recording
 from tdcr.sysid.repair import repair_recording
-from tdcr.sysid.train import TrainConfig, free_run_normal_equations, identify
+from tdcr.sysid.train import TrainConfig, identify
 from tdcr.sysid.validate import step_comparison, validate
 
 

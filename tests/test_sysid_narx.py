@@ -8,20 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from tdcr.sysid.jacobians import free_run, free_run_normal_equations, free_run_sse, output_jacobian
 from tdcr.sysid.narx import BatchNarxSimulator, ModelFileError, NarxModel, NarxSimulator
 from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser, regressor_matrix
 from tdcr.sysid.recording import Recording
-from tdcr.sysid.train import (
-    TrainConfig,
-    contiguous_blocks,
-    free_run,
-    free_run_normal_equations,
-    free_run_sse,
-    identify,
-    output_jacobian,
-    train_bayesian_lm,
-    train_closed_loop_lm,
-)
+from tdcr.sysid.train import TrainConfig, contiguous_blocks, identify, train_bayesian_lm, train_closed_loop_lm
 
 SMALL = NarxStructure(input_delays=(1, 2), feedback_delays=(1, 2), hidden=10)
 TEACHER = NarxStructure(input_delays=(1, 2), feedback_delays=(1, 2), hidden=5)

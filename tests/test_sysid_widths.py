@@ -112,7 +112,7 @@ def test_every_narx_forward_pass_agrees_with_the_regressor_reference(n_inputs, n
     import torch
 
     from tdcr.experts.trajectories import TorchNarx
-    from tdcr.sysid.train import free_run
+    from tdcr.sysid.jacobians import free_run
 
     rng = np.random.default_rng(5)
     structure = NarxStructure((1, 3), (1, 2), hidden=6, n_inputs=n_inputs, n_outputs=n_outputs)
