@@ -1,9 +1,13 @@
 """The twin's fidelity report: measure each bench behaviour the thesis describes.
 
-Every analysis takes a :class:`TwinConfig` (and a :class:`SafetyConfig`), drives a fresh
-:class:`MujocoTwin` through the safety layer (:func:`safe_twin`; the ground truth is read
-from the twin behind it) and returns a typed result with the raw series (for plots) and the
-figures of merit (for JSON and tests). :func:`characterise` runs them all.
+The static map, the stiction loop and the creep hold are here; the delay
+(:mod:`tdcr.plant.correlation`), the step response (:mod:`tdcr.plant.step_response`) and
+the tracker dropouts (:mod:`tdcr.plant.dropouts`) have their own modules, since system
+identification reuses the first two on recordings. Every analysis takes a
+:class:`TwinConfig` (and a :class:`SafetyConfig`), drives a fresh :class:`MujocoTwin` through
+the safety layer (:func:`safe_twin`; the ground truth is read from the twin behind it) and
+returns a typed result with the raw series (for plots) and the figures of merit (for JSON
+and tests). :func:`characterise` runs them all.
 """
 
 from __future__ import annotations
@@ -15,8 +19,11 @@ import numpy as np
 from tqdm import tqdm
 
 from tdcr.plant.config import TwinConfig
+from tdcr.plant.correlation import CrossCorrelation, cross_correlation
+from tdcr.plant.dropouts import DropoutStatistics, dropout_statistics
 from tdcr.plant.safety import SafePlant, SafetyConfig, safe_twin
-from tdcr.plant.signals import random_square_wave, triangle_levels
+from tdcr.plant.signals import triangle_levels
+from tdcr.plant.step_response import StepResponse, step_response
 
 SETTLE_S = 3.0
 """Hold time before a steady state is read; shorter holds mistake ringing for hysteresis."""
@@ -36,7 +43,7 @@ def settled_position_mm(
     return np.mean(positions, axis=0)
 
 
-# --- 1. static map ---------------------------------------------------------------------------
+# --- static map ---------------------------------------------------------------------------
 @dataclass
 class StaticMap:
     """Steady tip positions for commands on one tendon pair (the other at 0)."""
@@ -83,138 +90,7 @@ def ramp_and_settle_mm(plant: SafePlant, target_mm: np.ndarray, ramp_s: float = 
     return settled_position_mm(plant, tuple(target_mm), SETTLE_S, 0.5)
 
 
-# --- 2. delay: cross-correlation ------------------------------------------------------------
-@dataclass
-class CrossCorrelation:
-    """Normalised cross-correlation of each tendon command with each tip axis (thesis fig. 3.8)."""
-
-    lags: np.ndarray
-    correlation: np.ndarray
-    """Shape (2 commands, 3 axes, lags): corr(u_i[k], x_j[k + lag])."""
-    autocorrelation: np.ndarray
-    """Shape (3 axes, lags): corr(x_j[k], x_j[k + lag])."""
-
-    def peak_lag(self, command: int, axis: int) -> int:
-        """Lag (samples) of the largest |correlation| between a command and an axis."""
-        return int(self.lags[np.argmax(np.abs(self.correlation[command, axis]))])
-
-    def metrics(self) -> dict:
-        return {
-            "peak_lag_A_to_x_samples": self.peak_lag(0, 0),
-            "peak_lag_B_to_y_samples": self.peak_lag(1, 1),
-            "peak_correlation_A_to_x": float(np.max(np.abs(self.correlation[0, 0]))),
-            "thesis_peak_lag_samples": 11,
-        }
-
-
-def normalised_correlation(a: np.ndarray, b: np.ndarray, max_lag: int) -> np.ndarray:
-    """corr(a[k], b[k + lag]) for lag = 0..max_lag, normalised by the standard deviations."""
-    a = (a - a.mean()) / (a.std() or 1.0)
-    b = (b - b.mean()) / (b.std() or 1.0)
-    n = len(a)
-    return np.array([np.dot(a[: n - lag], b[lag:]) / (n - lag) for lag in range(max_lag + 1)])
-
-
-def cross_correlation(
-    config: TwinConfig,
-    n_samples: int = 2400,
-    max_lag: int = 40,
-    seed: int = 1,
-    safety: SafetyConfig | None = None,
-) -> CrossCorrelation:
-    """Drive the thesis's random square wave and correlate commands with the tracked tip."""
-    plant = safe_twin(config, safety)
-    plant.reset()
-    commands = random_square_wave(np.random.default_rng(seed), n_samples, amplitude_mm=config.tendon_limit_mm)
-    positions = np.empty((n_samples, 3))
-    for k, command in enumerate(commands):
-        plant.step(command)
-        positions[k] = plant.plant.tip_position_mm()
-    return correlations(commands, positions, max_lag)
-
-
-def correlations(commands_mm: np.ndarray, positions_mm: np.ndarray, max_lag: int) -> CrossCorrelation:
-    """Cross-correlations of commands A, B with each axis and autocorrelations of each axis."""
-    correlation = np.array(
-        [
-            [normalised_correlation(commands_mm[:, i], positions_mm[:, j], max_lag) for j in range(3)]
-            for i in range(2)
-        ]
-    )
-    autocorrelation = np.array(
-        [normalised_correlation(positions_mm[:, j], positions_mm[:, j], max_lag) for j in range(3)]
-    )
-    return CrossCorrelation(np.arange(max_lag + 1), correlation, autocorrelation)
-
-
-# --- 3. step response ------------------------------------------------------------------------
-@dataclass
-class StepResponse:
-    """Tip x after a step of tendon pair A/D (thesis fig. 4.4)."""
-
-    times_s: np.ndarray
-    positions_mm: np.ndarray
-    step_mm: float
-    step_time_s: float
-
-    def metrics(self) -> dict:
-        x = self.positions_mm[:, 0]
-        before = x[self.times_s < self.step_time_s]
-        after = x[self.times_s >= self.step_time_s]
-        initial, final = before[-10:].mean(), after[-20:].mean()
-        change = final - initial
-        deviation = (after - final) * np.sign(change)
-        peaks = _local_maxima(deviation)
-        overshoot = float(deviation[peaks[0]] / abs(change)) if peaks.size else 0.0
-        band = np.abs(deviation) > 0.05 * abs(change)
-        period_s = float(self.times_s[1] - self.times_s[0])
-        return {
-            "step_mm": self.step_mm,
-            "overshoot_percent": 100 * overshoot,
-            "peak_time_s": float((peaks[0] + 1) * period_s) if peaks.size else None,
-            **_ringing(deviation, peaks, period_s),
-            "settling_time_5pct_s": float(np.nonzero(band)[0].max() + 1) * period_s if band.any() else 0.0,
-        }
-
-
-def _local_maxima(signal: np.ndarray) -> np.ndarray:
-    """Indices of strict local maxima that lie above zero."""
-    inner = (signal[1:-1] > signal[:-2]) & (signal[1:-1] >= signal[2:]) & (signal[1:-1] > 0)
-    return np.nonzero(inner)[0] + 1
-
-
-def _ringing(deviation: np.ndarray, peaks: np.ndarray, sample_period_s: float) -> dict:
-    """Frequency and damping ratio of the ringing from the first two overshoot peaks.
-
-    Logarithmic decrement δ = ln(p1/p2) gives ζ = δ / sqrt(4π² + δ²).
-    """
-    if peaks.size < 2:
-        return {"oscillation_hz": None, "damping_ratio": None}
-    period_s = (peaks[1] - peaks[0]) * sample_period_s
-    decrement = float(np.log(deviation[peaks[0]] / deviation[peaks[1]]))
-    return {
-        "oscillation_hz": 1.0 / period_s,
-        "damping_ratio": decrement / float(np.sqrt(4 * np.pi**2 + decrement**2)),
-    }
-
-
-def step_response(
-    config: TwinConfig, step_mm: float = 4.0, duration_s: float = 4.0, safety: SafetyConfig | None = None
-) -> StepResponse:
-    """Hold 0 for 1 s, then step pair A/D to ``step_mm``; record the true tip."""
-    plant = safe_twin(config, safety)
-    plant.reset()
-    rate = config.control_rate_hz
-    times, positions = [], []
-    for k in range(round((1.0 + duration_s) * rate)):
-        t = k / rate
-        plant.step((step_mm if t >= 1.0 else 0.0, 0.0))
-        times.append(t)
-        positions.append(plant.plant.tip_position_mm())
-    return StepResponse(np.array(times), np.array(positions), step_mm, 1.0)
-
-
-# --- 4. stiction: hysteresis loop ------------------------------------------------------------
+# --- stiction: hysteresis loop ------------------------------------------------------------
 @dataclass
 class HysteresisLoop:
     """Quasi-static triangular sweep of pair A/D, with and without tendon friction."""
@@ -270,7 +146,7 @@ def hysteresis_loop(
     return HysteresisLoop(levels, with_friction, without, slice(n, 5 * n))
 
 
-# --- 5. creep: the thesis's hour-long hold ----------------------------------------------------
+# --- creep: the thesis's hour-long hold ----------------------------------------------------
 @dataclass
 class CreepExperiment:
     """Rest positions after 5 resets, an hour's hold in a stressed pose, and 5 more resets.
@@ -334,65 +210,6 @@ def creep_experiment(
         name: _resets_hold_resets(run, hold_command_mm, hold_s, resets, safety) for name, run in runs.items()
     }
     return CreepExperiment(hold_command_mm, hold_s, rests)
-
-
-# --- 6. tracker dropouts ---------------------------------------------------------------------
-@dataclass
-class DropoutStatistics:
-    """Invalid-reading rate against tip acceleration under the thesis's excitation."""
-
-    accelerations_m_s2: np.ndarray
-    lateral_mm: np.ndarray
-    """Distance of the true tip from the rest axis at each sample (mm)."""
-    invalid: np.ndarray
-    bin_edges_m_s2: np.ndarray
-
-    def rates(self) -> tuple[np.ndarray, np.ndarray]:
-        """Invalid fraction and sample count per acceleration bin."""
-        index = np.digitize(self.accelerations_m_s2, self.bin_edges_m_s2[1:-1])
-        counts = np.bincount(index, minlength=len(self.bin_edges_m_s2) - 1)
-        invalid = np.bincount(index, weights=self.invalid, minlength=len(counts))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(counts > 0, invalid / np.maximum(counts, 1), np.nan), counts
-
-    def metrics(self) -> dict:
-        rates, counts = self.rates()
-        low, high = _split_means(self.invalid, self.accelerations_m_s2)
-        inner, outer = _split_means(self.invalid, self.lateral_mm)
-        return {
-            "invalid_fraction": float(self.invalid.mean()),
-            "invalid_fraction_low_accel_half": low,
-            "invalid_fraction_high_accel_half": high,
-            "invalid_fraction_inner_half": inner,
-            "invalid_fraction_outer_half": outer,
-            "bin_edges_m_s2": self.bin_edges_m_s2.tolist(),
-            "invalid_fraction_per_bin": [None if np.isnan(r) else float(r) for r in rates],
-            "samples_per_bin": counts.tolist(),
-        }
-
-
-def _split_means(values: np.ndarray, key: np.ndarray) -> tuple[float, float]:
-    """Mean of ``values`` where ``key`` is at most its median, and where it is above."""
-    median = np.median(key)
-    return float(values[key <= median].mean()), float(values[key > median].mean())
-
-
-def dropout_statistics(
-    config: TwinConfig, n_samples: int = 4800, seed: int = 2, safety: SafetyConfig | None = None
-) -> DropoutStatistics:
-    """Drive the random square wave and record acceleration and validity of each reading."""
-    plant = safe_twin(config, safety)
-    twin = plant.plant
-    plant.reset()
-    commands = random_square_wave(np.random.default_rng(seed), n_samples, amplitude_mm=config.tendon_limit_mm)
-    accelerations, lateral, invalid = np.empty(n_samples), np.empty(n_samples), np.empty(n_samples)
-    for k, command in enumerate(commands):
-        reading = plant.step(command)
-        accelerations[k] = twin.last_acceleration_m_s2
-        lateral[k] = np.hypot(*twin.tip_position_mm()[:2])
-        invalid[k] = not reading.valid
-    edges = np.array([0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 1000.0])
-    return DropoutStatistics(accelerations, lateral, invalid, edges)
 
 
 # --- all together ----------------------------------------------------------------------------

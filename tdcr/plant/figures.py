@@ -7,15 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.plant.characterise import (
-    Characterisation,
-    CreepExperiment,
-    CrossCorrelation,
-    DropoutStatistics,
-    HysteresisLoop,
-    StaticMap,
-    StepResponse,
-)
+from tdcr.plant.characterise import Characterisation, CreepExperiment, HysteresisLoop, StaticMap
+from tdcr.plant.correlation import CrossCorrelation
+from tdcr.plant.dropouts import DropoutStatistics
+from tdcr.plant.step_response import StepResponse
 from tdcr.plant.sweep import SteadyStateSweep
 from tdcr.plotting import new_figure, save_figure
 

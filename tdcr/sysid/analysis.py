@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tdcr.errors import TdcrError
-from tdcr.plant.characterise import CrossCorrelation, correlations
+from tdcr.plant.correlation import CrossCorrelation, correlations
 from tdcr.sysid.recording import Recording
 
 

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tdcr.errors import TdcrError
-from tdcr.plant.characterise import StepResponse
 from tdcr.plant.config import TRACKER_RATE_HZ
+from tdcr.plant.step_response import StepResponse
 from tdcr.sysid.narx import NarxModel
 from tdcr.sysid.recording import Recording
 
