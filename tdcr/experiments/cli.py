@@ -106,20 +106,12 @@ def study(
     as_json,
 ) -> None:
     """Experiments on the plant: the sample-complexity study (fig. 4.13), local, global, hysteresis."""
-    from dataclasses import replace
+    from tdcr.experiments.named import named_study_config, run_hysteresis
+    from tdcr.experiments.study import run_study
 
-    from tdcr.agents.setup import RunSpec
-    from tdcr.experiments.study import StudyConfig, run_study
-
-    twin = plant_config_from(config_path)
     out = out or Path("runs/study") / name
     if name == "hysteresis":
-        from tdcr.plant.characterise import creep_experiment
-        from tdcr.plant.figures import plot_creep
-
-        result = creep_experiment(twin_config_from(config_path))
-        out.mkdir(parents=True, exist_ok=True)
-        emit({**result.metrics(), "plot": str(plot_creep(result, out / "hysteresis.png"))}, as_json)
+        emit(run_hysteresis(twin_config_from(config_path), out), as_json)
         return
     arms: dict = {"random": None}
     for item in inits:
@@ -127,18 +119,8 @@ def study(
         arms[arm] = files.split(",")  # one file serves every seed
     if arms_path is not None:
         arms.update(read_arms(arms_path))
-    spec = RunSpec(backend="plant", task="local", twin_config=twin.to_dict())
-    if name == "global":
-        spec = replace(spec, task="global", reward_axes="xz")
-    default_episodes = 300 if name == "sample-complexity" else 500
-    default_evaluations = 20 if name == "global" else 13
-    config = StudyConfig(
-        arms=arms,
-        seeds=seeds or (5 if name == "sample-complexity" else 1),
-        episodes=episodes or default_episodes,
-        evaluations=evaluations or default_evaluations,
-        eval_early=eval_early,
-        spec=spec,
+    config = named_study_config(
+        name, plant_config_from(config_path), arms, seeds, episodes, evaluations, eval_early
     )
     emit(run_study(config, out, executor, workers), as_json)
 

@@ -15,9 +15,9 @@ from tdcr.clitools import (
     prepare_output,
     seed_option,
 )
-from tdcr.io import write_json_atomic, write_text_atomic
+from tdcr.io import write_text_atomic
 from tdcr.plant.factory import plant_config_from, twin_config_from
-from tdcr.plant.workflow import plant_info_payload, run_characterise, run_sweep
+from tdcr.plant.workflow import plant_info_payload, run_characterise, run_demo, run_sweep
 
 
 @click.group()
@@ -93,13 +93,4 @@ def plant_characterise(config_path, seed, out, force, as_json) -> None:
 @json_option
 def plant_demo(config_path, seed, out, as_json) -> None:
     """Info, a 5×5 sweep and the fidelity report into --out (what `make demo` runs)."""
-    config = twin_config_from(config_path, seed)
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "info": plant_info_payload(config),
-        "sweep": run_sweep(config, folder, 5, 1.0),
-        "characterisation": run_characterise(config, folder),
-    }
-    write_json_atomic(folder / "demo.json", payload)
-    emit(payload, as_json)
+    emit(run_demo(twin_config_from(config_path, seed), out), as_json)

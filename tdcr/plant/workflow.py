@@ -71,3 +71,17 @@ def run_characterise(config: TwinConfig, folder: Path) -> dict[str, Any]:
     }
     write_json_atomic(folder / "characterisation.json", payload)
     return payload
+
+
+def run_demo(config: TwinConfig, folder: Path) -> dict[str, Any]:
+    """``tdcr plant demo``: info, a 5×5 sweep and the fidelity report into ``folder``, with
+    ``demo.json`` holding all three."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "info": plant_info_payload(config),
+        "sweep": run_sweep(config, folder, 5, 1.0),
+        "characterisation": run_characterise(config, folder),
+    }
+    write_json_atomic(folder / "demo.json", payload)
+    return payload
