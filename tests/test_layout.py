@@ -1,5 +1,6 @@
 """The package layout stays as the README describes it: a pipeline of stages, data flowing
-forward, command-line modules as thin doors that nothing in the library goes through.
+forward, command-line modules as thin doors that nothing in the library goes through, and
+modules of one job each (a long one says why in its docstring).
 
 The import graph is read from the source (every ``import`` statement, module-level or
 inside a function), so a lazy import cannot hide a cycle.
@@ -18,6 +19,22 @@ STAGES = ("plant", "sysid", "experts", "control", "envs", "agents", "experiments
 ORCHESTRATORS = {"tdcr.experiments.pipeline"}
 """The pipeline runs every stage, the report included, so it may import them all (through
 their libraries: it imports no command-line module either)."""
+
+
+LONG_MODULE_LINES = 350
+"""A module longer than this does several jobs unless its docstring has a line that starts
+with ``Long module:`` and gives the reason it is one job."""
+LONG_MODULE_MARKER = "Long module:"
+AWAITING_THEIR_OWNERS = {
+    "tdcr/agents/apg.py",
+    "tdcr/agents/sac.py",
+    "tdcr/control/mpc.py",
+    "tdcr/experiments/pipeline.py",
+    "tdcr/experiments/study.py",
+    "tdcr/report/build.py",
+}
+"""Long modules being split (or given their reason) in work that has not landed yet; an
+entry that is no longer long must leave this set (the test below says so)."""
 
 
 def module_name(path: Path) -> str:
@@ -99,6 +116,47 @@ def test_stages_import_only_themselves_and_earlier_stages():
         if stage_of(target) is not None and stage_of(target) > stage_of(module)
     ]
     assert offenders == []
+
+
+def says_why_it_is_long(source: str) -> bool:
+    docstring = ast.get_docstring(ast.parse(source)) or ""
+    return any(line.strip().startswith(LONG_MODULE_MARKER) for line in docstring.splitlines())
+
+
+def long_modules_without_a_reason() -> list[str]:
+    """``path (lines)`` of every module over :data:`LONG_MODULE_LINES` lines whose docstring
+    does not say why."""
+    offenders = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        source = path.read_text()
+        lines = len(source.splitlines())
+        if lines > LONG_MODULE_LINES and not says_why_it_is_long(source):
+            offenders.append(f"{path.relative_to(PACKAGE.parent).as_posix()} ({lines})")
+    return offenders
+
+
+def test_every_long_module_says_why_it_is_one_job():
+    offenders = [o for o in long_modules_without_a_reason() if o.split(" ")[0] not in AWAITING_THEIR_OWNERS]
+    assert offenders == [], f"split these or add a '{LONG_MODULE_MARKER} <reason>' docstring line"
+
+
+def test_modules_awaiting_their_owners_are_still_long_and_unexplained():
+    pending = {o.split(" ")[0] for o in long_modules_without_a_reason()}
+    assert AWAITING_THEIR_OWNERS - pending == set(), "these are done: remove them from AWAITING_THEIR_OWNERS"
+
+
+@pytest.mark.parametrize(
+    ("source", "expected"),
+    [
+        ('"""Does one thing.\n\nLong module: one file format, kept whole."""\n', True),
+        ('"""Does one thing.\n\n    Long module: indented in the docstring."""\n', True),
+        ('"""Does several things."""\n', False),
+        ('# Long module: a comment is not the docstring\n"""Does several things."""\n', False),
+        ("x = 1\n", False),
+    ],
+)
+def test_the_long_module_marker_is_read_from_the_docstring(source, expected):
+    assert says_why_it_is_long(source) is expected
 
 
 @pytest.mark.parametrize(

@@ -29,6 +29,9 @@ the Parquet file atomically. After a crash :func:`read_recording` still reads th
 :func:`unfinished` hands its rows to a new :class:`RecordingWriter` that continues the run
 (``tdcr sysid collect --resume``; the metadata's ``resumed_at`` lists the row indices where
 a resumed part starts).
+
+Long module: one file format (its schema, crash-safe writer, readers and recovery) kept
+whole, so that writing and reading it have one definition to agree on.
 """
 
 from __future__ import annotations
