@@ -15,9 +15,8 @@ from tdcr.clitools import (
     prepare_output,
     seed_option,
 )
-from tdcr.io import write_text_atomic
 from tdcr.plant.factory import plant_config_from, twin_config_from
-from tdcr.plant.workflow import plant_info_payload, run_characterise, run_demo, run_sweep
+from tdcr.plant.workflow import export_mjcf, plant_info_payload, run_characterise, run_demo, run_sweep
 
 
 @click.group()
@@ -46,12 +45,9 @@ def plant_info(config_path: Path | None, seed: int | None, as_json: bool) -> Non
 @force_option
 def plant_export(config_path: Path | None, out: Path, force: bool) -> None:
     """Write the twin's MJCF, to open in MuJoCo's viewer (python -m mujoco.viewer --mjcf FILE)."""
-    from tdcr.plant.mjcf import build_mjcf
-
     if out.exists() and not force:
         raise FileExistsError(f"{out} exists; pass --force to overwrite")
-    write_text_atomic(out, build_mjcf(twin_config_from(config_path, None)))
-    click.echo(f"wrote {out}")
+    click.echo(f"wrote {export_mjcf(twin_config_from(config_path), out)}")
 
 
 @plant.command("sweep")

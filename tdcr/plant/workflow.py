@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tdcr.io import write_json_atomic
+from tdcr.io import write_json_atomic, write_text_atomic
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.plant.factory import build_plant
 
@@ -31,6 +31,14 @@ def plant_info_payload(config: TwinConfig) -> dict[str, Any]:
         "physics_timestep_s": config.physics_timestep_s,
         "seed": config.seed,
     }
+
+
+def export_mjcf(config: TwinConfig, path: Path) -> Path:
+    """Write the twin's MJCF to ``path`` (atomically), for MuJoCo's viewer."""
+    from tdcr.plant.mjcf import build_mjcf
+
+    write_text_atomic(Path(path), build_mjcf(config))
+    return Path(path)
 
 
 def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dict[str, Any]:
