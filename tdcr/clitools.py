@@ -9,8 +9,11 @@ from typing import Any
 import click
 
 from tdcr.errors import TdcrError
-from tdcr.plant import ConfigError, TwinConfig
-from tdcr.plant.factory import PlantConfig, load_plant_config
+from tdcr.plant.factory import plant_config_from
+
+load_config = plant_config_from
+"""The plant-config loader under its former name, for ``agents/mpc_cli.py`` until it imports
+:func:`tdcr.plant.factory.plant_config_from` itself."""
 
 
 def flatten(payload: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
@@ -42,25 +45,6 @@ def emit(payload: dict[str, Any], as_json: bool) -> None:
     width = max((len(key) for key, _ in rows), default=0)
     for key, value in rows:
         click.echo(f"{key:<{width}}  {format_value(value)}")
-
-
-def load_config(path: Path | None, seed: int | None) -> PlantConfig:
-    """The plant config from ``path`` (the default twin if none), with ``seed`` overriding.
-
-    A JSON object with ``"kind": "bench"`` is the real bench (:class:`BenchConfig`).
-    """
-    config = load_plant_config(path) if path else TwinConfig()
-    if seed is not None:
-        config = type(config).from_dict({**config.to_dict(), "seed": seed})
-    return config
-
-
-def load_twin_config(path: Path | None, seed: int | None) -> TwinConfig:
-    """:func:`load_config` for commands that study the twin itself; a bench config is refused."""
-    config = load_config(path, seed)
-    if not isinstance(config, TwinConfig):
-        raise ConfigError(f"{path}: this command studies the MuJoCo twin; it does not run on a bench config")
-    return config
 
 
 def load_json_object(path: Path) -> dict[str, Any]:
@@ -99,30 +83,6 @@ def given(context: click.Context, name: str) -> bool:
     as opposed to click filling in its default: only a given option overrides a config file."""
     source = context.get_parameter_source(name)
     return source not in (None, click.core.ParameterSource.DEFAULT)
-
-
-def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
-    """Dotted names of the fields where two JSON values differ, with both values."""
-    if isinstance(recorded, dict) and isinstance(given_value, dict):
-        return [
-            difference
-            for key in sorted(recorded.keys() | given_value.keys())
-            for difference in json_differences(recorded.get(key), given_value.get(key), f"{name}.{key}")
-        ]
-    return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]
-
-
-def refuse_changed_resume(run_file: Path, defining: dict[str, Any]) -> None:
-    """Refuse to resume the run described by ``run_file`` with other run-defining values,
-    naming every field that differs (``defining``: top-level keys of ``run_file``)."""
-    recorded = json.loads(Path(run_file).read_text())
-    now = json.loads(json.dumps(defining))
-    differences = [d for key, value in now.items() for d in json_differences(recorded.get(key), value, key)]
-    if differences:
-        raise TdcrError(
-            f"{run_file}: cannot resume with other options: {'; '.join(differences)}; "
-            "repeat the run's options, or start a new run in another --out"
-        )
 
 
 EXISTING_FILE = click.Path(exists=True, dir_okay=False, path_type=Path)

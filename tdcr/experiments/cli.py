@@ -12,13 +12,12 @@ from tdcr.clitools import (
     config_option,
     emit,
     json_option,
-    load_config,
     load_json_object,
-    load_twin_config,
     out_option,
     seed_option,
 )
 from tdcr.errors import TdcrError
+from tdcr.plant.factory import plant_config_from, twin_config_from
 
 executor_option = click.option(
     "--executor",
@@ -47,7 +46,7 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
     """collect → repair → analyze → identify → validate → experts → clone → sim expert → study → report."""
     from tdcr.experiments.pipeline import PROFILES, run_pipeline
 
-    twin = load_config(config_path, seed)
+    twin = plant_config_from(config_path, seed)
     log = (lambda line: click.echo(line, err=True)) if as_json else click.echo
     result = run_pipeline(
         out, PROFILES[profile], twin, seed=twin.seed, executor=executor, workers=workers, log=log
@@ -107,20 +106,12 @@ def study(
     as_json,
 ) -> None:
     """Experiments on the plant: the sample-complexity study (fig. 4.13), local, global, hysteresis."""
-    from dataclasses import replace
+    from tdcr.experiments.named import named_study_config, run_hysteresis
+    from tdcr.experiments.study import run_study
 
-    from tdcr.agents.setup import RunSpec
-    from tdcr.experiments.study import StudyConfig, run_study
-
-    twin = load_config(config_path, None)
     out = out or Path("runs/study") / name
     if name == "hysteresis":
-        from tdcr.plant.characterise import creep_experiment
-        from tdcr.plant.figures import plot_creep
-
-        result = creep_experiment(load_twin_config(config_path, None))
-        out.mkdir(parents=True, exist_ok=True)
-        emit({**result.metrics(), "plot": str(plot_creep(result, out / "hysteresis.png"))}, as_json)
+        emit(run_hysteresis(twin_config_from(config_path), out), as_json)
         return
     arms: dict = {"random": None}
     for item in inits:
@@ -128,18 +119,8 @@ def study(
         arms[arm] = files.split(",")  # one file serves every seed
     if arms_path is not None:
         arms.update(read_arms(arms_path))
-    spec = RunSpec(backend="plant", task="local", twin_config=twin.to_dict())
-    if name == "global":
-        spec = replace(spec, task="global", reward_axes="xz")
-    default_episodes = 300 if name == "sample-complexity" else 500
-    default_evaluations = 20 if name == "global" else 13
-    config = StudyConfig(
-        arms=arms,
-        seeds=seeds or (5 if name == "sample-complexity" else 1),
-        episodes=episodes or default_episodes,
-        evaluations=evaluations or default_evaluations,
-        eval_early=eval_early,
-        spec=spec,
+    config = named_study_config(
+        name, plant_config_from(config_path), arms, seeds, episodes, evaluations, eval_early
     )
     emit(run_study(config, out, executor, workers), as_json)
 

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tdcr.io import write_json_atomic
+from tdcr.io import write_json_atomic, write_text_atomic
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.plant.factory import build_plant
 
@@ -31,6 +31,14 @@ def plant_info_payload(config: TwinConfig) -> dict[str, Any]:
         "physics_timestep_s": config.physics_timestep_s,
         "seed": config.seed,
     }
+
+
+def export_mjcf(config: TwinConfig, path: Path) -> Path:
+    """Write the twin's MJCF to ``path`` (atomically), for MuJoCo's viewer."""
+    from tdcr.plant.mjcf import build_mjcf
+
+    write_text_atomic(Path(path), build_mjcf(config))
+    return Path(path)
 
 
 def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dict[str, Any]:
@@ -70,4 +78,18 @@ def run_characterise(config: TwinConfig, folder: Path) -> dict[str, Any]:
         "wall_time_s": time.perf_counter() - started,
     }
     write_json_atomic(folder / "characterisation.json", payload)
+    return payload
+
+
+def run_demo(config: TwinConfig, folder: Path) -> dict[str, Any]:
+    """``tdcr plant demo``: info, a 5×5 sweep and the fidelity report into ``folder``, with
+    ``demo.json`` holding all three."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "info": plant_info_payload(config),
+        "sweep": run_sweep(config, folder, 5, 1.0),
+        "characterisation": run_characterise(config, folder),
+    }
+    write_json_atomic(folder / "demo.json", payload)
     return payload
