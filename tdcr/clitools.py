@@ -9,11 +9,6 @@ from typing import Any
 import click
 
 from tdcr.errors import TdcrError
-from tdcr.plant.factory import plant_config_from
-
-load_config = plant_config_from
-"""The plant-config loader under its former name, for ``agents/mpc_cli.py`` until it imports
-:func:`tdcr.plant.factory.plant_config_from` itself."""
 
 
 def flatten(payload: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:

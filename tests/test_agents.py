@@ -15,9 +15,10 @@ import pytest
 import torch
 from stable_baselines3.common.monitor import Monitor
 
+from tdcr.agents.callbacks import evaluation_schedule
 from tdcr.agents.config import SacConfig
 from tdcr.agents.policy_file import PolicyFile, PolicyFileError, save_actor_of, warm_start
-from tdcr.agents.sac import TdcrSAC, evaluation_schedule, train_sac
+from tdcr.agents.sac import TdcrSAC, train_sac
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend, ReachEnv
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.sysid.synthetic import linear_narx

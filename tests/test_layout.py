@@ -25,14 +25,7 @@ LONG_MODULE_LINES = 350
 """A module longer than this does several jobs unless its docstring has a line that starts
 with ``Long module:`` and gives the reason it is one job."""
 LONG_MODULE_MARKER = "Long module:"
-AWAITING_THEIR_OWNERS = {
-    "tdcr/agents/apg.py",
-    "tdcr/agents/sac.py",
-    "tdcr/control/mpc.py",
-    "tdcr/experiments/pipeline.py",
-    "tdcr/experiments/study.py",
-    "tdcr/report/build.py",
-}
+AWAITING_THEIR_OWNERS = {"tdcr/agents/apg.py"}
 """Long modules being split (or given their reason) in work that has not landed yet; an
 entry that is no longer long must leave this set (the test below says so)."""
 

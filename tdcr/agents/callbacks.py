@@ -9,10 +9,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
 from tdcr.envs.evaluation import Policy
+from tdcr.envs.tasks import EPISODE_STEPS
+from tdcr.errors import TdcrError
 
 Evaluator = Callable[[Policy], dict[str, float]]
 """Deterministic policy → metrics; must include ``score_mm`` (mm, lower is better) and ``return``
@@ -118,3 +121,20 @@ class ProgressCallback(BaseCallback):
     def _on_training_end(self) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+def evaluation_schedule(
+    total_steps: int, n_evaluations: int, episode_steps: int = EPISODE_STEPS, early: float = 2.0
+) -> list[int]:
+    """``n_evaluations`` step counts from 0 (the initial policy) to ``total_steps``.
+
+    Evaluation k of n sits at total·(k/(n−1))^early rounded to an episode end; ``early = 1``
+    spaces them evenly, 2 (default) puts half of them in the first quarter (the thesis
+    recommends evaluating often early). Duplicates after rounding are dropped, so short
+    runs may get fewer.
+    """
+    if n_evaluations < 2:
+        raise TdcrError(f"n_evaluations must be >= 2 (the start and the end). Got {n_evaluations}")
+    fractions = (np.arange(n_evaluations) / (n_evaluations - 1)) ** early
+    steps = np.round(fractions * total_steps / episode_steps) * episode_steps
+    return sorted({int(min(s, total_steps)) for s in steps} | {int(total_steps)})

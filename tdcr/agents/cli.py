@@ -176,8 +176,8 @@ def train(
     ``--seed`` and ``--utd`` override a ``--sac-config`` file only when given."""
     from dataclasses import replace
 
+    from tdcr.agents.callbacks import evaluation_schedule
     from tdcr.agents.config import SacConfig, WarmStartConfig
-    from tdcr.agents.sac import evaluation_schedule
     from tdcr.agents.training import TrainRun, train_run
 
     spec = make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode)

@@ -10,10 +10,10 @@ from tdcr.clitools import (
     emit,
     force_option,
     json_option,
-    load_config,
     out_option,
     prepare_output,
 )
+from tdcr.plant.factory import plant_config_from
 
 
 @click.group("mpc")
@@ -88,7 +88,7 @@ def evaluate(
         move_weight=move_weight,
         budget_s=None if budget_ms is None else budget_ms / 1e3,
     )
-    twin = load_config(config_path, None).to_dict() if backend == "plant" else {}
+    twin = plant_config_from(config_path, None).to_dict() if backend == "plant" else {}
     references = ("step", "skew") if reference == "both" else (reference,)
     result = evaluate_mpc(model_path, config, backend, twin, folder, realtime, references)
     emit({name: result[name] for name in references}, as_json)
@@ -156,7 +156,7 @@ def dagger(
         goal_commands=goal_commands,
         seed=seed,
     )
-    twin = load_config(config_path, None).to_dict() if plant else {}
+    twin = plant_config_from(config_path, None).to_dict() if plant else {}
     named = {path.stem: path for path in others}
     result = dagger_study(model_path, folder, config, MpcConfig(horizon=horizon), named, twin, plant)
     emit(result, as_json)

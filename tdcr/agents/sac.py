@@ -41,7 +41,6 @@ from tdcr.agents.warm_setup import (
     wrap_with_guide,
 )
 from tdcr.envs.evaluation import Policy
-from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError
 from tdcr.io import write_json_atomic
 
@@ -154,23 +153,6 @@ class TdcrSAC(SAC):
         loss.backward()
         self.actor.optimizer.step()
         self.logger.record("train/prior_regularisation_loss", float(loss.detach()))
-
-
-def evaluation_schedule(
-    total_steps: int, n_evaluations: int, episode_steps: int = EPISODE_STEPS, early: float = 2.0
-) -> list[int]:
-    """``n_evaluations`` step counts from 0 (the initial policy) to ``total_steps``.
-
-    Evaluation k of n sits at total·(k/(n−1))^early rounded to an episode end; ``early = 1``
-    spaces them evenly, 2 (default) puts half of them in the first quarter (the thesis
-    recommends evaluating often early). Duplicates after rounding are dropped, so short
-    runs may get fewer.
-    """
-    if n_evaluations < 2:
-        raise TdcrError(f"n_evaluations must be >= 2 (the start and the end). Got {n_evaluations}")
-    fractions = (np.arange(n_evaluations) / (n_evaluations - 1)) ** early
-    steps = np.round(fractions * total_steps / episode_steps) * episode_steps
-    return sorted({int(min(s, total_steps)) for s in steps} | {int(total_steps)})
 
 
 BEST_POLICY = "best_policy.pt"

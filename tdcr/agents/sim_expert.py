@@ -18,10 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.agents.apg import ApgConfig, train_apg
+from tdcr.agents.callbacks import evaluation_schedule
 from tdcr.agents.config import SacConfig
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.replay import policy_transitions
-from tdcr.agents.sac import BEST_POLICY, evaluation_schedule, train_sac
+from tdcr.agents.sac import BEST_POLICY, train_sac
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs import PlantBackend
 from tdcr.envs.evaluation import (

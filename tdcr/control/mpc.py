@@ -36,6 +36,9 @@ iteration ends in time, the warm start's first command is applied and the solve 
 as an overrun. A numerical failure also falls back to the warm start (counted); nothing
 is raised towards the plant. Many environments can be controlled at once
 (:meth:`MpcController.act_batch`).
+
+Long module: the four steps above are one controller sharing its delay line, disturbance
+estimate and warm start; its configuration and statistics live in :mod:`tdcr.control.config`.
 """
 
 from __future__ import annotations

@@ -31,9 +31,10 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
     import torch
 
+    from tdcr.agents.callbacks import evaluation_schedule
     from tdcr.agents.config import SacConfig, WarmStartConfig
     from tdcr.agents.policy_file import PolicyFile
-    from tdcr.agents.sac import BEST_POLICY, evaluation_schedule, train_sac
+    from tdcr.agents.sac import BEST_POLICY, train_sac
     from tdcr.agents.setup import RunSpec, assemble
     from tdcr.envs.evaluation import STEPS_PER_GOAL, plot_rollout, rollout, skew_sine_reference
 
