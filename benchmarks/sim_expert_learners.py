@@ -14,6 +14,7 @@ rollouts, lag bound) through ``tdcr.agents.sim_expert.finish_sim_expert``.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -74,8 +75,16 @@ def main() -> None:
     parser.add_argument("--learner", choices=("apg", "sac"), required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--iterations", type=int, default=120, help="apg")
-    parser.add_argument("--batch", type=int, default=256, help="apg")
-    parser.add_argument("--horizon", type=int, default=120, help="apg")
+    parser.add_argument(
+        "--budget",
+        type=int,
+        nargs=2,
+        metavar=("MODEL_STEPS", "EVALUATIONS"),
+        help="apg: ApgConfig.for_budget as the pipeline calls it (quick: 2500000 6, thesis: 30000000 100)",
+    )
+    parser.add_argument(
+        "--apg", type=json.loads, default={}, help="apg: ApgConfig fields as JSON, e.g. '{\"batch\": 64}'"
+    )
     parser.add_argument("--n-envs", type=int, default=256, help="sac")
     parser.add_argument("--vector-steps", type=int, default=600, help="sac")
     parser.add_argument("--seed", type=int, default=0)
@@ -87,7 +96,11 @@ def main() -> None:
     )
     started = time.perf_counter()
     if args.learner == "apg":
-        config = ApgConfig(iterations=args.iterations, batch=args.batch, horizon=args.horizon)
+        config = (
+            ApgConfig.for_budget(*args.budget, **args.apg)
+            if args.budget
+            else ApgConfig(iterations=args.iterations, **args.apg)
+        )
         result = train_apg_sim_expert(spec, config, args.out, args.seed, TwinConfig(), "APG sim expert")
     else:
         result = train_batched_sac(spec, args.out, args.n_envs, args.vector_steps, args.seed)

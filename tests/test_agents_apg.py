@@ -12,15 +12,19 @@ from tdcr.agents.apg import (
     ApgConfig,
     Bank,
     ModelRollout,
+    episode_goals,
+    goal_profile,
+    horizon_weights,
     make_actor,
+    start_commands,
     torch_frames,
     torch_rewards,
     train_apg,
 )
-from tdcr.agents.policy_file import PolicyFile, mean_action, warm_start
+from tdcr.agents.policy_file import PolicyFile, PolicyFileError, mean_action, warm_start
 from tdcr.agents.setup import RunSpec
 from tdcr.agents.sim_expert import lag_bound, train_apg_sim_expert
-from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.envs import LocalTask, NarxBackend, ReachEnv, TrackTask
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.envs.reach import observation_frames, rewards
 from tdcr.plant import TwinConfig
@@ -90,6 +94,72 @@ def test_model_rollout_equals_the_env_step_by_step(delay, motion, actuation):
                 action = mean_action(actor, torch.as_tensor(observation)[None])[0].numpy()
             observation, reward, *_ = env.step(action)
             assert ours[i, t] == pytest.approx(reward, abs=1e-5)
+
+
+def test_horizon_weights_weigh_the_settled_part_and_keep_mean_one():
+    """4 steps, settled from step 2 with weight 3: (1, 1, 3, 3) / 2."""
+    np.testing.assert_allclose(horizon_weights(4, 2, 3.0), [0.5, 0.5, 1.5, 1.5])
+    np.testing.assert_allclose(horizon_weights(5, 0, 7.0), np.ones(5))
+
+
+def test_goal_profile_is_the_skew_sine_then_held():
+    """Over 4 steps: τ − sin(2πτ)/2π at τ = k/4: 0, 1/4 − 1/2π, 1/2, 3/4 + 1/2π, 1, then 1."""
+    profile = goal_profile(np.array([4, 0]), 6)
+    third = 1 / (2 * np.pi)
+    np.testing.assert_allclose(profile[0], [0, 0.25 - third, 0.5, 0.75 + third, 1, 1, 1], atol=1e-12)
+    np.testing.assert_allclose(profile[1], np.ones(7))
+
+
+def test_blended_goals_and_near_starts_come_from_the_bank():
+    bank = Bank(np.array([[0.0, 0.0], [4.0, -2.0]]), np.array([[0.0, 0.0, -180.0], GOAL_MM]))
+    episodes = {
+        "start": np.array([0, 0]),
+        "goal": np.array([1, 1]),
+        "other_goal": np.array([0, 0]),
+        "blend": np.array([0.0, 0.25]),
+        "near": np.array([False, True]),
+        "start_offset_mm": np.array([[0.3, 0.3], [0.5, -0.25]]),
+    }
+    np.testing.assert_allclose(episode_goals(bank, episodes), [GOAL_MM, [26.25, -13.125, -180.0]])
+    np.testing.assert_allclose(start_commands(bank, episodes), [[0.0, 0.0], [4.5, -2.25]])
+    config = ApgConfig(batch=2000, horizon=80, blend_goals=0.5, near_starts=0.25, moving_goals=0.1)
+    rollout = ModelRollout([linear_narx()], model_workspace(linear_narx()), np.ones(3), config)
+    drawn = rollout.draw(bank, np.random.default_rng(0))
+    assert np.mean(drawn["blend"] > 0) == pytest.approx(0.5, abs=0.05)
+    assert drawn["blend"].max() <= 0.5 and np.abs(drawn["start_offset_mm"]).max() <= 0.5
+    assert np.mean(drawn["near"]) == pytest.approx(0.25, abs=0.04)
+    moving = drawn["move"][drawn["move"] > 0]
+    assert len(moving) / 2000 == pytest.approx(0.1, abs=0.03) and moving.min() >= 20 and moving.max() <= 60
+
+
+def test_a_moving_goal_episode_equals_the_env_on_its_reference():
+    """An episode whose goal moves along the skew sine from neutral is ReachEnv on the
+    TrackTask of that reference, reward for reward (shaping included)."""
+    model = linear_narx()
+    shaping = {"motion_penalty": 0.5, "action_penalty": 0.2}
+    config = ApgConfig(batch=1, horizon=30, goal_bank=0, smoothing=1e-9, **shaping)
+    bank = Bank(np.array([[0.0, 0.0], [4.0, -2.0]]), np.array([[0.0, 0.0, -180.0], GOAL_MM]))
+    rollout = ModelRollout([model], model_workspace(model), np.ones(3), config)
+    episodes = {
+        "start": np.array([0]),
+        "goal": np.array([1]),
+        "member": np.zeros(1, dtype=int),
+        "delay": np.zeros(1, dtype=int),
+        "gain": np.ones(1),
+        "move": np.array([12]),
+    }
+    actor = make_actor(config)
+    with torch.no_grad():
+        ours = rollout.run(actor, bank, episodes).numpy()[0]
+    start = NarxBackend(model).reset(None).position_mm
+    reference = start + goal_profile(np.array([12]), 30)[0][:, None] * (GOAL_MM - start)
+    env = ReachEnv(NarxBackend(model), TrackTask(reference), **shaping)
+    observation, _ = env.reset(seed=0)
+    for t in range(30):
+        with torch.no_grad():
+            action = mean_action(actor, torch.as_tensor(observation)[None])[0].numpy()
+        observation, reward, *_ = env.step(action)
+        assert ours[t] == pytest.approx(reward, abs=1e-5)
 
 
 def test_policy_gradient_matches_finite_differences():
@@ -179,6 +249,26 @@ def test_policy_file_warm_starts_sac_and_runs_as_a_policy(tmp_path):
     policy = PolicyFile(result.policy_path)
     sac_action = sac.predict(observation, deterministic=True)[0]
     np.testing.assert_allclose(sac_action, policy(observation), atol=1e-6)
+
+
+def test_a_larger_network_warm_starts_sac_of_that_network_only(tmp_path):
+    """``net_arch`` (128, 128): the file warm-starts SAC with net_arch [128, 128] (same
+    actions) and is refused, with the sizes named, by SAC's default [64, 64]."""
+    model = linear_narx()
+    config = ApgConfig(iterations=1, batch=4, horizon=10, goal_bank=0, evaluations=2, net_arch=(128, 128))
+    commands = np.array([[0.0, 0.0], [4.0, -2.0]])
+    positions = np.column_stack([commands * 70 / 8, np.full(2, -180.0)])
+    evaluator = goal_evaluator(NarxBackend(model), GOAL_MM, steps=10)
+    result = train_apg([model], commands, positions, np.ones(3), config, tmp_path, evaluator, progress=False)
+    env = ReachEnv(NarxBackend(model), LocalTask(GOAL_MM))
+    sac = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [128, 128]}, seed=0)
+    warm_start(sac, result.policy_path)
+    observation, _ = env.reset(seed=0)
+    ours = PolicyFile(result.policy_path)(observation)
+    np.testing.assert_allclose(sac.predict(observation, deterministic=True)[0], ours, atol=1e-6)
+    small = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [64, 64]}, seed=0)
+    with pytest.raises(PolicyFileError, match="128"):
+        warm_start(small, result.policy_path)
 
 
 def test_lag_bound_is_the_distance_a_lagging_tip_trails_by():

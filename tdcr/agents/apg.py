@@ -10,7 +10,11 @@ No critic, no replay, no exploration noise: the model is the critic.
 
 Starts and goals are drawn per episode from a bank of the model's settled positions for
 random commands within the task's command grid (the grid points included), so the policy sees
-goals between the training points, where the evaluation protocol puts its goals. The robust
+goals between the training points, where the evaluation protocol puts its goals. Part of each
+batch (``ApgConfig``: measured in ``benchmarks/RESULTS.md``) has goals blended between two
+bank positions (off the reachable surface, as the evaluation's goals are), starts near the
+goal (the last millimetres of settling) or goals that move along the skew sine of the
+practical reference (moving goals, as on that reference). The robust
 variant draws per episode the ensemble member, an action delay and a tendon gain (what
 :class:`tdcr.envs.RandomisedNarxBackend` draws). The best policy by validation (lowest
 steady-state error on the evaluator's reference, as the thesis kept its best evaluation) is
@@ -37,6 +41,7 @@ from tqdm import tqdm
 from tdcr.agents.policy_file import mean_action, save_policy
 from tdcr.agents.sac import BEST_POLICY
 from tdcr.envs.batched import tendon_limit_mm
+from tdcr.envs.evaluation import skew_sine
 from tdcr.envs.reach import FRAME_HIGH, FRAME_LOW
 from tdcr.errors import TdcrError
 from tdcr.experts.trajectories import TorchNarx, smooth_norm
@@ -61,7 +66,7 @@ class ApgConfig:
     horizon: int = 120
     """Steps per episode (3 s: time to settle after the move; the env's episode is 200)."""
     learning_rate: float = 3e-3
-    """Adam step size, decayed by cosine to 10 % over the run."""
+    """Adam step size, decayed by cosine to ``final_lr_fraction`` of it over the run."""
     max_grad_norm: float = 1.0
     """Gradient norm clip (backpropagation through 200 closed-loop steps can spike)."""
     goal_bank: int = 512
@@ -91,9 +96,34 @@ class ApgConfig:
     action_penalty: float = 0.1
     """Training loss only: the env's shaping ``action_penalty·‖a_k − a_{k−1}‖`` (1.0 and 0.1:
     the global study's shaped arm; measured: oscillation 16 instead of 26 mm/s)."""
-    smoothing: float = 0.01
-    """δ of the training loss (normalised units; 0.01 ≈ 1.4 mm here): the reward −‖d‖ is
-    replaced by −(√(‖d‖² + δ²) − δ), equal to within δ and quadratic near the goal."""
+    smoothing: float = 0.002
+    """δ of the training loss (normalised units; 0.002 ≈ 0.27 mm on the quick model's
+    133 mm span): the reward −‖d‖ is replaced by −(√(‖d‖² + δ²) − δ), equal to within δ and
+    quadratic near the goal (measured: 0.01 ≈ 1.4 mm gave the same steady state with twice
+    the oscillation, 12.6 against 6.1 mm/s)."""
+    settle_start: int = 0
+    """Training loss only: the first step of the horizon's settled part (0: the whole horizon
+    weighs the same)."""
+    settle_weight: float = 1.0
+    """Training loss only: how much more a step from ``settle_start`` on weighs than one of
+    the transient before it (the steady-state error is measured on the settled part)."""
+    blend_goals: float = 0.5
+    """Fraction of episodes whose goal is a blend ``(1 − t)·p_i + t·p_j``, t ~ U(0, ½), of two
+    bank positions instead of one: off the reachable surface, as the evaluation's goals are
+    (blends of the task's points), so the policy learns to settle nearest to such a goal."""
+    moving_goals: float = 0.3
+    """Fraction of episodes whose goal moves from the start position to the drawn goal along
+    the skew sine of the evaluation's practical reference, over a number of steps drawn from
+    a quarter to three quarters of the horizon (then held): the policy meets moving goals, as
+    on the skew-sine reference, not only fixed ones."""
+    near_starts: float = 0.5
+    """Fraction of episodes that start near their goal: from the goal's own command moved by
+    up to ``near_radius_mm`` per tendon (uniform), so that part of each batch is about the
+    last millimetres of settling instead of the long moves of random start/goal pairs."""
+    near_radius_mm: float = 0.5
+    """Command offset bound of the near starts (mm of tendon; ~9 mm of tip per mm here)."""
+    final_lr_fraction: float = 0.1
+    """The cosine schedule's last learning rate, as a fraction of ``learning_rate``."""
     threads: int = 1
     """PyTorch CPU threads while training (the per-step tensors are small: more threads only
     contend, ~10x slower measured on the shared 2-core machine)."""
@@ -106,6 +136,14 @@ class ApgConfig:
             raise TdcrError("goal_bank and the delays must be >= 0")
         if not 0 <= self.gain_spread < 1 or self.learning_rate <= 0:
             raise TdcrError("gain_spread must lie in [0, 1) and learning_rate be > 0")
+        if not 0 <= self.settle_start < self.horizon or self.settle_weight <= 0:
+            raise TdcrError("settle_start must lie in [0, horizon) and settle_weight be > 0")
+        if not all(0 <= f <= 1 for f in (self.blend_goals, self.moving_goals, self.near_starts)):
+            raise TdcrError("blend_goals, moving_goals and near_starts must lie in [0, 1]")
+        if self.near_radius_mm < 0:
+            raise TdcrError("near_radius_mm must be >= 0")
+        if not 0 < self.final_lr_fraction <= 1:
+            raise TdcrError("final_lr_fraction must lie in (0, 1]")
 
     @classmethod
     def for_budget(cls, model_steps: int, evaluations: int, **fields) -> ApgConfig:
@@ -169,6 +207,14 @@ def torch_rewards(
     return smoothing - torch.sqrt(((weights * difference) ** 2).sum(-1) + smoothing**2)
 
 
+def horizon_weights(horizon: int, settle_start: int, settle_weight: float) -> np.ndarray:
+    """Per-step weights of the training loss, mean 1: 1 before ``settle_start``,
+    ``settle_weight`` from it on, all divided by their mean (so the loss keeps the reward's
+    scale and the learning rate its meaning)."""
+    weights = np.where(np.arange(horizon) < settle_start, 1.0, settle_weight)
+    return weights / weights.mean()
+
+
 @dataclass
 class Bank:
     """Start commands and goal positions to draw episodes from (mm)."""
@@ -208,9 +254,22 @@ class ModelRollout:
         config = self.config
         n = config.batch
         randomised = len(self.members) > 1 or config.max_delay_steps > 0 or config.gain_spread > 0
+        blended = rng.random(n) < config.blend_goals
+        goal = rng.integers(len(bank.positions_mm), size=n)
+        near = rng.random(n) < config.near_starts
+        radius = config.near_radius_mm
         return {
             "start": rng.integers(len(bank.commands_mm), size=n),
-            "goal": rng.integers(len(bank.positions_mm), size=n),
+            "goal": goal,
+            "start_offset_mm": np.where(near[:, None], rng.uniform(-radius, radius, (n, 2)), 0.0),
+            "near": near,
+            "other_goal": rng.integers(len(bank.positions_mm), size=n),
+            "blend": np.where(blended, rng.uniform(0.0, 0.5, n), 0.0),
+            "move": np.where(
+                rng.random(n) < config.moving_goals,
+                rng.integers(config.horizon // 4, 3 * config.horizon // 4 + 1, n),
+                0,
+            ),
             "member": np.arange(n) % len(self.members),
             "delay": rng.integers(config.max_delay_steps + 1, size=n)
             if randomised
@@ -224,9 +283,9 @@ class ModelRollout:
         """Rewards (B, H) of the policy's mean actions on the drawn episodes, differentiable."""
         config = self.config
         n = config.batch
-        start = bank.commands_mm[episodes["start"]]
+        start = start_commands(bank, episodes)
         gain = torch.as_tensor(episodes["gain"])[:, None]
-        goal_n = (torch.as_tensor(bank.positions_mm[episodes["goal"]]) - self.low) / self.span
+        goal_n = (torch.as_tensor(episode_goals(bank, episodes)) - self.low) / self.span
         groups = [np.flatnonzero(episodes["member"] == m) for m in range(len(self.members))]
         lines, position = [], torch.zeros(n, 3, dtype=torch.float64)
         for m, (model, narx) in enumerate(zip(self.members, self.narx, strict=True)):
@@ -244,10 +303,14 @@ class ModelRollout:
         delay = torch.as_tensor(episodes["delay"])
         rows = torch.arange(n)
         limits = torch.as_tensor(self.member_limits)[torch.as_tensor(episodes["member"])][:, None]
-        frame = torch_frames(self.low, self.span, position, action, goal_n)
+        start_n = (position - self.low) / self.span
+        profile = torch.as_tensor(goal_profile(episodes.get("move", np.zeros(n)), config.horizon))
+        path = start_n[:, None] + profile[..., None] * (goal_n - start_n)[:, None]  # (B, H + 1, 3)
+        frame = torch_frames(self.low, self.span, position, action, path[:, 0])
         frames = frame[:, None, :].repeat(1, config.history, 1)
         rewards, previous_position, previous_action = [], position, action
-        for _ in range(config.horizon):
+        for k in range(1, config.horizon + 1):
+            goal_n = path[:, k]
             action = mean_action(actor, frames.reshape(n, -1)).double()
             pending = torch.cat([(action * self.limit * gain)[None], pending[:-1]])
             sent = torch.clamp(pending[delay, rows], -limits, limits)
@@ -265,6 +328,36 @@ class ModelRollout:
             frame = torch_frames(self.low, self.span, position, action, goal_n)
             frames = torch.cat([frame[:, None, :], frames[:, :-1]], dim=1)
         return torch.stack(rewards, dim=1)
+
+
+def start_commands(bank: Bank, episodes: dict) -> np.ndarray:
+    """The episodes' start commands (mm): the drawn bank command, or for a near start the
+    goal's own command plus its offset."""
+    start = bank.commands_mm[episodes["start"]]
+    if "near" not in episodes:
+        return start
+    near = bank.commands_mm[episodes["goal"]] + episodes["start_offset_mm"]
+    return np.where(episodes["near"][:, None], near, start)
+
+
+def goal_profile(move_steps: np.ndarray, horizon: int) -> np.ndarray:
+    """(B, horizon + 1) fraction of the way from start to goal that each episode's goal has
+    moved after k steps: the skew sine over ``move_steps`` steps, then 1; 1 throughout where
+    ``move_steps`` is 0 (a fixed goal)."""
+    move = np.asarray(move_steps, dtype=float)[:, None]
+    k = np.arange(horizon + 1)[None, :]
+    moving = skew_sine(np.clip(k / np.maximum(move, 1), 0.0, 1.0))
+    return np.where(move > 0, moving, 1.0)
+
+
+def episode_goals(bank: Bank, episodes: dict) -> np.ndarray:
+    """The episodes' goals (mm): ``(1 − t)·p_goal + t·p_other`` with t = ``episodes["blend"]``
+    (0: the bank position itself); without blend entries, the bank positions."""
+    goal = bank.positions_mm[episodes["goal"]]
+    if "blend" not in episodes:
+        return goal
+    t = episodes["blend"][:, None]
+    return (1 - t) * goal + t * bank.positions_mm[episodes["other_goal"]]
 
 
 @dataclass
@@ -329,7 +422,10 @@ def train_apg(
         actor = make_actor(config)
         optimiser = torch.optim.Adam(actor.parameters(), lr=config.learning_rate)
         schedule = torch.optim.lr_scheduler.CosineAnnealingLR(
-            optimiser, config.iterations, config.learning_rate / 10
+            optimiser, config.iterations, config.learning_rate * config.final_lr_fraction
+        )
+        step_weights = torch.as_tensor(
+            horizon_weights(config.horizon, config.settle_start, config.settle_weight)
         )
         points = set(validation_points(config))
         evaluations: list[dict] = []
@@ -360,7 +456,7 @@ def train_apg(
         validate(0)
         for iteration in bar:
             rewards = rollout.run(actor, bank, rollout.draw(bank, rng))
-            loss = -rewards.mean()
+            loss = -(rewards * step_weights).mean()
             optimiser.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(actor.parameters(), config.max_grad_norm)
