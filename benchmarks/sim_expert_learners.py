@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 from stable_baselines3 import SAC
 
-from tdcr.agents.apg import ApgConfig
+from tdcr.agents.apg_config import ApgConfig
 from tdcr.agents.policy_file import PolicyFile, save_actor_of
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.agents.sim_expert import finish_sim_expert, nominal_spec, train_apg_sim_expert

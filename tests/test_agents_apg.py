@@ -8,18 +8,16 @@ import pytest
 import torch
 from stable_baselines3 import SAC
 
-from tdcr.agents.apg import (
-    ApgConfig,
+from tdcr.agents.apg import horizon_weights, train_apg
+from tdcr.agents.apg_config import ApgConfig, make_actor
+from tdcr.agents.apg_rollout import (
     Bank,
     ModelRollout,
     episode_goals,
     goal_profile,
-    horizon_weights,
-    make_actor,
     start_commands,
     torch_frames,
     torch_rewards,
-    train_apg,
 )
 from tdcr.agents.policy_file import PolicyFile, PolicyFileError, mean_action, warm_start
 from tdcr.agents.setup import RunSpec

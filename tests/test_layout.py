@@ -25,9 +25,6 @@ LONG_MODULE_LINES = 350
 """A module longer than this does several jobs unless its docstring has a line that starts
 with ``Long module:`` and gives the reason it is one job."""
 LONG_MODULE_MARKER = "Long module:"
-AWAITING_THEIR_OWNERS = {"tdcr/agents/apg.py"}
-"""Long modules being split (or given their reason) in work that has not landed yet; an
-entry that is no longer long must leave this set (the test below says so)."""
 
 
 def module_name(path: Path) -> str:
@@ -129,13 +126,8 @@ def long_modules_without_a_reason() -> list[str]:
 
 
 def test_every_long_module_says_why_it_is_one_job():
-    offenders = [o for o in long_modules_without_a_reason() if o.split(" ")[0] not in AWAITING_THEIR_OWNERS]
+    offenders = long_modules_without_a_reason()
     assert offenders == [], f"split these or add a '{LONG_MODULE_MARKER} <reason>' docstring line"
-
-
-def test_modules_awaiting_their_owners_are_still_long_and_unexplained():
-    pending = {o.split(" ")[0] for o in long_modules_without_a_reason()}
-    assert AWAITING_THEIR_OWNERS - pending == set(), "these are done: remove them from AWAITING_THEIR_OWNERS"
 
 
 @pytest.mark.parametrize(

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.agents.apg import ApgConfig, train_apg
+from tdcr.agents.apg import train_apg
+from tdcr.agents.apg_config import ApgConfig
 from tdcr.agents.callbacks import evaluation_schedule
 from tdcr.agents.config import SacConfig
 from tdcr.agents.policy_file import PolicyFile

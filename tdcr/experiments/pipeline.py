@@ -138,7 +138,7 @@ def _clone(ctx: Context) -> dict:
 
 def _sim_expert(ctx: Context) -> dict:
     """The sim expert by analytic policy gradients through the model."""
-    from tdcr.agents.apg import ApgConfig
+    from tdcr.agents.apg_config import ApgConfig
     from tdcr.agents.setup import RunSpec
     from tdcr.agents.sim_expert import train_apg_sim_expert
 
@@ -189,7 +189,7 @@ def _ensemble(ctx: Context) -> dict:
 
 def _robust_sim_expert(ctx: Context) -> dict:
     """The robust sim expert: analytic policy gradients on the randomised ensemble."""
-    from tdcr.agents.apg import ApgConfig
+    from tdcr.agents.apg_config import ApgConfig
     from tdcr.agents.setup import RunSpec
     from tdcr.agents.sim_expert import train_apg_sim_expert
 
