@@ -1,5 +1,5 @@
-"""The issue-7 study at full size: every warm-start arm over 5 seeds on the twin, plus the
-global policy's arms, starting from a finished quick pipeline (``make demo``).
+"""The study of the warm starts beyond the thesis at full size: every warm-start arm over 5
+seeds on the twin, plus the global policy's arms, starting from a finished quick pipeline (``make demo``).
 
 It makes what the quick profile has too little of: a student per seed, and sim experts
 trained for ``--expert-steps`` on the model, plain and on the randomised ensemble of the
