@@ -266,6 +266,9 @@ def test_train_resume_with_other_options_is_refused_naming_them(tmp_path, capsys
     err = refused(capsys, *args, "--task", "global", "--seed", "3")
     assert "spec.task (run: 'local', now: 'global')" in err and "sac.seed (run: 0, now: 3)" in err
     assert (out / "run.json").read_text() == before
+    older = json.loads(before)  # a run started before these fields existed: it had their defaults
+    del older["sac"]["learner"], older["sac"]["smoothness_temporal"], older["warm_start"]["prior_pull"]
+    (out / "run.json").write_text(json.dumps(older))
     resumed = run_json(capsys, *args)  # the same options: continues from the checkpoint at step 100
     assert resumed["steps"] == 120
 

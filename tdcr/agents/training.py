@@ -26,10 +26,17 @@ def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
     return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]
 
 
-def refuse_changed_resume(run_file: Path, defining: dict[str, Any]) -> None:
+def refuse_changed_resume(
+    run_file: Path, defining: dict[str, Any], defaults: dict[str, dict[str, Any]] | None = None
+) -> None:
     """Refuse to resume the run described by ``run_file`` with other run-defining values,
-    naming every field that differs (``defining``: top-level keys of ``run_file``)."""
+    naming every field that differs (``defining``: top-level keys of ``run_file``). A field
+    that ``run_file`` lacks under a key of ``defaults`` (a config field added after the run
+    was started) counts as that default, the behaviour the run had."""
     recorded = json.loads(Path(run_file).read_text())
+    for key, values in (defaults or {}).items():
+        if isinstance(recorded.get(key), dict):
+            recorded[key] = {**json.loads(json.dumps(values)), **recorded[key]}
     now = json.loads(json.dumps(defining))
     differences = [d for key, value in now.items() for d in json_differences(recorded.get(key), value, key)]
     if differences:
@@ -71,7 +78,8 @@ def train_run(run: TrainRun, out: Path, resume: bool, checkpoint_every: int = 20
     """Train (or resume) ``run`` into ``out``; the steps, time and first/last evaluation scores."""
     out = Path(out)
     if resume and (out / "run.json").exists():
-        refuse_changed_resume(out / "run.json", run.defining())
+        defaults = {"sac": SacConfig().to_dict(), "warm_start": WarmStartConfig().to_dict()}
+        refuse_changed_resume(out / "run.json", run.defining(), defaults)
     assembled = assemble(run.spec)
     observations = int(assembled.env.observation_space.shape[0])
     for path, layers in ((run.init_policy, list(run.sac.net_arch)), (run.guide, None)):
