@@ -33,6 +33,8 @@ import torch
 import torch.nn.functional as F
 from stable_baselines3 import SAC
 
+from tdcr.agents.policy_file import mean_action
+
 LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 SQUASH_EPSILON = 1e-6
 """SB3's ``SquashedDiagGaussianDistribution`` epsilon in log(1 − tanh² + ε)."""
@@ -79,7 +81,7 @@ class ActionSmoothness:
         """The added loss (a scalar) for a batch, differentiable in the actor's weights."""
 
         def mean(states: torch.Tensor) -> torch.Tensor:
-            return torch.tanh(actor.get_action_dist_params(states)[0])
+            return mean_action(actor, actor.extract_features(states, actor.features_extractor))
 
         now = mean(observations)
         loss = torch.zeros(())
