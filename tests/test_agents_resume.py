@@ -67,6 +67,9 @@ def test_resumed_run_matches_the_uninterrupted_one_bit_for_bit(tmp_path, spec):
     whole = train(spec, tmp_path / "whole")
     assert (tmp_path / "whole" / "checkpoint" / "environment.npz").exists()
     shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "resumed" / "checkpoint")
+    # The interrupted run had written its step-350 row after the checkpoint; it is dropped
+    # and evaluated again, not repeated.
+    shutil.copy(tmp_path / "whole" / "evaluations.csv", tmp_path / "resumed" / "evaluations.csv")
     resumed = train(spec, tmp_path / "resumed", resume=True)
 
     assert resumed.model.num_timesteps == whole.model.num_timesteps == TOTAL
@@ -80,6 +83,9 @@ def test_resumed_run_matches_the_uninterrupted_one_bit_for_bit(tmp_path, spec):
         np.testing.assert_array_equal(getattr(buffers[0], name)[:TOTAL], getattr(buffers[1], name)[:TOTAL])
     assert [e["step"] for e in resumed.state.evaluations] == SCHEDULE
     assert resumed.state.evaluations == whole.state.evaluations
+    csv_text = (tmp_path / "whole" / "evaluations.csv").read_text()
+    assert (tmp_path / "resumed" / "evaluations.csv").read_text() == csv_text
+    assert csv_text.count("\n") == 1 + len(SCHEDULE)  # header and one row per evaluation
 
     # Without the env state the resumed run starts a fresh episode, and diverges from there.
     shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "fresh" / "checkpoint")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -143,6 +144,23 @@ def test_a_study_shows_the_rollout_of_each_arms_best_evaluated_policy(tmp_path, 
     assert (folder / "best_rollouts.png").exists() and (
         folder / "trials/random-seed0/best_rollout.npz"
     ).exists()
+
+
+def test_an_interrupted_trial_resumes_from_its_checkpoint_and_ends_as_the_whole_one(tmp_path, tiny_study):
+    study = replace(tiny_study, seeds=1, evaluations=3, checkpoint_every=250)
+    whole = tmp_path / "whole" / "trials" / "random-seed0"
+    run_study(study, tmp_path / "whole", workers=1, progress=False)
+    # The interrupted trial: its checkpoint at step 250 of 400, and the CSV rows written after it.
+    interrupted = tmp_path / "interrupted" / "trials" / "random-seed0"
+    shutil.copytree(whole / "checkpoint", interrupted / "checkpoint")
+    shutil.copy(whole / "evaluations.csv", interrupted / "evaluations.csv")
+    assert json.loads((interrupted / "checkpoint" / "state.json").read_text())["num_timesteps"] == 250
+    run_study(study, tmp_path / "interrupted", workers=1, progress=False)
+    assert not (interrupted / "run.json").exists()  # resumed, not started again (that writes run.json)
+    finished = [json.loads((folder / "trial.json").read_text()) for folder in (whole, interrupted)]
+    assert finished[1]["evaluations"] == finished[0]["evaluations"]
+    assert finished[1]["final_rollout"] == finished[0]["final_rollout"]
+    assert (interrupted / "evaluations.csv").read_text() == (whole / "evaluations.csv").read_text()
 
 
 def test_finished_trials_are_read_back_not_rerun(tmp_path):

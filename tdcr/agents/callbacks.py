@@ -4,6 +4,7 @@ progress bar; the run state they share."""
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +17,7 @@ from tqdm import tqdm
 from tdcr.envs.evaluation import Policy
 from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError
+from tdcr.io import write_text_atomic
 
 Evaluator = Callable[[Policy], dict[str, float]]
 """Deterministic policy → metrics; must include ``score_mm`` (mm, lower is better) and ``return``
@@ -38,6 +40,21 @@ def best_evaluation(evaluations: list[dict[str, Any]]) -> dict[str, Any] | None:
         return None
     index = max(range(len(evaluations)), key=lambda k: (evaluations[k]["return"], -k))
     return {"index": index, **evaluations[index]}
+
+
+def write_evaluations_csv(path: Path, evaluations: list[dict[str, Any]]) -> None:
+    """``path`` holding exactly ``evaluations`` (no file when there are none), written
+    atomically. A run starts from its state's evaluations: a resumed run drops the rows an
+    interrupted one wrote after its last checkpoint (they are evaluated again), a restarted
+    one the rows of its first attempt."""
+    if not evaluations:
+        path.unlink(missing_ok=True)
+        return
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(evaluations[0]))
+    writer.writeheader()
+    writer.writerows(evaluations)
+    write_text_atomic(path, text.getvalue())
 
 
 class EvaluationCallback(BaseCallback):
@@ -64,6 +81,7 @@ class EvaluationCallback(BaseCallback):
         self.pending = [s for s in schedule if s not in done]
         self.reset_after = reset_after
         self.on_best = on_best
+        write_evaluations_csv(csv_path, state.evaluations)
 
     def evaluate_now(self) -> dict[str, Any]:
         metrics = {"step": int(self.num_timesteps), **self.evaluator(self.policy)}

@@ -122,6 +122,10 @@ class StudyConfig:
     evaluations: int = 13
     eval_early: float = 2.0
     threshold_mm: float = 5.0
+    checkpoint_every: int = 5000
+    """Plant steps between a trial's checkpoints (model, replay buffer, RNGs, the twin's
+    state), from which a rerun of the study resumes an interrupted trial bit-exactly; 0: no
+    checkpoints, an interrupted trial starts again from step 0."""
     spec: RunSpec = field(default_factory=lambda: RunSpec(backend="plant", task="local"))
     sac: SacConfig = field(default_factory=SacConfig)
 
@@ -140,6 +144,7 @@ class StudyConfig:
             "evaluations": self.evaluations,
             "eval_early": self.eval_early,
             "threshold_mm": self.threshold_mm,
+            "checkpoint_every": self.checkpoint_every,
             "spec": self.spec.to_dict(),
             "sac": self.sac.to_dict(),
         }
@@ -176,7 +181,7 @@ def trial_specs(config: StudyConfig, folder: Path) -> list[dict[str, Any]]:
                     "eval_early": config.eval_early,
                     "spec": asdict(spec),
                     "sac": sac.to_dict(),
-                    "checkpoint_every": 0,
+                    "checkpoint_every": config.checkpoint_every,
                 }
             )
     return trials
