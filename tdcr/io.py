@@ -54,3 +54,14 @@ def write_text_atomic(path: Path, text: str) -> None:
 def write_json_atomic(path: Path, payload: Any) -> None:
     """Atomic JSON write, indented for people who open the file."""
     write_text_atomic(path, json.dumps(payload, indent=2, sort_keys=False) + "\n")
+
+
+def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
+    """Dotted names of the fields where two JSON values differ, with both values."""
+    if isinstance(recorded, dict) and isinstance(given_value, dict):
+        return [
+            difference
+            for key in sorted(recorded.keys() | given_value.keys())
+            for difference in json_differences(recorded.get(key), given_value.get(key), f"{name}.{key}")
+        ]
+    return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]

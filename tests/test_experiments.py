@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tdcr.agents.setup import RunSpec
+from tdcr.errors import TdcrError
 from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
 from tdcr.experiments.runner import run_stages
 from tdcr.experiments.statistics import (
@@ -161,6 +164,36 @@ def test_an_interrupted_trial_resumes_from_its_checkpoint_and_ends_as_the_whole_
     assert finished[1]["evaluations"] == finished[0]["evaluations"]
     assert finished[1]["final_rollout"] == finished[0]["final_rollout"]
     assert (interrupted / "evaluations.csv").read_text() == (whole / "evaluations.csv").read_text()
+
+
+def test_a_rerun_with_other_options_is_refused_naming_the_field_and_keeps_the_trials(tmp_path, tiny_study):
+    study = replace(tiny_study, seeds=1)
+    run_study(study, tmp_path, workers=1, progress=False)
+    trial = tmp_path / "trials" / "random-seed0" / "trial.json"
+    stamp = trial.stat().st_mtime
+    refused = r"random-seed0 holds a trial run with other options.*trial\.trial\.steps "
+    with pytest.raises(TdcrError, match=refused):
+        run_study(replace(study, episodes=3), tmp_path, workers=1, progress=False)
+    assert trial.stat().st_mtime == stamp
+    # How often a trial checkpoints does not change its result: not a change.
+    run_study(replace(study, checkpoint_every=100), tmp_path, workers=1, progress=False)
+    assert trial.stat().st_mtime == stamp
+
+
+def test_a_rewritten_input_file_is_a_change_the_pipeline_reruns(tmp_path, tiny_study):
+    study = replace(tiny_study, seeds=1)
+    first = run_study(study, tmp_path, workers=1, progress=False)
+    linear_narx(pole=0.5).save(study.spec.model_path)  # an upstream stage rewrote the model
+    with pytest.raises(TdcrError, match=r"trial\.files\..*linear\.npz"):
+        run_study(study, tmp_path, workers=1, progress=False)
+    second = run_study(study, tmp_path, workers=1, progress=False, replace_changed=True)
+    # The trial ran again on the new model: a slower pole, another learning curve.
+    assert second["curves"]["random"] != first["curves"]["random"]
+    recorded = json.loads((tmp_path / "trials" / "random-seed0" / "trial_spec.json").read_text())
+    assert (
+        recorded["files"][study.spec.model_path]
+        == hashlib.sha256(Path(study.spec.model_path).read_bytes()).hexdigest()
+    )
 
 
 def test_finished_trials_are_read_back_not_rerun(tmp_path):

@@ -13,17 +13,7 @@ from tdcr.agents.policy_file import check_policy_file
 from tdcr.agents.sac import train_sac
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.errors import TdcrError
-
-
-def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
-    """Dotted names of the fields where two JSON values differ, with both values."""
-    if isinstance(recorded, dict) and isinstance(given_value, dict):
-        return [
-            difference
-            for key in sorted(recorded.keys() | given_value.keys())
-            for difference in json_differences(recorded.get(key), given_value.get(key), f"{name}.{key}")
-        ]
-    return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]
+from tdcr.io import json_differences
 
 
 def refuse_changed_resume(

@@ -23,7 +23,7 @@ def beyond_stage(ctx: Context) -> dict:
     config = study_config(
         ctx, arms, ctx.profile.beyond_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
     )
-    return run_study(config, ctx.path("beyond"), ctx.executor, ctx.workers)
+    return run_study(config, ctx.path("beyond"), ctx.executor, ctx.workers, replace_changed=True)
 
 
 def robustness_stage(ctx: Context) -> dict:
@@ -63,14 +63,14 @@ def study_stage(ctx: Context) -> dict:
     config = study_config(
         ctx, arms, ctx.profile.study_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
     )
-    return run_study(config, ctx.path("study"), ctx.executor, ctx.workers)
+    return run_study(config, ctx.path("study"), ctx.executor, ctx.workers, replace_changed=True)
 
 
 def local_stage(ctx: Context) -> dict:
     from tdcr.experiments.study import run_study
 
     config = study_config(ctx, {"random": None}, ctx.profile.local_episodes, ctx.profile.study_evaluations, 1)
-    return run_study(config, ctx.path("local"), ctx.executor, ctx.workers)
+    return run_study(config, ctx.path("local"), ctx.executor, ctx.workers, replace_changed=True)
 
 
 def prior_data(ctx: Context) -> list[str]:
@@ -94,4 +94,4 @@ def global_stage(ctx: Context) -> dict:
         task="global",
         reward_axes="xz",
     )
-    return run_study(config, ctx.path("global"), ctx.executor, ctx.workers)
+    return run_study(config, ctx.path("global"), ctx.executor, ctx.workers, replace_changed=True)

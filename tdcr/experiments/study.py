@@ -225,12 +225,16 @@ def run_study(
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
+    replace_changed: bool = False,
 ) -> dict:
-    """Run (or finish) every trial, then write ``study.json`` and the plots into ``folder``."""
+    """Run (or finish) every trial, then write ``study.json`` and the plots into ``folder``.
+
+    A trial folder holding a trial run with other options or inputs is refused, or with
+    ``replace_changed`` run again (:func:`tdcr.experiments.trials.run_trials`)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     write_json_atomic(folder / "study_config.json", config.to_dict())
-    results = run_trials(trial_specs(config, folder), executor, workers, address, progress)
+    results = run_trials(trial_specs(config, folder), executor, workers, address, progress, replace_changed)
     arms = summarise(results, config)
     rng = np.random.default_rng(0)
     figures = {name: arm.metrics(rng, config.steps) for name, arm in arms.items()}

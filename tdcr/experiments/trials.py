@@ -2,13 +2,17 @@
 
 A trial is described by a plain dict (picklable, JSON-able) and writes everything into its
 own folder; a folder with ``trial.json`` (written last, atomically) is finished and skipped
-on reruns. Executors: a
+on reruns. A trial records what defines it when it starts (``trial_spec.json``: its
+description and the SHA-256 of every file it reads), so a rerun with other options or
+rewritten inputs never passes an earlier trial's result off as its own. Executors: a
 local process pool (default) or Ray (``ray`` extra; ``address`` joins an existing cluster).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shutil
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -17,13 +21,64 @@ from typing import Any
 from tqdm import tqdm
 
 from tdcr.errors import TdcrError
-from tdcr.io import write_json_atomic
+from tdcr.io import json_differences, write_json_atomic
 
 EXECUTORS = ("local", "ray")
 """Where trials run: a local process pool, or Ray."""
 TRIAL_RESULT = "trial.json"
 """Written last: its presence means the trial, final rollout included, is done. (Not
 ``result.json``, which training writes before the final rollout.)"""
+TRIAL_SPEC = "trial_spec.json"
+"""Written when a trial starts: :func:`trial_record` of the trial."""
+
+
+def file_digest(path: str) -> str:
+    """SHA-256 of a file's content, or a note that it is missing."""
+    if not Path(path).is_file():
+        return "missing"
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def trial_record(trial: dict[str, Any]) -> dict[str, Any]:
+    """What defines a trial's result: its description (without the folder it runs in and how
+    often it checkpoints, which a bit-exact resume makes irrelevant) and the content of every
+    file it reads (a policy file or model rewritten under the same name by an upstream
+    pipeline stage changes the trial)."""
+    spec = trial.get("spec", {})
+    paths = [
+        trial.get("init"),
+        trial.get("guide"),
+        *trial.get("warm", {}).get("prior_data", ()),
+        spec.get("model_path"),
+        *spec.get("ensemble_paths", ()),
+    ]
+    description = {key: value for key, value in trial.items() if key not in ("folder", "checkpoint_every")}
+    return json.loads(
+        json.dumps({"trial": description, "files": {path: file_digest(path) for path in paths if path}})
+    )
+
+
+def _shaped_like(recorded: Any, now: Any) -> Any:
+    """``now`` reduced to the keys ``recorded`` has: a config field added to tdcr after a
+    trial started is not a change of that trial."""
+    if isinstance(recorded, dict) and isinstance(now, dict):
+        return {key: _shaped_like(recorded[key], now[key]) for key in recorded if key in now}
+    return now
+
+
+def changed_trials(trials: Iterable[dict[str, Any]]) -> dict[Path, list[str]]:
+    """Folder → differences, for every trial whose folder holds a trial started with
+    another record (:func:`trial_record`). A folder without ``trial_spec.json`` (nothing
+    started there, or a trial of a tdcr before the record) is not compared."""
+    changed = {}
+    for trial in trials:
+        path = Path(trial["folder"]) / TRIAL_SPEC
+        if path.exists():
+            recorded = json.loads(path.read_text())
+            differences = json_differences(recorded, _shaped_like(recorded, trial_record(trial)), "trial")
+            if differences:
+                changed[path.parent] = differences
+    return changed
 
 
 def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
@@ -42,6 +97,9 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     folder = Path(trial["folder"])
     if (folder / TRIAL_RESULT).exists():
         return json.loads((folder / TRIAL_RESULT).read_text())
+    folder.mkdir(parents=True, exist_ok=True)
+    if not (folder / TRIAL_SPEC).exists():
+        write_json_atomic(folder / TRIAL_SPEC, trial_record(trial))
     spec = RunSpec(**trial["spec"])
     assembled = assemble(spec)
     sac = SacConfig.from_dict({**trial["sac"], "seed": trial["seed"]})
@@ -100,13 +158,26 @@ def run_trials(
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
+    replace_changed: bool = False,
 ) -> list[dict[str, Any]]:
     """Run every unfinished trial; finished ones are read back. Results in input order.
 
-    An ``executor`` other than :data:`EXECUTORS` is refused before anything runs."""
+    An ``executor`` other than :data:`EXECUTORS` is refused before anything runs, and so is a
+    trial folder holding a trial started with other options or inputs (:func:`changed_trials`)
+    unless ``replace_changed``, which deletes those folders and runs their trials again (the
+    pipeline's choice: a stage reruns because what it reads changed)."""
     if executor not in EXECUTORS:
         raise TdcrError(f"executor must be one of {list(EXECUTORS)}. Got {executor!r}")
     trials = list(trials)
+    changed = changed_trials(trials)
+    if changed and not replace_changed:
+        folder, differences = next(iter(changed.items()))
+        raise TdcrError(
+            f"{folder} holds a trial run with other options or inputs ({len(changed)} such trials): "
+            f"{'; '.join(differences)}; repeat its options, or choose another --out"
+        )
+    for folder in changed:
+        shutil.rmtree(folder)
     results: dict[int, dict] = {}
     pending = []
     for index, trial in enumerate(trials):
