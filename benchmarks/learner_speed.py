@@ -1,23 +1,34 @@
 """SAC learners side by side: ms per plant step (env step + UTD gradient steps, batch 256).
 
-For each network size and UTD, SB3's ``SAC.train`` (``learner="sb3"``) and the fused update
-(``learner="fused"``, :mod:`tdcr.agents.fused`) run ``model.learn`` on the NARX reach env in
-the same process, alternating, each repeat after a warm-up past ``learning_starts``; the
-median of the repeats is reported with the ratio SB3 / fused. Beside them, the arithmetic
+For each network size and UTD, these learners run ``model.learn`` on the NARX reach env in
+the same process, alternating, each repeat after a warm-up past ``learning_starts``:
+
+* ``sb3``: SB3's ``SAC.train`` (``learner="sb3"``);
+* ``fused``: the fused update (``learner="fused"``, :mod:`tdcr.agents.fused`);
+* ``compiled``: the fused update with its network computations (:class:`StepFunctions`)
+  through ``torch.compile`` (inductor's C++ backend, PyTorch's own random draws);
+* ``sbx`` (with ``--sbx``): SBX's SAC (JAX), whose ``train`` runs all UTD gradient steps in
+  one jitted ``fori_loop``: a comparator only, it has none of the warm-start features.
+
+The median of the repeats is reported with the ratio SB3 / learner, and each learner's
+warm-up (``learning_starts`` + 2 plant steps: the first updates, i.e. the compilation or
+jit). Beside them, the arithmetic
 floor: the matmul FLOPs of one SAC update (:func:`update_flops`) over this CPU's measured
 matmul throughput (batch 256 × the layer width), times the UTD. The CPU model, core count
 and load average are recorded: the goal (UTD 10 with [256, 256] in ≤ 10 ms per plant step)
 is judged against the floor on this CPU.
 
-    python benchmarks/learner_speed.py [--json] [--updates 200] [--repeats 3] [--threads N]
+    python benchmarks/learner_speed.py [--json] [--updates 200] [--repeats 3] [--threads N] [--sbx]
 
 On a shared machine use ``--threads 1``: two PyTorch threads on two busy cores wait for
-each other in every small op.
+each other in every small op (with ``--sbx`` it also keeps XLA on one thread).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import itertools
 import os
 import platform
@@ -32,6 +43,7 @@ import torch
 from stable_baselines3.common.monitor import Monitor
 
 from tdcr.agents.config import SacConfig, WarmStartConfig
+from tdcr.agents.fused import EAGER, StepFunctions, fused_train
 from tdcr.agents.sac import build_model
 from tdcr.clitools import emit
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
@@ -40,7 +52,14 @@ from tdcr.sysid.synthetic import linear_narx
 NETS = ((64, 64), (256, 256))
 UTDS = (1, 10, 20)
 BATCH = 256
-LEARNERS = ("sb3", "fused")
+LEARNERS = ("sb3", "fused", "compiled")
+SBX_INSTALL = (
+    "SBX is not installed: in the repository, python3.11 -m venv ../sbx-venv && echo"
+    " $PWD/.venv/lib/python3.11/site-packages > ../sbx-venv/lib/python3.11/site-packages/shared.pth"
+    " && ../sbx-venv/bin/pip install -c constraints.txt sbx-rl==0.28.0 jax==0.10.2 jaxlib==0.10.2,"
+    " then run this script with ../sbx-venv/bin/python"
+)
+SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
 def make_env() -> gym.Env:
@@ -93,27 +112,81 @@ def cpu_description() -> dict:
     }
 
 
+@functools.cache
+def compiled_functions() -> StepFunctions:
+    """The fused step's network computations through ``torch.compile`` (static shapes, each
+    compiled with its backward on first call). ``fallback_random`` keeps PyTorch's own normal
+    draws, so a compiled step draws the eager step's noise and equals it to float rounding."""
+    return StepFunctions(
+        *(
+            torch.compile(f, dynamic=False, options={"fallback_random": True})
+            for f in dataclasses.astuple(EAGER)
+        )
+    )
+
+
+def sbx_model(net: tuple[int, ...], utd: int):
+    """SBX's SAC with the settings of :func:`build`'s SB3 models (SBX's defaults are SB3's)."""
+    try:
+        from sbx import SAC as SbxSAC
+    except ImportError:
+        sys.exit(SBX_INSTALL)
+    config = SacConfig(net_arch=net, batch_size=BATCH, gradient_steps=utd, learning_starts=BATCH)
+    return SbxSAC(
+        "MlpPolicy",
+        make_env(),
+        learning_rate=config.learning_rate,
+        buffer_size=config.buffer_size,
+        batch_size=BATCH,
+        gamma=config.gamma,
+        tau=config.tau,
+        learning_starts=BATCH,
+        gradient_steps=utd,
+        policy_kwargs={"net_arch": list(net)},
+        seed=config.seed,
+    )
+
+
+def build(learner: str, net: tuple[int, ...], utd: int):
+    """A fresh agent of ``learner`` on the NARX reach env, batch 256, UTD ``utd``."""
+    if learner == "sbx":
+        return sbx_model(net, utd)
+    config = SacConfig(
+        net_arch=net,
+        batch_size=BATCH,
+        gradient_steps=utd,
+        learning_starts=BATCH,
+        learner="sb3" if learner == "sb3" else "fused",
+    )
+    model = build_model(make_env(), config, WarmStartConfig())
+    if learner == "compiled":  # SB3's learn calls model.train(gradient_steps=…, batch_size=…)
+        model.train = functools.partial(fused_train, model, functions=compiled_functions())
+    return model
+
+
 def ms_per_step(model, steps: int) -> float:
     started = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
     return 1000 * (time.perf_counter() - started) / steps
 
 
-def measure(net: tuple[int, ...], utd: int, updates: int, repeats: int) -> dict[str, float]:
-    """Median ms per plant step of each learner, its runs interleaved so load hits both alike."""
+def measure(
+    learners: tuple[str, ...], net: tuple[int, ...], utd: int, updates: int, repeats: int
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Median ms per plant step of each learner, its runs interleaved so load hits all alike,
+    and each learner's warm-up in seconds."""
     steps = max(5, updates // utd)
-    models = {}
-    for learner in LEARNERS:
-        config = SacConfig(
-            net_arch=net, batch_size=BATCH, gradient_steps=utd, learning_starts=BATCH, learner=learner
-        )
-        models[learner] = build_model(make_env(), config, WarmStartConfig())
+    models, warm_up = {}, {}
+    for learner in learners:
+        models[learner] = build(learner, net, utd)
+        started = time.perf_counter()
         models[learner].learn(BATCH + 2)  # past learning_starts: every step now updates
-    times: dict[str, list[float]] = {learner: [] for learner in LEARNERS}
+        warm_up[learner] = time.perf_counter() - started
+    times: dict[str, list[float]] = {learner: [] for learner in learners}
     for _ in range(repeats):
         for learner, model in models.items():
             times[learner].append(ms_per_step(model, steps))
-    return {learner: statistics.median(values) for learner, values in times.items()}
+    return {learner: statistics.median(values) for learner, values in times.items()}, warm_up
 
 
 def main() -> None:
@@ -122,8 +195,12 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=200, help="gradient steps per timed repeat")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads(), help="PyTorch threads")
+    parser.add_argument("--sbx", action="store_true", help="also SBX's SAC (JAX; see SBX_INSTALL)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.sbx and args.threads == 1:  # read by XLA when SBX first imports JAX
+        os.environ.setdefault("XLA_FLAGS", SINGLE_THREAD_XLA)
+    learners = (*LEARNERS, "sbx") if args.sbx else LEARNERS
     env = make_env()
     observations, actions = env.observation_space.shape[0], env.action_space.shape[0]
     results: dict = {"before": cpu_description(), "batch": BATCH}
@@ -134,13 +211,16 @@ def main() -> None:
         results[f"{name}_matmul_gflops"] = gflops
         results[f"{name}_update_mflop"] = flops["fused"] / 1e6
         for utd in UTDS:
-            timed = measure(net, utd, args.updates, args.repeats)
+            timed, warm_up = measure(learners, net, utd, args.updates, args.repeats)
             key = f"{name}_utd{utd}"
-            results[f"{key}_sb3_ms"] = timed["sb3"]
-            results[f"{key}_fused_ms"] = timed["fused"]
-            results[f"{key}_sb3_over_fused"] = timed["sb3"] / timed["fused"]
+            for learner in learners:
+                results[f"{key}_{learner}_ms"] = timed[learner]
+                results[f"{key}_{learner}_warm_up_s"] = warm_up[learner]
+                if learner != "sb3":
+                    results[f"{key}_sb3_over_{learner}"] = timed["sb3"] / timed[learner]
             results[f"{key}_floor_ms"] = 1000 * utd * flops["fused"] / (gflops * 1e9)
-            print(f"{key}: sb3 {timed['sb3']:.1f} ms, fused {timed['fused']:.1f} ms", file=sys.stderr)
+            line = ", ".join(f"{learner} {timed[learner]:.1f} ms" for learner in learners)
+            print(f"{key}: {line}", file=sys.stderr)
     results["after"] = cpu_description()
     emit(results, args.json)
 

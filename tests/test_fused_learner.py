@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import shutil
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,7 +16,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
 from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.fused import ActionSmoothness, fused_train, squashed_sample
+from tdcr.agents.fused import EAGER, ActionSmoothness, fused_train, squashed_sample
 from tdcr.agents.policy_file import save_actor_of
 from tdcr.agents.sac import build_model, train_sac
 from tdcr.agents.setup import RunSpec, assemble
@@ -233,11 +234,47 @@ def test_the_fused_learner_refuses_crossq():
         SacConfig(learner="jax")
 
 
-def test_the_benchmarks_flop_count_of_one_update_matches_a_hand_count():
+@pytest.fixture(scope="module")
+def learner_speed():
+    """``benchmarks/learner_speed.py`` as a module."""
     spec = importlib.util.spec_from_file_location("learner_speed", BENCHMARKS / "learner_speed.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    return module
+
+
+def test_the_benchmarks_flop_count_of_one_update_matches_a_hand_count(learner_speed):
+    module = learner_speed
     # 1 observation, 1 action, one hidden unit: actor 1→1→2 is 2·1 + 2·2 = 6 FLOPs, critic
     # 2→1→1 is 2·2 + 2·1 = 6; an update is 4 actor + 12 critic passes (+2 critic in SB3).
     assert module.update_flops(1, 1, (1,), 1) == {"fused": 96, "sb3": 108}
     assert module.update_flops(1, 1, (1,), 256)["fused"] == 256 * 96
+
+
+def test_the_benchmarks_compiled_steps_equal_the_eager_fused_steps(learner_speed):
+    """The benchmark's ``compiled`` column computes the fused update: after four compiled steps
+    from one state and one seed, every tensor equals the eager steps' to float rounding (the
+    same draws: ``fallback_random``), as the fused steps equal SB3's."""
+    config = SacConfig(seed=1, batch_size=32)
+    models = {}
+    for name, functions in (("eager", EAGER), ("compiled", learner_speed.compiled_functions())):
+        models[name] = filled_model(config)
+        torch.manual_seed(11)
+        np.random.seed(11)
+        fused_train(models[name], 4, config.batch_size, functions=functions)
+    expected, got = every_tensor(models["eager"]), every_tensor(models["compiled"])
+    start = every_tensor(filled_model(config))
+    assert expected.keys() == got.keys()
+    for name, value in expected.items():
+        torch.testing.assert_close(got[name], value, rtol=1e-5, atol=1e-6, msg=name)
+    assert sum(not torch.equal(value, expected[name]) for name, value in start.items()) > 10
+    for key in ("train/critic_loss", "train/actor_loss", "train/ent_coef"):
+        assert models["compiled"].logger.name_to_value[key] == pytest.approx(
+            models["eager"].logger.name_to_value[key], rel=1e-5
+        )
+
+
+def test_the_benchmark_says_how_to_install_sbx_when_it_is_missing(learner_speed, monkeypatch):
+    monkeypatch.setitem(sys.modules, "sbx", None)  # import sbx → ImportError
+    with pytest.raises(SystemExit, match=r"SBX is not installed: .*pip install -c constraints\.txt sbx-rl"):
+        learner_speed.sbx_model((8,), 1)

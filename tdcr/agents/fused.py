@@ -108,20 +108,67 @@ def minimum_q(critic, observations: torch.Tensor, actions: torch.Tensor) -> torc
     return smallest
 
 
+def td_target(
+    actor,
+    critic_target,
+    next_observations: torch.Tensor,
+    rewards: torch.Tensor,
+    dones: torch.Tensor,
+    discounts: torch.Tensor | float,
+    ent_coef: torch.Tensor,
+) -> torch.Tensor:
+    """The critics' soft TD target r + (1 − d)·γ·(min Q′(s′, a′) − α·log π(a′|s′)), a′ ~ π(s′),
+    without gradients."""
+    with torch.no_grad():
+        next_actions, next_log_prob = squashed_sample(actor, next_observations)
+        next_q = minimum_q(critic_target, next_observations, next_actions)
+        return rewards + (1 - dones) * discounts * (next_q - ent_coef * next_log_prob)
+
+
+def critic_loss(
+    critic, observations: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
+) -> torch.Tensor:
+    """SB3's critic loss: half the sum over the critics of their mean squared TD errors."""
+    return 0.5 * sum(F.mse_loss(q, target) for q in critic(observations, actions))
+
+
+def actor_loss(
+    critic, observations: torch.Tensor, actions: torch.Tensor, log_prob: torch.Tensor, ent_coef: torch.Tensor
+) -> torch.Tensor:
+    """SAC's actor loss E[α·log π(a|s) − min Q(s, a)] for the policy's actions ``actions``."""
+    return (ent_coef * log_prob - minimum_q(critic, observations, actions)).mean()
+
+
+@dataclass(frozen=True)
+class StepFunctions:
+    """The network computations of one SAC step, which :func:`sac_step` runs with the
+    optimisers' steps between them: eager (:data:`EAGER`) or, e.g., through ``torch.compile``
+    (``benchmarks/learner_speed.py`` measures that: no faster on this CPU)."""
+
+    sample: Callable = squashed_sample
+    target: Callable = td_target
+    critic_loss: Callable = critic_loss
+    actor_loss: Callable = actor_loss
+
+
+EAGER = StepFunctions()
+
+
 def sac_step(
     model: SAC,
     batch,
     targets: list[torch.Tensor],
     sources: list[torch.Tensor],
     actor_terms: ActorTerms | None = None,
+    functions: StepFunctions = EAGER,
 ) -> tuple[torch.Tensor, ...]:
     """One SAC gradient step on ``batch`` (SB3 ``ReplayBufferSamples``): entropy coefficient,
     critics, actor (plus ``actor_terms`` if given) and (each step, SB3's default
     interval) the target critics, whose parameters ``targets`` move towards the critics'
-    ``sources`` (same order). Returns the
+    ``sources`` (same order); the networks' computations by ``functions``. Returns the
     detached entropy coefficient, its loss (0 when fixed), the critic loss and the actor loss."""
     actor, critic = model.actor, model.critic
-    actions_pi, log_prob = squashed_sample(actor, batch.observations)
+    actions_pi, log_prob = functions.sample(actor, batch.observations)
     if model.log_ent_coef is not None:
         ent_coef = torch.exp(model.log_ent_coef.detach())
         ent_coef_loss = -(model.log_ent_coef * (log_prob + model.target_entropy).detach()).mean()
@@ -130,35 +177,39 @@ def sac_step(
         model.ent_coef_optimizer.step()
     else:
         ent_coef, ent_coef_loss = model.ent_coef_tensor, torch.zeros(())
-    with torch.no_grad():
-        next_actions, next_log_prob = squashed_sample(actor, batch.next_observations)
-        next_q = minimum_q(model.critic_target, batch.next_observations, next_actions)
-        discounts = batch.discounts if batch.discounts is not None else model.gamma
-        target = batch.rewards + (1 - batch.dones) * discounts * (next_q - ent_coef * next_log_prob)
-    critic_loss = 0.5 * sum(F.mse_loss(q, target) for q in critic(batch.observations, batch.actions))
+    discounts = batch.discounts if batch.discounts is not None else model.gamma
+    target = functions.target(
+        actor, model.critic_target, batch.next_observations, batch.rewards, batch.dones, discounts, ent_coef
+    )
+    q_loss = functions.critic_loss(critic, batch.observations, batch.actions, target)
     critic.optimizer.zero_grad()
-    critic_loss.backward()
+    q_loss.backward()
     critic.optimizer.step()
     critic.requires_grad_(False)
     try:
-        actor_loss = (ent_coef * log_prob - minimum_q(critic, batch.observations, actions_pi)).mean()
+        pi_loss = functions.actor_loss(critic, batch.observations, actions_pi, log_prob, ent_coef)
         if actor_terms is not None:
-            actor_loss = actor_loss + actor_terms(actor, batch)
+            pi_loss = pi_loss + actor_terms(actor, batch)
         actor.optimizer.zero_grad()
-        actor_loss.backward()
+        pi_loss.backward()
     finally:
         critic.requires_grad_(True)
     actor.optimizer.step()
     with torch.no_grad():
         torch._foreach_lerp_(targets, sources, model.tau)
-    return ent_coef, ent_coef_loss.detach(), critic_loss.detach(), actor_loss.detach()
+    return ent_coef, ent_coef_loss.detach(), q_loss.detach(), pi_loss.detach()
 
 
 def fused_train(
-    model: SAC, gradient_steps: int, batch_size: int, actor_terms: ActorTerms | None = None
+    model: SAC,
+    gradient_steps: int,
+    batch_size: int,
+    actor_terms: ActorTerms | None = None,
+    functions: StepFunctions = EAGER,
 ) -> None:
     """``model.train(gradient_steps, batch_size)`` of SB3's SAC done by :func:`sac_step` (with
-    ``actor_terms`` in the actor's loss), with the same logger records."""
+    ``actor_terms`` in the actor's loss, the networks' computations by ``functions``), with
+    the same logger records."""
     if model.target_update_interval != 1 or model.use_sde or model.batch_norm_stats:
         raise ValueError(
             "the fused learner does SAC with a target update every step, no gSDE and no batch norm; "
@@ -177,6 +228,7 @@ def fused_train(
             targets,
             sources,
             actor_terms,
+            functions,
         )
         for _ in range(gradient_steps)
     ]
