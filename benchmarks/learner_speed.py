@@ -125,14 +125,19 @@ def compiled_functions() -> StepFunctions:
     )
 
 
-def sbx_model(net: tuple[int, ...], utd: int):
-    """SBX's SAC with the settings of :func:`build`'s SB3 models (SBX's defaults are SB3's)."""
+def sbx_sac() -> type:
+    """SBX's SAC class; without SBX the script stops with :data:`SBX_INSTALL`."""
     try:
-        from sbx import SAC as SbxSAC
+        from sbx import SAC
     except ImportError:
         sys.exit(SBX_INSTALL)
+    return SAC
+
+
+def sbx_model(net: tuple[int, ...], utd: int):
+    """SBX's SAC with the settings of :func:`build`'s SB3 models (SBX's defaults are SB3's)."""
     config = SacConfig(net_arch=net, batch_size=BATCH, gradient_steps=utd, learning_starts=BATCH)
-    return SbxSAC(
+    return sbx_sac()(
         "MlpPolicy",
         make_env(),
         learning_rate=config.learning_rate,
@@ -200,6 +205,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     if args.sbx and args.threads == 1:  # read by XLA when SBX first imports JAX
         os.environ.setdefault("XLA_FLAGS", SINGLE_THREAD_XLA)
+    if args.sbx:
+        sbx_sac()  # before anything is measured
     learners = (*LEARNERS, "sbx") if args.sbx else LEARNERS
     env = make_env()
     observations, actions = env.observation_space.shape[0], env.action_space.shape[0]
