@@ -7,6 +7,12 @@ the same process, alternating, each repeat after a warm-up past ``learning_start
 * ``fused``: the fused update (``learner="fused"``, :mod:`tdcr.agents.fused`);
 * ``compiled``: the fused update with its network computations (:class:`StepFunctions`)
   through ``torch.compile`` (inductor's C++ backend, PyTorch's own random draws);
+* ``graph``: a probe of what SBX does, in PyTorch: the fused step (entropy coefficient,
+  critics, actor, their Adam steps, the Polyak update) as one pure function of tensors
+  (:func:`graph_step`: gradients by ``torch.func.grad``, PyTorch's Adam written out),
+  compiled whole; it keeps its own copies of the networks and optimiser moments
+  (:class:`GraphLearner`) and writes the actor back after each update, so it is no learner
+  for runs (no checkpoints, no warm-start features), only a measure of the speed;
 * ``sbx`` (with ``--sbx``): SBX's SAC (JAX), whose ``train`` runs all UTD gradient steps in
   one jitted ``fori_loop``: a comparator only, it has none of the warm-start features.
 
@@ -40,10 +46,11 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
+import torch.nn.functional as F
 from stable_baselines3.common.monitor import Monitor
 
 from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.fused import EAGER, StepFunctions, fused_train
+from tdcr.agents.fused import EAGER, StepFunctions, fused_train, squashed_gaussian
 from tdcr.agents.sac import build_model
 from tdcr.clitools import emit
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
@@ -52,7 +59,7 @@ from tdcr.sysid.synthetic import linear_narx
 NETS = ((64, 64), (256, 256))
 UTDS = (1, 10, 20)
 BATCH = 256
-LEARNERS = ("sb3", "fused", "compiled")
+LEARNERS = ("sb3", "fused", "compiled", "graph")
 SBX_INSTALL = (
     "SBX is not installed: in the repository, python3.11 -m venv ../sbx-venv && echo"
     " $PWD/.venv/lib/python3.11/site-packages > ../sbx-venv/lib/python3.11/site-packages/shared.pth"
@@ -125,6 +132,134 @@ def compiled_functions() -> StepFunctions:
     )
 
 
+def linear_tensors(module: torch.nn.Module) -> list[torch.Tensor]:
+    """Weight and bias of each of ``module``'s linear layers, in order."""
+    return [t for m in module.modules() if isinstance(m, torch.nn.Linear) for t in (m.weight, m.bias)]
+
+
+def relu_mlp(layers: list[torch.Tensor], x: torch.Tensor, last_relu: bool) -> torch.Tensor:
+    """The ReLU network of ``layers`` (weight, bias, weight, …) at ``x``."""
+    count = len(layers) // 2
+    for i in range(count):
+        x = F.linear(x, layers[2 * i], layers[2 * i + 1])
+        x = torch.relu(x) if last_relu or i < count - 1 else x
+    return x
+
+
+def graph_sample(actor: list[torch.Tensor], observations, noise):
+    """SB3's actor (hidden layers, then the mean and log-std heads: the last four tensors)
+    as a function of its tensors: the squashed action for ``noise`` and its log-probability."""
+    latent = relu_mlp(actor[:-4], observations, last_relu=True)
+    mean = F.linear(latent, actor[-4], actor[-3])
+    log_std = F.linear(latent, actor[-2], actor[-1]).clamp(-20, 2)  # SB3's LOG_STD_MIN/MAX
+    return squashed_gaussian(mean, log_std, noise)
+
+
+def graph_min_q(critic: list[torch.Tensor], observations, actions):
+    """The smaller of SB3's two critics (their tensors one after the other) at (s, a)."""
+    inputs, half = torch.cat([observations, actions], dim=1), len(critic) // 2
+    return torch.minimum(relu_mlp(critic[:half], inputs, False), relu_mlp(critic[half:], inputs, False))
+
+
+def adam(params, grads, moments, squares, step, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
+    """PyTorch's Adam step (no weight decay) as a function: new params, moments, squares."""
+    moments = [torch.lerp(m, g, 1 - betas[0]) for m, g in zip(moments, grads, strict=True)]
+    squares = [v * betas[1] + (1 - betas[1]) * g * g for v, g in zip(squares, grads, strict=True)]
+    step_size, root = lr / (1 - betas[0] ** step), (1 - betas[1] ** step).sqrt()
+    params = [
+        p - step_size * m / (v.sqrt() / root + eps) for p, m, v in zip(params, moments, squares, strict=True)
+    ]
+    return params, moments, squares
+
+
+def graph_step(state: dict, batch: tuple, noises: tuple, step, settings: tuple) -> dict:
+    """:func:`tdcr.agents.fused.sac_step` with a learned α as a pure function: ``state`` holds
+    the actor, critic and target tensors, log α and each one's Adam moments; ``batch`` is
+    (s, a, s', r, done), ``noises`` the normal draws at s and s', ``step`` the Adam step
+    count and ``settings`` (γ, τ, learning rate, target entropy)."""
+    gamma, tau, lr, target_entropy = settings
+    observations, actions, next_observations, rewards, dones = batch
+    actor, critic, target, log_alpha = state["actor"], state["critic"], state["target"], state["log_alpha"]
+    _, log_prob = graph_sample(actor, observations, noises[0])
+    alpha = log_alpha.exp()
+    alpha_grad = -(log_prob.detach() + target_entropy).mean().reshape(1)
+    new = {}
+    (new["log_alpha"],), (new["alpha_m"],), (new["alpha_v"],) = adam(
+        [log_alpha], [alpha_grad], [state["alpha_m"]], [state["alpha_v"]], step, lr
+    )
+    next_actions, next_log_prob = graph_sample(actor, next_observations, noises[1])
+    td = rewards + (1 - dones) * gamma * (
+        graph_min_q(target, next_observations, next_actions) - alpha * next_log_prob
+    )
+
+    def critic_loss(tensors):
+        inputs, half = torch.cat([observations, actions], dim=1), len(tensors) // 2
+        q1, q2 = relu_mlp(tensors[:half], inputs, False), relu_mlp(tensors[half:], inputs, False)
+        return 0.5 * (F.mse_loss(q1, td) + F.mse_loss(q2, td))
+
+    new["critic"], new["critic_m"], new["critic_v"] = adam(
+        critic, torch.func.grad(critic_loss)(critic), state["critic_m"], state["critic_v"], step, lr
+    )
+    frozen = [t.detach() for t in new["critic"]]
+
+    def actor_loss(tensors):
+        actions_pi, log_pi = graph_sample(tensors, observations, noises[0])
+        return (alpha * log_pi - graph_min_q(frozen, observations, actions_pi)).mean()
+
+    new["actor"], new["actor_m"], new["actor_v"] = adam(
+        actor, torch.func.grad(actor_loss)(actor), state["actor_m"], state["actor_v"], step, lr
+    )
+    new["target"] = [torch.lerp(t, c, tau) for t, c in zip(target, frozen, strict=True)]
+    return new
+
+
+class GraphLearner:
+    """:func:`graph_step` (compiled whole, or eager with ``compiled=False``) on copies of an
+    SB3 SAC's tensors, fed from its replay buffer with PyTorch's normal draws in the fused
+    step's order; ``train`` writes the actor back into the model after its updates."""
+
+    def __init__(self, model, compiled: bool = True) -> None:
+        self.model = model
+        detached = lambda tensors: [t.detach().clone() for t in tensors]  # noqa: E731
+        zeros = lambda tensors: [torch.zeros_like(t) for t in tensors]  # noqa: E731
+        actor, critic = linear_tensors(model.actor), linear_tensors(model.critic)
+        self.state = {
+            "actor": detached(actor),
+            "critic": detached(critic),
+            "target": detached(linear_tensors(model.critic_target)),
+            "log_alpha": model.log_ent_coef.detach().clone(),
+            **{
+                f"{name}_{moment}": zeros(t)
+                for name, t in (("actor", actor), ("critic", critic))
+                for moment in "mv"
+            },
+            "alpha_m": torch.zeros(1),
+            "alpha_v": torch.zeros(1),
+        }
+        self.settings = (model.gamma, model.tau, model.lr_schedule(1.0), float(model.target_entropy))
+        self.step = torch.compile(graph_step, dynamic=False, fullgraph=True) if compiled else graph_step
+        self.steps = 0
+
+    def train(self, gradient_steps: int, batch_size: int) -> None:
+        for _ in range(gradient_steps):
+            sample = self.model.replay_buffer.sample(batch_size)
+            batch = (
+                sample.observations,
+                sample.actions,
+                sample.next_observations,
+                sample.rewards,
+                sample.dones,
+            )
+            noises = tuple(
+                torch.empty(batch_size, self.model.action_space.shape[0]).normal_() for _ in range(2)
+            )
+            self.steps += 1
+            self.state = self.step(self.state, batch, noises, torch.tensor(float(self.steps)), self.settings)
+        with torch.no_grad():
+            torch._foreach_copy_(linear_tensors(self.model.actor), self.state["actor"])
+        self.model._n_updates += gradient_steps
+
+
 def sbx_sac() -> type:
     """SBX's SAC class; without SBX the script stops with :data:`SBX_INSTALL`."""
     try:
@@ -166,6 +301,8 @@ def build(learner: str, net: tuple[int, ...], utd: int):
     model = build_model(make_env(), config, WarmStartConfig())
     if learner == "compiled":  # SB3's learn calls model.train(gradient_steps=…, batch_size=…)
         model.train = functools.partial(fused_train, model, functions=compiled_functions())
+    if learner == "graph":
+        model.train = GraphLearner(model).train
     return model
 
 

@@ -3,6 +3,7 @@ warm-start hooks on top of it, and resume bit for bit."""
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import shutil
 import sys
@@ -278,3 +279,35 @@ def test_the_benchmark_says_how_to_install_sbx_when_it_is_missing(learner_speed,
     monkeypatch.setitem(sys.modules, "sbx", None)  # import sbx → ImportError
     with pytest.raises(SystemExit, match=r"SBX is not installed: .*pip install -c constraints\.txt sbx-rl"):
         learner_speed.sbx_model((8,), 1)
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["eager", "compiled"])
+def test_the_benchmarks_one_graph_step_equals_the_fused_step(learner_speed, compiled):
+    """The benchmark's ``graph`` column computes the fused update: three of its steps from one
+    state and one seed leave the networks, target critics, log α and the Adam moments where
+    three fused steps leave them, to float rounding, and the model's actor is written back."""
+    config = SacConfig(seed=1, batch_size=32)
+    fused, graph = filled_model(config), filled_model(config)
+    learner = learner_speed.GraphLearner(graph, compiled=compiled)
+    for train in (functools.partial(fused_train, fused), learner.train):
+        torch.manual_seed(11)
+        np.random.seed(11)
+        train(3, config.batch_size)
+    state, tensors = learner.state, learner_speed.linear_tensors
+    pairs = {
+        "actor": (tensors(fused.actor), state["actor"]),
+        "written back": (tensors(fused.actor), tensors(graph.actor)),
+        "critic": (tensors(fused.critic), state["critic"]),
+        "target": (tensors(fused.critic_target), state["target"]),
+        "log_alpha": ([fused.log_ent_coef], [state["log_alpha"]]),
+    }
+    for name in ("actor", "critic"):
+        moments = getattr(fused, name).optimizer.state_dict()["state"]
+        pairs[f"{name} m"] = ([s["exp_avg"] for s in moments.values()], state[f"{name}_m"])
+        pairs[f"{name} v"] = ([s["exp_avg_sq"] for s in moments.values()], state[f"{name}_v"])
+    for name, (expected, got) in pairs.items():
+        assert len(expected) == len(got) > 0, name
+        for want, have in zip(expected, got, strict=True):
+            torch.testing.assert_close(have.detach(), want.detach(), rtol=1e-5, atol=1e-6, msg=name)
+    assert not torch.equal(tensors(fused.actor)[0], tensors(filled_model(config).actor)[0])
+    assert graph._n_updates == fused._n_updates == 3

@@ -45,8 +45,15 @@ def squashed_sample(actor, observations: torch.Tensor) -> tuple[torch.Tensor, to
     (shape (n, 1)), as ``actor.action_log_prob`` computes them (ε drawn from PyTorch's
     generator the same way)."""
     mean, log_std, _ = actor.get_action_dist_params(observations)
+    return squashed_gaussian(mean, log_std, torch.empty_like(mean).normal_())
+
+
+def squashed_gaussian(
+    mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The action tanh(μ + σ·ε) for the standard normal draws ``noise`` ε and its
+    log-probability under the squashed Gaussian (shape (n, 1))."""
     std = log_std.exp()
-    noise = torch.empty_like(mean).normal_()
     gaussian = mean + noise * std
     action = torch.tanh(gaussian)
     log_prob = -((gaussian - mean) ** 2) / (2 * std**2) - log_std - LOG_SQRT_2PI
