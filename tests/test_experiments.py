@@ -144,6 +144,10 @@ def test_a_study_shows_the_rollout_of_each_arms_best_evaluated_policy(tmp_path, 
     # the model is deterministic: the best policy's rollout replays its evaluation
     assert shown["best_rollout"]["steady_state_error_mm"] == pytest.approx(best["score_mm"], abs=1e-3)
     assert shown["final_rollout"] == trial["final_rollout"]
+    # One seed: the arm's best-policy error is that seed's best rollout's, the CI collapses on it.
+    arm = payload["arms"]["random"]
+    assert arm["best_policy_error_mm_median"] == trial["best_rollout"]["steady_state_error_mm"]
+    assert arm["best_policy_error_mm_ci95"] == [arm["best_policy_error_mm_median"]] * 2
     assert (folder / "best_rollouts.png").exists() and (
         folder / "trials/random-seed0/best_rollout.npz"
     ).exists()

@@ -4,7 +4,7 @@ confidence intervals, and the verdict of each arm against random (the rules are 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import stats
@@ -77,6 +77,9 @@ class ArmSummary:
     compute_seconds_per_step: float
     final_rollouts: list[dict]
     """Metrics of each seed's last rollout (RMS error, oscillation index, ...)."""
+    best_rollouts: list[dict] = field(default_factory=list)
+    """Metrics of each seed's best policy's rollout (the policy with the highest evaluation
+    return, which the thesis deploys: figs. 4.11, 4.12, 4.16); empty for seeds without one."""
 
     def metrics(self, rng: np.random.Generator, budget: int) -> dict:
         finite = np.where(np.isfinite(self.to_threshold), self.to_threshold, 2 * budget)
@@ -97,6 +100,17 @@ class ArmSummary:
                 for key in ("rms_error_mm", "oscillation_index_mm_s")
                 if self.final_rollouts and all(key in r for r in self.final_rollouts)
             },
+            **self._best_rollout_metrics(rng),
+        }
+
+    def _best_rollout_metrics(self, rng: np.random.Generator) -> dict:
+        """Median (and its CI) over seeds of the best policy's steady-state error."""
+        if not self.best_rollouts or len(self.best_rollouts) < len(self.scores):
+            return {}
+        errors = np.array([r["steady_state_error_mm"] for r in self.best_rollouts])
+        return {
+            "best_policy_error_mm_median": float(np.median(errors)),
+            "best_policy_error_mm_ci95": list(bootstrap_ci(errors, np.median, rng)),
         }
 
 

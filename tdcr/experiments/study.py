@@ -204,6 +204,7 @@ def summarise(results: list[dict], config: StudyConfig) -> dict[str, ArmSummary]
             scores[:, -1],
             seconds,
             [r.get("final_rollout", {}) for r in trials],
+            [r["best_rollout"] for r in trials if "best_rollout" in r],
         )
     return arms
 
