@@ -155,10 +155,15 @@ def graph_sample(actor: list[torch.Tensor], observations, noise):
     return squashed_gaussian(mean, log_std, noise)
 
 
-def graph_min_q(critic: list[torch.Tensor], observations, actions):
-    """The smaller of SB3's two critics (their tensors one after the other) at (s, a)."""
+def graph_q_values(critic: list[torch.Tensor], observations, actions) -> tuple[torch.Tensor, torch.Tensor]:
+    """SB3's two critics (their tensors one after the other) at (s, a)."""
     inputs, half = torch.cat([observations, actions], dim=1), len(critic) // 2
-    return torch.minimum(relu_mlp(critic[:half], inputs, False), relu_mlp(critic[half:], inputs, False))
+    return relu_mlp(critic[:half], inputs, False), relu_mlp(critic[half:], inputs, False)
+
+
+def graph_min_q(critic: list[torch.Tensor], observations, actions):
+    """The smaller of SB3's two critics at (s, a)."""
+    return torch.minimum(*graph_q_values(critic, observations, actions))
 
 
 def adam(params, grads, moments, squares, step, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
@@ -193,9 +198,7 @@ def graph_step(state: dict, batch: tuple, noises: tuple, step, settings: tuple) 
     )
 
     def critic_loss(tensors):
-        inputs, half = torch.cat([observations, actions], dim=1), len(tensors) // 2
-        q1, q2 = relu_mlp(tensors[:half], inputs, False), relu_mlp(tensors[half:], inputs, False)
-        return 0.5 * (F.mse_loss(q1, td) + F.mse_loss(q2, td))
+        return 0.5 * sum(F.mse_loss(q, td) for q in graph_q_values(tensors, observations, actions))
 
     new["critic"], new["critic_m"], new["critic_v"] = adam(
         critic, torch.func.grad(critic_loss)(critic), state["critic_m"], state["critic_v"], step, lr
