@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import tempfile
@@ -65,3 +66,10 @@ def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
             for difference in json_differences(recorded.get(key), given_value.get(key), f"{name}.{key}")
         ]
     return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]
+
+
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file's content, or a note that it is missing."""
+    if not Path(path).is_file():
+        return "missing"
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from tdcr.agents.setup import RunSpec
+from tdcr.control.controller_file import load_mpc_controller
 from tdcr.errors import TdcrError
 from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
 from tdcr.experiments.runner import run_stages
@@ -283,6 +284,8 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
         for run in mpc["controllers"]["mpc"][backend].values():
             assert run["max_rate_mm"] <= 2.0 + 1e-6 and run["max_command_mm"] <= 8.0 + 1e-6
     assert mpc["controllers"]["mpc"]["plant"]["step"]["solves"] == 12 * 200
+    controller = load_mpc_controller(tmp_path / "mpc" / "mpc_controller.json")  # MPC for the twin
+    assert controller.config.horizon == 10 and controller.config.action_delay_steps == 1
     lines.clear()
     run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
     assert all("up to date, skipped" in line for line in lines)

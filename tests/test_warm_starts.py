@@ -240,6 +240,34 @@ def test_prior_regularisation_pulls_the_actor_back_to_the_prior(student, tmp_pat
     assert distance() < 0.3 * before
 
 
+def test_a_residual_agent_without_an_initial_actor_is_pulled_towards_no_correction(student, tmp_path):
+    warm = WarmStartConfig(guide="residual", residual_scale=0.1, prior_regularisation=10.0)
+    env = ResidualAction(local_env(), PolicyFile(student), 0.1)
+    model = build_model(env, SacConfig(seed=0, learning_rate=1e-2), warm)
+    initialise(model, warm, None)
+    with torch.no_grad():  # a correction of tanh(0.5) ≈ 0.46 everywhere
+        model.actor.mu.bias.fill_(0.5)
+    observation = np.stack([model.observation_space.sample() for _ in range(256)])
+    for row in observation:
+        model.replay_buffer.add(row, row, np.zeros(2), np.zeros(1), np.array([False]), [{}])
+    model.set_logger(configure(str(tmp_path / "logs"), ["csv"]))
+
+    def correction() -> float:
+        return float(np.abs(model.predict(observation, deterministic=True)[0]).mean())
+
+    before = correction()
+    assert before > 0.4
+    for _ in range(100):
+        model._regularise_towards_prior(64)
+    assert correction() < 0.3 * before
+    with pytest.raises(TdcrError, match="needs a warm-start policy \\(init\\) or a residual guide"):
+        initialise(
+            build_model(local_env(), SacConfig(seed=0), WarmStartConfig(prior_regularisation=1.0)),
+            WarmStartConfig(prior_regularisation=1.0),
+            None,
+        )
+
+
 # --- guides ------------------------------------------------------------------------------------
 def test_residual_and_jump_start_wrappers_pass_the_env_checkers(student):
     guide = PolicyFile(student)

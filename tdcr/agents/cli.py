@@ -138,7 +138,8 @@ def make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid
     "--guide",
     type=EXISTING_FILE,
     default=None,
-    help="Policy file of the residual base or jump-start guide (warm-start 'guide' mode).",
+    help="Policy file, or MPC controller file (`tdcr mpc export`), of the residual base or "
+    "jump-start guide (warm-start 'guide' mode).",
 )
 @out_option("runs/train")
 @click.option(
@@ -221,7 +222,8 @@ def train(
 @force_option
 @json_option
 def evaluate(policy, reference, out, force, as_json, **spec_options) -> None:
-    """Run a policy file deterministically: metrics (mm) and a plot like thesis figs. 4.11/4.12."""
+    """Run a policy file (or an MPC controller file of `tdcr mpc export`) deterministically:
+    metrics (mm) and a plot like thesis figs. 4.11/4.12."""
     from tdcr.agents.evaluate import evaluate_policy
 
     refuse_existing(out, force, "rollout.npz", "rollout.png")

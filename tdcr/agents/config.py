@@ -210,7 +210,8 @@ class WarmStartConfig(JsonConfig):
     """Weight β of ‖μ(s) − μ₀(s)‖², the squared distance of the actor's mean action from the
     initial (warm-started) actor's, minimised in one extra actor step per plant step (after
     that step's ``gradient_steps`` SAC updates) on a replay batch (behaviour regularisation
-    towards the prior, as in TD3+BC or kickstarting). 0: off."""
+    towards the prior, as in TD3+BC or kickstarting). A residual agent without an initial
+    actor is pulled towards no correction (its guide alone). 0: off."""
     prior_pull: Literal["plant_step", "update"] = "plant_step"
     """When the pull towards the prior acts: ``plant_step``, one extra actor step per plant
     step (above); ``update``, a term of every actor update's loss (at UTD k, k pulls per plant

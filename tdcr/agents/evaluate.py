@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.agents.policy_file import PolicyFile, check_fits
+from tdcr.agents.policy_file import PolicyFile, check_controller, load_controller
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs import NarxBackend, PlantBackend
 from tdcr.envs.evaluation import (
@@ -44,12 +44,12 @@ def student_rollouts(
 
 
 def evaluate_policy(policy_path: Path, spec: RunSpec, reference: Reference, out: Path) -> dict:
-    """``tdcr evaluate``: ``policy_path`` deterministically on ``spec`` (the local goal held, or
+    """``tdcr evaluate``: ``policy_path`` (a policy file, or an MPC controller file of
+    ``tdcr mpc export``) deterministically on ``spec`` (the local goal held, or
     the global ``reference``): metrics (mm), ``rollout.png`` and ``rollout.npz`` in ``out``."""
-    policy = PolicyFile(policy_path)
+    policy = load_controller(policy_path)
     assembled = assemble(spec)
-    fits = {"observation_size": policy.observation_size, "action_size": policy.action_size}
-    check_fits(fits, int(assembled.env.observation_space.shape[0]), 2, None, str(policy_path))
+    check_controller(policy, assembled.env, str(policy_path))
     description = assembled.description
     if spec.task == "local":
         target = np.tile(description["goal_mm"], (STEPS_PER_GOAL, 1))

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.agents.policy_file import PolicyFile
-from tdcr.agents.setup import RunSpec, assemble
+from tdcr.agents.setup import RunSpec, assemble, make_backend
 from tdcr.control import MpcConfig, MpcController
+from tdcr.control.controller_file import save_mpc_controller
 from tdcr.envs import Backend, PlantBackend
 from tdcr.envs.evaluation import Policy, global_reference, plot_rollout, rollout
 from tdcr.io import write_bytes_atomic, write_json_atomic
@@ -28,12 +29,25 @@ from tdcr.sysid.narx import NarxModel
 
 REFERENCES = ("step", "skew")
 BACKENDS = ("model", "plant")
+CONTROLLER_FILE = "mpc_controller.json"
+"""The name ``tdcr mpc export`` and the pipeline's ``mpc`` stage give the controller file."""
 
 
 def controller_for(model: NarxModel, backend, config: MpcConfig) -> MpcController:
     """An MPC controller matched to ``backend``: its workspace, tendon limit and action delay."""
     config = replace(config, action_delay_steps=backend.action_delay_steps)
     return MpcController(model, config, workspace=backend.workspace, tendon_limit_mm=backend.tendon_limit_mm)
+
+
+def export_mpc(
+    model_path: Path, config: MpcConfig, path: Path, backend: str = "plant", twin_config: dict | None = None
+) -> Path:
+    """Write MPC on ``model_path`` as a controller file matched to ``backend`` (its workspace,
+    tendon limit and action delay; the plant: the twin of ``twin_config``), for use as a
+    residual guide or wherever a policy file is read (:func:`tdcr.agents.policy_file.load_controller`)."""
+    spec = RunSpec(backend=backend, model_path=str(model_path), twin_config=twin_config or {})
+    controller = controller_for(NarxModel.load(Path(model_path)), make_backend(spec), config)
+    return save_mpc_controller(Path(path), Path(model_path), controller)
 
 
 class TimedPolicy:

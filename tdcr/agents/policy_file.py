@@ -3,7 +3,9 @@
 A policy file is a ``torch.save`` of a plain dict (tensors, strings, numbers, lists),
 read back with ``torch.load(weights_only=True)``, so loading never runs code. It holds the
 actor's ``state_dict`` (``latent_pi``, ``mu``, ``log_std``), the observation and action
-sizes, the hidden layers and free-form metadata (how it was made).
+sizes, the hidden layers and free-form metadata (how it was made). :func:`load_controller`
+reads either a policy file or an MPC controller file (:mod:`tdcr.control.controller_file`),
+whichever a path names: both deploy as ``observation → action``.
 
 A warm start (:func:`warm_start`) copies these weights into a new SB3 SAC actor. That is
 the thesis's method: the actor is initialised; the critics, their targets, the entropy
@@ -19,6 +21,10 @@ from typing import Any
 import torch
 
 from tdcr.agents.guides import residual_action
+from tdcr.control import MpcController
+from tdcr.control.controller_file import check_controller_fits, is_controller_file, load_mpc_controller
+from tdcr.envs.evaluation import Policy
+from tdcr.envs.reach import FRAME
 from tdcr.errors import TdcrError
 from tdcr.io import atomic_path
 
@@ -182,8 +188,9 @@ class PolicyFile:
         self.net_arch = list(payload["net_arch"])
         self.metadata = payload["metadata"]
         residual = self.metadata.get("residual_of")
-        self.guide = PolicyFile(Path(residual["guide"])) if residual else None
-        """A residual agent's base policy (file named in the metadata), else None."""
+        self.guide = load_controller(Path(residual["guide"])) if residual else None
+        """A residual agent's base controller (policy or controller file named in the
+        metadata), else None."""
         self.residual_scale = float(residual["scale"]) if residual else 0.0
 
     def mean_actions(self, observations: torch.Tensor) -> torch.Tensor:
@@ -201,6 +208,14 @@ class PolicyFile:
         return residual_action(self.guide, self.residual_scale, observation, own)
 
 
+def load_controller(path: Path) -> Policy:
+    """A deployable controller read from a file: an MPC controller file (``.json``, written by
+    ``tdcr mpc export``; stateful, so every call of this gives a fresh one) or a policy file."""
+    if is_controller_file(path):
+        return load_mpc_controller(path)
+    return PolicyFile(path)
+
+
 def check_policy_file(
     path: Path, observation_size: int, action_size: int, net_arch: list[int] | None
 ) -> None:
@@ -210,3 +225,21 @@ def check_policy_file(
     policy = PolicyFile(path)
     payload = {"observation_size": policy.observation_size, "action_size": policy.action_size}
     check_fits({**payload, "net_arch": policy.net_arch}, observation_size, action_size, net_arch, str(path))
+
+
+def check_controller(controller: Policy, env, source: str) -> None:
+    """Refuse a controller (from :func:`load_controller`) that does not fit the reach env
+    ``env``: a network for another observation or action size, or an MPC controller that needs
+    more frames than ``env`` stacks or was exported for another backend."""
+    observation_size = int(env.observation_space.shape[0])
+    if not isinstance(controller, MpcController):
+        sizes = {"observation_size": controller.observation_size, "action_size": controller.action_size}
+        check_fits(sizes, observation_size, int(env.action_space.shape[0]), None, source)
+        return
+    frames = observation_size // FRAME
+    if controller.frames_needed() > frames:
+        raise TdcrError(
+            f"controller {source} needs {controller.frames_needed()} observed frames; "
+            f"the environment stacks {frames}"
+        )
+    check_controller_fits(controller, env.unwrapped.backend, source)

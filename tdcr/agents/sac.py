@@ -31,7 +31,7 @@ from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.critics import RegularisedCriticPolicy, critic_update
 from tdcr.agents.fused import NO_SMOOTHNESS, ActionSmoothness, ActorTerms, fused_train
 from tdcr.agents.guides import JumpStart
-from tdcr.agents.policy_file import PolicyFile, mean_action, save_actor_of
+from tdcr.agents.policy_file import PolicyFile, load_controller, mean_action, save_actor_of
 from tdcr.agents.replay import MixedReplayBuffer
 from tdcr.agents.warm_setup import (
     attach_prior_policy,
@@ -276,7 +276,7 @@ def train_sac(
     checkpoint = folder / "checkpoint"
     state = TrainState()
     warm = warm or WarmStartConfig()
-    guide = PolicyFile(guide_policy) if guide_policy else None
+    guide = load_controller(guide_policy) if guide_policy else None
     env = wrap_with_guide(env, warm, guide)
     if resume:
         model, state.evaluations = resume_model(checkpoint, env, config, warm, init_policy)
@@ -291,7 +291,8 @@ def train_sac(
         }
         model = start_model(folder, env, config, warm, init_policy, record, run_metadata or {})
     model.set_logger(configure(str(folder / "logs"), ["csv", "tensorboard"]))
-    policy = deployed_policy(model, warm, guide)
+    # An MPC guide has a state (warm start, disturbance estimate): the evaluations get their own.
+    policy = deployed_policy(model, warm, load_controller(guide_policy) if guide_policy else None)
 
     def keep_best(best: dict[str, Any]) -> None:
         metadata = policy_metadata(model, warm, guide_policy, run_metadata)

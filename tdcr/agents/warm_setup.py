@@ -15,7 +15,7 @@ from stable_baselines3 import SAC
 from tdcr.agents.config import WarmStartConfig
 from tdcr.agents.critics import pretrain_critic
 from tdcr.agents.guides import JumpStart, ResidualAction, residual_policy
-from tdcr.agents.policy_file import PolicyFile, warm_start
+from tdcr.agents.policy_file import PolicyFile, check_controller, warm_start
 from tdcr.envs.evaluation import Policy
 from tdcr.errors import TdcrError
 
@@ -47,6 +47,7 @@ def wrap_with_guide(env, warm: WarmStartConfig, guide: Policy | None):
         return env
     if guide is None:
         raise TdcrError(f"guide mode {warm.guide!r} needs a guide policy file")
+    check_controller(guide, env, "guide")
     if warm.guide == "residual":
         return ResidualAction(env, guide, warm.residual_scale)
     return JumpStart(env, guide, warm.jump_start_steps, warm.jump_start_until)
@@ -60,14 +61,30 @@ def deployed_policy(model: SAC, warm: WarmStartConfig, guide: Policy | None) -> 
     return agent
 
 
+class NoCorrection:
+    """The prior of a residual agent that starts from its guide: a mean correction of 0."""
+
+    def __init__(self, action_size: int) -> None:
+        self.action_size = action_size
+
+    def mean_actions(self, observations: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(len(observations), self.action_size)
+
+
 def attach_prior_policy(model, warm: WarmStartConfig, init_policy: Path | None) -> None:
-    """Give ``model`` the prior μ₀ its regularisation pulls towards (the warm-start policy
-    file; it is not saved with the model, so a resume attaches it again)."""
+    """Give ``model`` the prior μ₀ its regularisation pulls towards: the warm-start policy
+    file, or for a residual agent without one no correction (the guide alone). It is not
+    saved with the model, so a resume attaches it again."""
     if not warm.prior_regularisation:
         return
-    if init_policy is None:
-        raise TdcrError("prior_regularisation needs a warm-start policy (init) to stay close to")
-    model.prior_policy = PolicyFile(init_policy)
+    if init_policy is not None:
+        model.prior_policy = PolicyFile(init_policy)
+    elif warm.guide == "residual":
+        model.prior_policy = NoCorrection(int(model.action_space.shape[0]))
+    else:
+        raise TdcrError(
+            "prior_regularisation needs a warm-start policy (init) or a residual guide to stay close to"
+        )
 
 
 def initialise(model, warm: WarmStartConfig, init_policy: Path | None) -> dict[str, Any]:

@@ -217,8 +217,9 @@ def _robust_sim_expert(ctx: Context) -> dict:
 
 def _mpc(ctx: Context) -> dict:
     """MPC on the identified model beside the student (seed 0) and the sim experts, on the
-    evaluation protocol, on the model and on the twin (the report's controller table)."""
-    from tdcr.agents.mpc import controllers_on_protocol
+    evaluation protocol, on the model and on the twin (the report's controller table), and
+    MPC for the twin as a controller file (a residual guide for `tdcr train` and studies)."""
+    from tdcr.agents.mpc import CONTROLLER_FILE, controllers_on_protocol, export_mpc
     from tdcr.control import MpcConfig
 
     policies = {
@@ -227,9 +228,10 @@ def _mpc(ctx: Context) -> dict:
         "robust_sim_expert": ctx.path("robust_sim_expert/best_policy.pt"),
     }
     config = MpcConfig(horizon=ctx.profile.mpc_horizon, iterations=ctx.profile.mpc_iterations)
-    return controllers_on_protocol(
-        ctx.path("sysid/model.npz"), config, policies, ctx.path("mpc"), ctx.twin.to_dict()
-    )
+    model = ctx.path("sysid/model.npz")
+    controller = export_mpc(model, config, ctx.path("mpc") / CONTROLLER_FILE, "plant", ctx.twin.to_dict())
+    payload = controllers_on_protocol(model, config, policies, ctx.path("mpc"), ctx.twin.to_dict())
+    return {**payload, "controller_file": str(controller)}
 
 
 def _report(ctx: Context) -> dict:
@@ -292,7 +294,7 @@ STAGES = [
         "mpc",
         ("mpc_horizon", "mpc_iterations"),
         ("identify", "clone", "sim_expert", "robust_sim_expert"),
-        ("mpc/mpc.json", "mpc/mpc_plant_step.png"),
+        ("mpc/mpc.json", "mpc/mpc_plant_step.png", "mpc/mpc_controller.json"),
         _mpc,
     ),
     Stage(

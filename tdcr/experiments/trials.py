@@ -10,7 +10,6 @@ local process pool (default) or Ray (``ray`` extra; ``address`` joins an existin
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from collections.abc import Callable, Iterable
@@ -21,7 +20,7 @@ from typing import Any
 from tqdm import tqdm
 
 from tdcr.errors import TdcrError
-from tdcr.io import json_differences, write_json_atomic
+from tdcr.io import file_digest, json_differences, write_json_atomic
 
 EXECUTORS = ("local", "ray")
 """Where trials run: a local process pool, or Ray."""
@@ -30,13 +29,6 @@ TRIAL_RESULT = "trial.json"
 ``result.json``, which training writes before the final rollout.)"""
 TRIAL_SPEC = "trial_spec.json"
 """Written when a trial starts: :func:`trial_record` of the trial."""
-
-
-def file_digest(path: str) -> str:
-    """SHA-256 of a file's content, or a note that it is missing."""
-    if not Path(path).is_file():
-        return "missing"
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def trial_record(trial: dict[str, Any]) -> dict[str, Any]:

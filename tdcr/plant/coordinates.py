@@ -30,6 +30,10 @@ class Workspace:
             raise ValueError(f"workspace must map x, y, z to [min, max]. Got {workspace_mm!r}") from error
         return cls(bounds[:, 0], bounds[:, 1])
 
+    def to_dict(self) -> dict[str, list[float]]:
+        """``{"x": [min, max], ...}``, the inverse of :meth:`from_dict`."""
+        return {axis: [float(self.low_mm[i]), float(self.high_mm[i])] for i, axis in enumerate("xyz")}
+
     @property
     def span_mm(self) -> np.ndarray:
         return self.high_mm - self.low_mm

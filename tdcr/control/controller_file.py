@@ -1,0 +1,96 @@
+"""An MPC controller as a file, so that it can be named wherever a policy file is: the
+residual guide of a SAC run or a study arm (SAC then learns a correction on top of MPC),
+``tdcr evaluate``, a residual agent's deployed policy.
+
+The file is JSON: the NARX model's path and SHA-256 (a model retrained under the same name is
+refused, not silently used), the :class:`~tdcr.control.MpcConfig` (with the action delay of
+the backend it was made for) and the workspace and tendon limit that the observations are
+normalised in. Everything a controller needs is in the file; nothing is taken from the run
+that loads it, which instead checks that the two agree (:func:`check_controller_fits`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from tdcr.control.config import MpcConfig
+from tdcr.control.mpc import MpcController
+from tdcr.errors import TdcrError, refuse_unknown_keys
+from tdcr.io import file_digest, write_json_atomic
+from tdcr.plant.coordinates import Workspace
+from tdcr.sysid.narx import NarxModel
+
+CONTROLLER_FORMAT = "tdcr-mpc-controller"
+CONTROLLER_SUFFIX = ".json"
+"""Controller files are ``.json``; policy files (networks) are ``.pt``."""
+
+
+def is_controller_file(path: str | Path) -> bool:
+    """Does ``path`` name a controller file rather than a policy file?"""
+    return Path(path).suffix == CONTROLLER_SUFFIX
+
+
+def save_mpc_controller(path: Path, model_path: Path, controller: MpcController) -> Path:
+    """Write ``controller`` (predicting with the model file ``model_path``) to ``path``."""
+    if not is_controller_file(path):
+        raise TdcrError(f"a controller file must end in {CONTROLLER_SUFFIX}. Got {path}")
+    payload = {
+        "format": CONTROLLER_FORMAT,
+        "model": str(Path(model_path).resolve()),
+        "model_sha256": file_digest(model_path),
+        "config": controller.config.to_dict(),
+        "workspace_mm": controller.workspace.to_dict(),
+        "tendon_limit_mm": controller.limit_mm,
+    }
+    write_json_atomic(Path(path), payload)
+    return Path(path)
+
+
+def load_mpc_controller(path: Path) -> MpcController:
+    """The MPC controller a controller file describes, with a fresh state."""
+    try:
+        payload = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        raise TdcrError(f"cannot read controller file {path}: {error}") from error
+    if not isinstance(payload, dict) or payload.get("format") != CONTROLLER_FORMAT:
+        raise TdcrError(
+            f"{path} is not a controller file (format {CONTROLLER_FORMAT!r}); "
+            "write one with `tdcr mpc export`"
+        )
+    model_path = Path(payload["model"])
+    if file_digest(model_path) != payload["model_sha256"]:
+        raise TdcrError(
+            f"controller file {path}: its model {model_path} is missing or has changed since "
+            "the controller was exported; export it again (`tdcr mpc export`)"
+        )
+    config = dict(payload["config"])
+    refuse_unknown_keys(config, MpcConfig.__dataclass_fields__, f"{path}: unknown MPC setting(s)")
+    config["tracking_weights"] = tuple(config["tracking_weights"])
+    return MpcController(
+        NarxModel.load(model_path),
+        MpcConfig(**config),
+        workspace=Workspace.from_dict(payload["workspace_mm"]),
+        tendon_limit_mm=float(payload["tendon_limit_mm"]),
+    )
+
+
+def check_controller_fits(controller: MpcController, backend, source: str) -> None:
+    """Refuse a controller made for another backend than ``backend`` (an env backend: its
+    ``workspace``, ``tendon_limit_mm`` and ``action_delay_steps``), whose observations it would
+    decode in the wrong coordinates or one frame off."""
+    problems = []
+    delay = controller.config.action_delay_steps
+    if delay != backend.action_delay_steps:
+        problems.append(f"action delay {delay} ≠ {backend.action_delay_steps} steps")
+    if abs(controller.limit_mm - backend.tendon_limit_mm) > 1e-9:
+        problems.append(f"tendon limit {controller.limit_mm} ≠ {backend.tendon_limit_mm} mm")
+    if np.abs(controller.workspace.bounds_mm - backend.workspace.bounds_mm).max() > 1e-6:
+        problems.append("its workspace differs")
+    if problems:
+        raise TdcrError(
+            f"controller {source} was exported for another backend ({'; '.join(problems)}); "
+            "export it for this one (`tdcr mpc export --backend ...`)"
+        )
