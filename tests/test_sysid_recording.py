@@ -170,7 +170,8 @@ def test_collect_resume_after_kill_9_continues_the_excitation_and_marks_the_seam
     assert len(before) == 120 and not before.complete  # three flushes of 40 rows survived
 
     assert main([*options, "--samples", "500", "--resume"]) == 2
-    assert "identification.parquet: cannot resume" in capsys.readouterr().err
+    refused = capsys.readouterr().err
+    assert "identification.parquet: cannot resume" in refused and "(run: 300, now: 500)" in refused
     assert len(read_recording(path)) == 120  # the refused resume left the journal alone
 
     assert main([*options, "--samples", "300", "--resume", "--json"]) == 0

@@ -8,6 +8,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from tdcr.io import json_differences
 from tdcr.plant import Plant
 from tdcr.plant.safety import SafePlant, safe_plant
 from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
@@ -40,27 +41,15 @@ RESUME_CHECKED = ("kind", "excitation", "n_planned", "rate_hz", "plant")
 """Metadata a resumed run must share with the run it continues."""
 
 
-def first_difference(recorded: Any, planned: Any, name: str) -> tuple[str, Any, Any] | None:
-    """The first (dotted field, recorded, planned) where two JSON values differ, or None."""
-    if isinstance(recorded, dict) and isinstance(planned, dict):
-        for key in sorted(recorded.keys() | planned.keys()):
-            found = first_difference(recorded.get(key), planned.get(key), f"{name}.{key}")
-            if found:
-                return found
-        return None
-    return None if recorded == planned else (name, recorded, planned)
-
-
 def check_resumable(earlier: Recording, metadata: dict[str, Any], path: Path) -> None:
     """Refuse to continue ``earlier`` with a run described by another ``metadata``."""
     planned = json.loads(json.dumps(metadata))
     for key in RESUME_CHECKED:
-        found = first_difference(earlier.metadata.get(key), planned[key], key)
-        if found:
-            field, old, new = found
+        differences = json_differences(earlier.metadata.get(key), planned[key], key)
+        if differences:
             raise RecordingError(
-                f"{path}: cannot resume: it was recorded with {field}={old!r}, this run has "
-                f"{field}={new!r}; repeat the original options, or pass --force to record it afresh"
+                f"{path}: cannot resume: this run differs from the recorded one in "
+                f"{differences[0]}; repeat the original options, or pass --force to record it afresh"
             )
     if len(earlier) > planned["n_planned"]:
         raise RecordingError(
