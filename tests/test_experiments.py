@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tdcr.agents.setup import RunSpec
+from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control.controller_file import load_mpc_controller
 from tdcr.errors import TdcrError
 from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
@@ -250,7 +250,9 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["missing_figures"] == []
     assert set(summary["sample_complexity"]["arms"]) == {"random", "student", "sim_expert"}
-    assert {"rlpd", "residual", "jump_start", "crossq", "robust_sim_expert"} <= set(summary["beyond"]["arms"])
+    assert {"rlpd", "residual", "jump_start", "crossq", "robust_sim_expert", "mpc_residual"} <= set(
+        summary["beyond"]["arms"]
+    )
     assert set(summary["global"]["arms"]) == {
         "random",
         "shaped",
@@ -284,8 +286,13 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
         for run in mpc["controllers"]["mpc"][backend].values():
             assert run["max_rate_mm"] <= 2.0 + 1e-6 and run["max_command_mm"] <= 8.0 + 1e-6
     assert mpc["controllers"]["mpc"]["plant"]["step"]["solves"] == 12 * 200
-    controller = load_mpc_controller(tmp_path / "mpc" / "mpc_controller.json")  # MPC for the twin
+    controller_file = tmp_path / "mpc" / "mpc_controller.json"  # MPC for the twin
+    controller = load_mpc_controller(controller_file)
     assert controller.config.horizon == 10 and controller.config.action_delay_steps == 1
+    # the beyond stage's residual on it starts as MPC: its first evaluation is MPC's own
+    residual = json.loads((tmp_path / "beyond/trials/mpc_residual-seed0/trial.json").read_text())
+    local = assemble(RunSpec(backend="plant", task="local"))
+    assert residual["evaluations"][0]["score_mm"] == local.evaluator(controller)["score_mm"]
     lines.clear()
     run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
     assert all("up to date, skipped" in line for line in lines)
@@ -294,8 +301,9 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
 
 def test_the_mpc_stage_reruns_when_its_budget_changes_and_resumes_otherwise(tmp_path):
     """The runner with the real stage declarations (reads, upstream, outputs) and recording
-    stand-ins for their work: an unchanged run skips everything, a new MPC horizon reruns MPC
-    and the report only, a deleted MPC output reruns MPC."""
+    stand-ins for their work: an unchanged run skips everything, a new MPC horizon reruns MPC,
+    the study arm that runs on MPC's controller file (beyond) and the report only, a deleted
+    MPC output reruns MPC."""
     ran: list[str] = []
 
     def stand_in(stage):
@@ -316,8 +324,8 @@ def test_the_mpc_stage_reruns_when_its_budget_changes_and_resumes_otherwise(tmp_
     run_stages(stages, tmp_path, quick, twin, log=lambda _: None)
     assert ran == []
     run_stages(stages, tmp_path, replace(quick, mpc_horizon=30), twin, log=lambda _: None)
-    assert ran == ["mpc", "report"]
+    assert ran == ["mpc", "beyond", "report"]
     ran.clear()
     (tmp_path / "mpc" / "mpc.json").unlink()
     run_stages(stages, tmp_path, replace(quick, mpc_horizon=30), twin, log=lambda _: None)
-    assert ran == ["mpc", "report"]
+    assert ran == ["mpc", "beyond", "report"]

@@ -24,6 +24,9 @@ jump_start                 the student acts for the first 150 steps of each epis
                            0 over 6,000 steps; the agent starts random
 droq                       from scratch, critics with dropout 0.01 + LayerNorm, UTD 5
 crossq                     from scratch, sb3-contrib CrossQ (UTD 1)
+mpc_residual               agent learns a correction of ±10 % of the range on top of MPC (the
+                           ``mpc`` stage's controller file), pulled towards no correction in
+                           every actor update, 1,000 critic-only plant steps
 ========================== =====================================================================
 """
 
@@ -40,12 +43,28 @@ PRIOR_STD = 0.1
 """Exploration std of a warm-started actor (±0.8 mm of tendon before tanh)."""
 HIGH_UTD = 4
 """Gradient steps per plant step of the RLPD arms (≈ 16 ms per plant step: inside 25 ms)."""
+MPC_RESIDUAL_WARM = WarmStartConfig(
+    guide="residual",
+    residual_scale=0.1,
+    initial_action_std=PRIOR_STD,
+    critic_only_steps=1000,
+    prior_regularisation=1.0,
+    prior_pull="update",
+)
+"""The residual on MPC that kept MPC's precision over 10 seeds (``mpc_residual_pulled`` in
+benchmarks/RESULTS.md: 0.40 mm final on the twin's local task)."""
+MPC_RESIDUAL_SAC = {"learner": "fused", "ent_coef": "auto_0.001", "learning_rate": 1e-4, "batch_size": 256}
 
 
 def beyond_arms(
-    students: list[str], prior_data: list[str], sim_expert: str, robust_sim_expert: str | None
+    students: list[str],
+    prior_data: list[str],
+    sim_expert: str,
+    robust_sim_expert: str | None,
+    mpc_controller: str | None = None,
 ) -> dict[str, Arm]:
-    """The arms of :mod:`tdcr.experiments.beyond` (``robust_sim_expert`` only if given)."""
+    """The arms of :mod:`tdcr.experiments.beyond` (``robust_sim_expert`` and ``mpc_residual``
+    only if their files are given)."""
     prior = tuple(prior_data)
     init = tuple(students)
     critic = {"prior_data": prior, "critic_pretrain_steps": 2000, "critic_only_steps": 1000}
@@ -83,6 +102,8 @@ def beyond_arms(
     }
     if robust_sim_expert:
         arms["robust_sim_expert"] = Arm(init=(robust_sim_expert,))
+    if mpc_controller:
+        arms["mpc_residual"] = Arm(guide=(mpc_controller,), warm=MPC_RESIDUAL_WARM, sac=MPC_RESIDUAL_SAC)
     return arms
 
 

@@ -284,18 +284,18 @@ STAGES = [
         _robust_sim_expert,
     ),
     Stage(
-        "beyond",
-        ("seeds", "beyond_episodes", "study_evaluations"),
-        ("clone", "sim_expert", "robust_sim_expert"),
-        ("beyond/study.json",),
-        plant_stages.beyond_stage,
-    ),
-    Stage(
         "mpc",
         ("mpc_horizon", "mpc_iterations"),
         ("identify", "clone", "sim_expert", "robust_sim_expert"),
         ("mpc/mpc.json", "mpc/mpc_plant_step.png", "mpc/mpc_controller.json"),
         _mpc,
+    ),
+    Stage(
+        "beyond",
+        ("seeds", "beyond_episodes", "study_evaluations"),
+        ("clone", "sim_expert", "robust_sim_expert", "mpc"),
+        ("beyond/study.json",),
+        plant_stages.beyond_stage,
     ),
     Stage(
         "robustness",

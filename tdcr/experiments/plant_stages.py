@@ -19,6 +19,7 @@ def beyond_stage(ctx: Context) -> dict:
         prior_data(ctx),
         str(ctx.path("sim_expert/best_policy.pt")),
         str(ctx.path("robust_sim_expert/best_policy.pt")),
+        str(ctx.path("mpc/mpc_controller.json")),
     )
     config = study_config(
         ctx, arms, ctx.profile.beyond_episodes, ctx.profile.study_evaluations, ctx.profile.seeds
