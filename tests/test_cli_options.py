@@ -277,6 +277,6 @@ def test_collect_resume_of_a_finished_run_with_other_samples_is_refused(tmp_path
     sizes = ["--validation-samples", "100", "--step-samples", "80", "--out", str(tmp_path / "s")]
     run_json(capsys, "sysid", "collect", "--samples", "100", *sizes)
     err = refused(capsys, "sysid", "collect", "--samples", "150", *sizes, "--resume")
-    assert "n_planned=100" in err and "n_planned=150" in err
+    assert "n_planned (run: 100, now: 150)" in err
     kept = run_json(capsys, "sysid", "collect", "--samples", "100", *sizes, "--resume")
     assert kept["identification"]["samples"] == 100
