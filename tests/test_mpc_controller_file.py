@@ -134,3 +134,11 @@ def test_cli_exports_mpc_and_evaluates_and_trains_with_the_controller_file(tmp_p
     assert main([*train, "--evaluations", "2", "--out", str(tmp_path / "run"), "--json"]) == 0
     trained = json.loads(capsys.readouterr().out)
     assert trained["initial_score_mm"] == trained["final_score_mm"] < 0.05
+    # exported for the plant (one step of action delay), refused on the model before a run starts
+    assert main([*export, "--backend", "plant", "--out", str(tmp_path / "plant")]) == 0
+    capsys.readouterr()
+    plant_controller = str(tmp_path / "plant" / "mpc_controller.json")
+    other = ["train", *spec, "--guide", plant_controller, "--warm-start", str(warm), "--steps", "200"]
+    assert main([*other, "--out", str(tmp_path / "refused")]) == 2
+    assert "exported for another backend (action delay 1 ≠ 0 steps" in capsys.readouterr().err
+    assert not (tmp_path / "refused").exists()

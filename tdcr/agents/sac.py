@@ -31,9 +31,10 @@ from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.critics import RegularisedCriticPolicy, critic_update
 from tdcr.agents.fused import NO_SMOOTHNESS, ActionSmoothness, ActorTerms, fused_train
 from tdcr.agents.guides import JumpStart
-from tdcr.agents.policy_file import PolicyFile, load_controller, mean_action, save_actor_of
+from tdcr.agents.policy_file import PolicyFile, check_controller, load_controller, mean_action, save_actor_of
 from tdcr.agents.replay import MixedReplayBuffer
 from tdcr.agents.warm_setup import (
+    NoCorrection,
     attach_prior_policy,
     deployed_policy,
     initialise,
@@ -85,7 +86,7 @@ class TdcrSAC(SAC):
         self.policy_warmup = policy_warmup
         self.critic_only_steps = critic_only_steps
         self.prior_regularisation = prior_regularisation
-        self.prior_policy: PolicyFile | None = None
+        self.prior_policy: PolicyFile | NoCorrection | None = None
         super().__init__(*args, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
@@ -277,6 +278,8 @@ def train_sac(
     state = TrainState()
     warm = warm or WarmStartConfig()
     guide = load_controller(guide_policy) if guide_policy else None
+    if guide is not None:  # before the run folder is made
+        check_controller(guide, env, str(guide_policy))
     env = wrap_with_guide(env, warm, guide)
     if resume:
         model, state.evaluations = resume_model(checkpoint, env, config, warm, init_policy)

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.policy_file import check_controller, check_policy_file, load_controller
+from tdcr.agents.policy_file import check_policy_file
 from tdcr.agents.sac import train_sac
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.errors import TdcrError
@@ -72,10 +72,8 @@ def train_run(run: TrainRun, out: Path, resume: bool, checkpoint_every: int = 20
         refuse_changed_resume(out / "run.json", run.defining(), defaults)
     assembled = assemble(run.spec)
     observations = int(assembled.env.observation_space.shape[0])
-    if run.init_policy is not None:  # before the run folder is made
+    if run.init_policy is not None:  # before the run folder is made (train_sac checks the guide)
         check_policy_file(run.init_policy, observations, 2, list(run.sac.net_arch))
-    if run.guide is not None:
-        check_controller(load_controller(run.guide), assembled.env, str(run.guide))
     result = train_sac(
         assembled.env,
         run.sac,

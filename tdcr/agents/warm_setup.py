@@ -15,7 +15,7 @@ from stable_baselines3 import SAC
 from tdcr.agents.config import WarmStartConfig
 from tdcr.agents.critics import pretrain_critic
 from tdcr.agents.guides import JumpStart, ResidualAction, residual_policy
-from tdcr.agents.policy_file import PolicyFile, check_controller, warm_start
+from tdcr.agents.policy_file import PolicyFile, warm_start
 from tdcr.envs.evaluation import Policy
 from tdcr.errors import TdcrError
 
@@ -47,7 +47,6 @@ def wrap_with_guide(env, warm: WarmStartConfig, guide: Policy | None):
         return env
     if guide is None:
         raise TdcrError(f"guide mode {warm.guide!r} needs a guide policy file")
-    check_controller(guide, env, "guide")
     if warm.guide == "residual":
         return ResidualAction(env, guide, warm.residual_scale)
     return JumpStart(env, guide, warm.jump_start_steps, warm.jump_start_until)
