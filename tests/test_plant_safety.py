@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import ScriptedPlant, TensionPlant
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tdcr.plant import MujocoTwin, Reading, SensorFaultError
 from tdcr.plant.safety import SafePlant, SafetyConfig, safe_plant, safe_twin
@@ -299,3 +301,145 @@ def test_a_safe_stop_ends_a_recording_and_keeps_its_rows(tmp_path):
     recording = read_recording(tmp_path / "run.parquet")
     assert not recording.metadata["complete"] and len(recording) == first + 1
     np.testing.assert_allclose(recording.commands_mm, commands[: first + 1])
+
+
+# --- every reading checked, the reset's included ------------------------------------------
+HEALTHY = {
+    "position_mm": [0.0, 0.0, -195.0],
+    "tendon_displacement_mm": [0.0] * 4,
+    "tendon_tension_n": [0.15] * 4,
+}
+
+
+class ReadingsPlant(ScriptedPlant):
+    """A plant that hands out the given raw readings (field dicts, as a driver would give them:
+    lists, NaN, wrong lengths), resets and steps alike, then healthy ones."""
+
+    def __init__(self, readings: list[dict]) -> None:
+        super().__init__()
+        self.readings = list(readings)
+        self.handed_out: list[dict] = []
+
+    def _next(self, command) -> Reading:
+        self.handed_out.append(self.readings.pop(0) if self.readings else {})
+        fields = {**HEALTHY, **self.handed_out[-1]}
+        return Reading(self.steps * 0.025, command_mm=list(command), **fields)
+
+    def reset(self) -> Reading:
+        self.resets += 1
+        return self._next([0.0, 0.0])
+
+    def step(self, command) -> Reading:
+        self.steps += 1
+        return self._next(np.asarray(command, dtype=float))
+
+
+@pytest.mark.parametrize(
+    ("fault", "reason"),
+    [
+        ({"tendon_tension_n": [0.15, np.nan, 0.15, 0.15]}, "non_finite_stop"),
+        ({"tendon_displacement_mm": [np.inf, 0.0, 0.0, 0.0]}, "non_finite_stop"),
+        ({"tendon_tension_n": [0.15, 0.15, 12.0, 0.15]}, "tension_stop"),
+        ({"tendon_tension_n": [-1e6, 0.15, 0.15, 0.15]}, "tension_stop"),
+        ({"position_mm": [np.nan, 0.0, -195.0]}, "non_finite_stop"),
+    ],
+)
+def test_an_unsafe_reset_reading_is_counted_and_the_reset_tried_again(fault, reason):
+    plant = ReadingsPlant([fault])
+    safe = SafePlant(plant)
+    reading = safe.reset()
+    assert safe.last_interventions == [reason] and safe.interventions[reason] == 1 and plant.resets == 2
+    np.testing.assert_array_equal(reading.tendon_tension_n, [0.15] * 4)
+
+
+def test_a_reset_that_stays_unsafe_is_a_sensor_fault():
+    plant = ReadingsPlant([{"tendon_tension_n": [0.15, 0.15, 0.15, 11.0]}] * 2)
+    with pytest.raises(SensorFaultError, match=r"reset reading was unsafe 2 times.*11\.0"):
+        SafePlant(plant).reset()
+
+
+def test_an_unsafe_reading_after_a_safe_stop_is_caught_too():
+    over = {"tendon_tension_n": [11.0] * 4}
+    plant = ReadingsPlant([{}, over, over])  # reset fine, step 1 over the limit, its reset too
+    safe = SafePlant(plant)
+    safe.reset()
+    reading = safe.step((1.0, 0.0))
+    assert safe.last_interventions == ["tension_stop", "tension_stop"] and plant.resets == 3
+    np.testing.assert_array_equal(reading.tendon_tension_n, [0.15] * 4)
+
+
+def test_a_mis_shaped_reset_reading_is_counted():
+    plant = ReadingsPlant([{"tendon_tension_n": [0.15] * 3}])
+    safe = SafePlant(plant)
+    with pytest.raises(SensorFaultError, match=r"tendon_tension_n has shape \(3,\).*stopped safely"):
+        safe.reset()
+    assert safe.interventions["sensor_fault_stop"] == 1 and plant.resets == 2
+
+
+def test_a_plant_that_gives_lists_is_read_as_arrays():
+    safe = SafePlant(ReadingsPlant([]))
+    for reading in (safe.reset(), safe.step([1.0, 0.0])):
+        for value in (reading.position_mm, reading.tendon_tension_n, reading.command_mm):
+            assert isinstance(value, np.ndarray) and value.dtype == float
+    assert safe.interventions == {}
+
+
+def test_a_reading_of_words_is_a_sensor_fault():
+    with pytest.raises(SensorFaultError, match="tendon_tension_n is not numbers"):
+        Reading(0.0, None, [0.0] * 4, ["high", 0, 0, 0], [0.0, 0.0])
+    with pytest.raises(SensorFaultError, match="time_s is not a number"):
+        Reading("noon", None, [0.0] * 4, [0.15] * 4, [0.0, 0.0])
+
+
+def test_min_tension_must_be_at_most_zero():
+    with pytest.raises(ValueError, match="min_tension_n must be a finite number <= 0"):
+        SafetyConfig(min_tension_n=0.5)
+
+
+numbers = st.one_of(st.floats(-20.0, 20.0), st.sampled_from([np.nan, np.inf, -np.inf, -1e6, 1e6, 10.5, -1.5]))
+raw_readings = st.fixed_dictionaries(
+    {},
+    optional={
+        "tendon_tension_n": st.lists(numbers, min_size=3, max_size=5),
+        "tendon_displacement_mm": st.lists(numbers, min_size=4, max_size=4),
+        "position_mm": st.one_of(st.none(), st.lists(numbers, min_size=2, max_size=3)),
+    },
+)
+
+
+def is_safe(reading: Reading, config: SafetyConfig, limit_n: float) -> bool:
+    tension, displacement = reading.tendon_tension_n, reading.tendon_displacement_mm
+    finite = np.all(np.isfinite(tension)) and np.all(np.isfinite(displacement))
+    position = reading.position_mm is None or np.all(np.isfinite(reading.position_mm))
+    in_range = np.all(tension <= limit_n) and np.all(tension >= config.min_tension_n)
+    return bool(finite and position and in_range and tension.shape == (4,) and displacement.shape == (4,))
+
+
+def raw_is_safe(raw: dict, config: SafetyConfig, limit_n: float) -> bool:
+    fields = {**HEALTHY, **raw}
+    try:
+        reading = Reading(0.0, command_mm=[0.0, 0.0], **fields)
+    except SensorFaultError:
+        return False
+    return is_safe(reading, config, limit_n) and not reading.position_rejected
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(raw_readings, min_size=1, max_size=12))
+def test_no_unsafe_reading_passes_the_layer_reset_or_step(readings):
+    """Whatever the plant reads, at reset or at a step: the caller gets a safe reading, or a
+    :class:`SensorFaultError`, and every unsafe reading the plant gave is counted as a stop.
+    (A sensor fault's own tension reset is the one reading not looked at: the same sensor gave
+    it, and the fault is raised anyway, so each fault accounts for at most two readings.)"""
+    plant = ReadingsPlant(readings)
+    safe = SafePlant(plant)
+    config, limit_n = safe.config, plant.limits.tension_limit_n
+    calls = [safe.reset] + [lambda: safe.step((1.0, 0.0))] * (len(readings) + 2)
+    for call in calls:
+        try:
+            reading = call()
+        except SensorFaultError:
+            continue
+        assert is_safe(reading, config, limit_n), reading
+    unsafe = sum(not raw_is_safe(raw, config, limit_n) for raw in plant.handed_out)
+    assert safe.stops + safe.interventions["sensor_fault_stop"] >= unsafe

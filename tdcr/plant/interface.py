@@ -38,6 +38,17 @@ class InvalidCommandError(ValueError):
     """A command is not two finite numbers, or is out of range in strict mode."""
 
 
+def _float_array(value: object, name: str) -> np.ndarray:
+    """``value`` as a float array (a plant may hand lists or integer arrays); a value that is
+    not numbers is a :class:`SensorFaultError` naming the field."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise SensorFaultError(
+            f"reading's {name} is not numbers ({error}): check the plant's sensor driver"
+        ) from None
+
+
 @dataclass(frozen=True)
 class Reading:
     """One tracker sample and the actuator measurements taken with it.
@@ -45,8 +56,9 @@ class Reading:
     ``position_mm`` is ``None`` when the tracker reported an invalid sample: an invalid
     position is never a zero or NaN that could pass as a number. A non-finite position
     given by a plant is turned into ``None`` here (and ``position_rejected`` set), so it can
-    never reach an observation, a reward or an error. A position that is not 3 numbers, or
-    tensions or displacements that are not 4, raise :class:`SensorFaultError`.
+    never reach an observation, a reward or an error. Every array is stored as a float array
+    (a plant may give lists). A position that is not 3 numbers, tensions or displacements that
+    are not 4, or values that are not numbers raise :class:`SensorFaultError`.
     """
 
     time_s: float
@@ -65,6 +77,15 @@ class Reading:
     """True when the plant gave a non-finite position, which was replaced by ``None``."""
 
     def __post_init__(self) -> None:
+        arrays = ["tendon_tension_n", "tendon_displacement_mm", "command_mm"]
+        for name in arrays if self.position_mm is None else [*arrays, "position_mm"]:
+            object.__setattr__(self, name, _float_array(getattr(self, name), name))
+        try:
+            object.__setattr__(self, "time_s", float(self.time_s))
+        except (TypeError, ValueError) as error:
+            raise SensorFaultError(
+                f"reading's time_s is not a number ({error}): check the plant's clock"
+            ) from None
         for name, size in (("tendon_tension_n", 4), ("tendon_displacement_mm", 4)):
             shape = np.shape(getattr(self, name))
             if shape != (size,):

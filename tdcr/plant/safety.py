@@ -5,11 +5,15 @@
 * nothing non-finite or mis-shaped is sent: the last safe command is held instead;
 * commands stay within ±``tendon_limit_mm`` (clipped);
 * each pair's command changes by at most ``max_step_mm`` per tracker period (rate limit);
-* it fails closed: a tension above ``tension_limit_n``, a non-finite tension or
-  displacement, or a position the plant gave as valid but non-finite triggers a safe stop
-  (a tension-controlled reset), and so do ``watchdog_steps`` invalid readings in a row;
-* a reading that cannot be interpreted (a tension array of the wrong length) stops the
-  plant and raises :class:`~tdcr.plant.interface.SensorFaultError`.
+* it fails closed: a tension above ``tension_limit_n`` or below ``min_tension_n``, a
+  non-finite tension or displacement, or a position the plant gave as valid but non-finite
+  triggers a safe stop (a tension-controlled reset), and so do ``watchdog_steps`` invalid
+  readings in a row;
+* the reading of every reset (the caller's and a safe stop's) is checked the same way: an
+  unsafe one is counted and the reset tried once more; a plant whose reset reading is unsafe
+  twice in a row raises :class:`~tdcr.plant.interface.SensorFaultError`;
+* a reading that cannot be interpreted (a tension array of the wrong length, values that are
+  not numbers) stops the plant and raises :class:`~tdcr.plant.interface.SensorFaultError`.
 
 Every intervention is counted in :attr:`SafePlant.interventions`; the ones of the last
 step are in :attr:`SafePlant.last_interventions`, and a safe stop of the last step (with
@@ -20,7 +24,9 @@ Every path that commands a plant builds it with :func:`safe_plant` or :func:`saf
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,6 +39,10 @@ from tdcr.plant.twin import MujocoTwin
 
 SAFE_STOPS = ("tension_stop", "non_finite_stop", "watchdog_stop", "sensor_fault_stop")
 """Interventions that reset the plant."""
+
+RESET_ATTEMPTS = 2
+"""Resets tried in a row before an unsafe reset reading is a :class:`SensorFaultError`: a
+second tension-controlled reset clears a transient fault; one that persists is the plant's."""
 
 
 class SafeStopError(PlantError):
@@ -57,6 +67,11 @@ class SafetyConfig:
     sets this to its motor's speed limit × 25 ms (README, "Safety layer")."""
     tension_limit_n: float | None = None
     """Tension that triggers a safe stop (N); None: the plant's own limit."""
+    min_tension_n: float = -1.0
+    """Tension below which a reading is a fault that triggers a safe stop (N). A tendon can
+    only pull, so a tension well below zero is a broken or drifting load cell; the 1 N margin
+    below zero leaves room for a load cell's zero offset and noise (the twin's noise is
+    0.01 N around a 0.15 N pretension)."""
     watchdog_steps: int = 20
     """Consecutive invalid readings that trigger a safe stop."""
 
@@ -65,6 +80,8 @@ class SafetyConfig:
             raise ValueError("max_step_mm must be > 0 and watchdog_steps >= 1")
         if self.tension_limit_n is not None and not self.tension_limit_n > 0:
             raise ValueError(f"tension_limit_n must be > 0 or None. Got {self.tension_limit_n}")
+        if not (math.isfinite(self.min_tension_n) and self.min_tension_n <= 0):
+            raise ValueError(f"min_tension_n must be a finite number <= 0. Got {self.min_tension_n}")
 
     def to_dict(self) -> dict:
         """JSON-ready form (for a run's metadata)."""
@@ -129,9 +146,29 @@ class SafePlant(Plant):
         return {**self.config.to_dict(), "tension_limit_n": self._tension_limit}
 
     def reset(self) -> Reading:
+        """The plant's reset, its reading checked (interventions of this reset in
+        :attr:`last_interventions`)."""
+        self.last_interventions = []
+        self.last_stop = None
+        return self._checked_reset()
+
+    def _checked_reset(self) -> Reading:
+        """Reset the plant until its reading is safe, at most :data:`RESET_ATTEMPTS` times."""
         self._last = np.zeros(2)
         self._invalid_run = 0
-        return self.plant.reset()
+        for _ in range(RESET_ATTEMPTS):
+            reading = self._read(self.plant.reset)
+            fault = self._fault(reading)
+            if fault is None:
+                return reading
+            self._intervene(fault)
+            self.last_stop = SafeStop(fault, reading)
+        self._intervene("sensor_fault_stop")
+        raise SensorFaultError(
+            f"the plant's reset reading was unsafe {RESET_ATTEMPTS} times in a row ({fault}: tensions "
+            f"{reading.tendon_tension_n.tolist()} N, displacements {reading.tendon_displacement_mm.tolist()} "
+            "mm): check the load cells, the tendons and the tracker before running again"
+        )
 
     def _intervene(self, reason: str) -> None:
         self.interventions[reason] += 1
@@ -140,7 +177,7 @@ class SafePlant(Plant):
     def _safe_stop(self, reason: str, reading: Reading | None) -> Reading:
         self._intervene(reason)
         self.last_stop = SafeStop(reason, reading)
-        return self.reset()
+        return self._checked_reset()
 
     def safe_command(self, command: object) -> np.ndarray:
         """The command the layer would send for ``command`` now (records interventions)."""
@@ -160,29 +197,51 @@ class SafePlant(Plant):
             self._intervene("rate_limited")
         return limited
 
-    def _checked(self, reading: Reading) -> Reading:
-        """``reading``, or a safe stop's reset reading if ``reading`` must not be trusted."""
+    def _fault(self, reading: Reading) -> str | None:
+        """The safe stop ``reading`` calls for (``non_finite_stop``, ``tension_stop``), or None."""
         finite = np.all(np.isfinite(reading.tendon_tension_n)) and np.all(
             np.isfinite(reading.tendon_displacement_mm)
         )
         if not finite or reading.position_rejected:
-            return self._safe_stop("non_finite_stop", reading)
-        if np.any(reading.tendon_tension_n > self._tension_limit):
-            return self._safe_stop("tension_stop", reading)
+            return "non_finite_stop"
+        tension = reading.tendon_tension_n
+        if np.any(tension > self._tension_limit) or np.any(tension < self.config.min_tension_n):
+            return "tension_stop"
+        return None
+
+    def _checked(self, reading: Reading) -> Reading:
+        """``reading``, or a safe stop's reset reading if ``reading`` must not be trusted."""
+        fault = self._fault(reading)
+        if fault is not None:
+            return self._safe_stop(fault, reading)
         self._invalid_run = 0 if reading.valid else self._invalid_run + 1
         if self._invalid_run >= self.config.watchdog_steps:
             return self._safe_stop("watchdog_stop", reading)
         return reading
 
+    def _read(self, read: Callable[..., Reading], *args: object) -> Reading:
+        """``read(*args)`` (the plant's step, hold or reset); a reading that cannot be
+        interpreted stops the plant, is counted, and raises :class:`SensorFaultError`."""
+        try:
+            return read(*args)
+        except SensorFaultError as error:
+            self._intervene("sensor_fault_stop")
+            self.last_stop = SafeStop("sensor_fault_stop", None)
+            self._stop_after_fault()
+            raise SensorFaultError(f"{error}; the plant was stopped safely (tension reset)") from error
+
+    def _stop_after_fault(self) -> None:
+        """A tension reset after a reading that could not be read; its own reading is not
+        trusted either (the same sensor gave it), only whether the reset raised."""
+        self._last = np.zeros(2)
+        self._invalid_run = 0
+        with contextlib.suppress(SensorFaultError):
+            self.plant.reset()
+
     def _send(self, send: Callable[..., Reading], sent: np.ndarray, *args: float) -> Reading:
         """``send(sent, *args)`` (the plant's step or hold); check what comes back."""
         self._last = sent
-        try:
-            reading = send(sent, *args)
-        except SensorFaultError as error:
-            self._safe_stop("sensor_fault_stop", None)
-            raise SensorFaultError(f"{error}; the plant was stopped safely (tension reset)") from error
-        return self._checked(reading)
+        return self._checked(self._read(send, sent, *args))
 
     def _begin_step(self, command: object) -> np.ndarray:
         self.last_interventions = []
