@@ -8,8 +8,6 @@ from typing import Any
 
 import click
 
-from tdcr.errors import TdcrError
-
 
 def flatten(payload: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     """Nested dict → (dotted key, value) rows for a human table."""
@@ -40,17 +38,6 @@ def emit(payload: dict[str, Any], as_json: bool) -> None:
     width = max((len(key) for key, _ in rows), default=0)
     for key, value in rows:
         click.echo(f"{key:<{width}}  {format_value(value)}")
-
-
-def load_json_object(path: Path) -> dict[str, Any]:
-    """A JSON object from ``path``; a file that is not one is refused with its name."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as error:
-        raise TdcrError(f"{path}: not valid JSON ({error})") from None
-    if not isinstance(data, dict):
-        raise TdcrError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
 
 
 def refuse_existing(folder: Path, force: bool, *markers: str) -> Path:

@@ -6,10 +6,16 @@ import contextlib
 import hashlib
 import json
 import os
+import pickle
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from tdcr.errors import TdcrError
 
 
 def _default_file_mode() -> int:
@@ -57,6 +63,17 @@ def write_json_atomic(path: Path, payload: Any) -> None:
     write_text_atomic(path, json.dumps(payload, indent=2, sort_keys=False) + "\n")
 
 
+def load_json_object(path: Path) -> dict[str, Any]:
+    """A JSON object from ``path``; a file that is not one is refused with its name."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise TdcrError(f"{path}: not valid JSON ({error})") from None
+    if not isinstance(data, dict):
+        raise TdcrError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
 def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
     """Dotted names of the fields where two JSON values differ, with both values."""
     if isinstance(recorded, dict) and isinstance(given_value, dict):
@@ -73,3 +90,80 @@ def file_digest(path: str | Path) -> str:
     if not Path(path).is_file():
         return "missing"
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def read_npz(
+    path: Path, names: tuple[str, ...], what: str, remedy: str, error: type[TdcrError] = TdcrError
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The arrays ``names`` of a NumPy ``.npz`` file that tdcr wrote, and its JSON ``meta`` object.
+
+    Loaded with ``allow_pickle=False``: an object array (a pickle) is refused like an empty,
+    truncated or foreign file, and so is an archive that misses one of ``names`` and ``meta``
+    or holds others, each with ``error("{path}: ...; {remedy}")``, ``what`` naming the kind
+    of file. A missing file raises ``FileNotFoundError`` as it is."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            if not isinstance(archive, np.lib.npyio.NpzFile):
+                raise ValueError("a single array, not an .npz archive")
+            arrays = {name: archive[name] for name in archive.files}
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as problem:
+        raise error(
+            f"{path}: not a readable {what} ({type(problem).__name__}: {problem}); {remedy}"
+        ) from None
+    expected = {*names, "meta"}
+    missing, unknown = sorted(expected - arrays.keys()), sorted(arrays.keys() - expected)
+    if missing or unknown:
+        found = f"misses {missing}" if missing else f"has unknown arrays {unknown}"
+        raise error(f"{path}: {what} {found} (expected {sorted(expected)}); {remedy}")
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except json.JSONDecodeError as problem:
+        raise error(f"{path}: metadata is not JSON ({problem}); {remedy}") from None
+    if not isinstance(meta, dict):
+        raise error(f"{path}: metadata is a JSON {type(meta).__name__}, not an object; {remedy}")
+    return arrays, meta
+
+
+def check_finite_arrays(
+    path: Path, arrays: dict[str, np.ndarray], error: type[TdcrError] = TdcrError
+) -> None:
+    """Refuse an array that is not real numbers or holds NaN or inf, naming it."""
+    for name, array in arrays.items():
+        if array.dtype.kind not in "fiu":
+            raise error(f"{path}: {name} has dtype {array.dtype}, not real numbers")
+        if not np.all(np.isfinite(array)):
+            count = int(np.sum(~np.isfinite(array)))
+            raise error(f"{path}: {name} is not finite ({count} NaN or inf values)")
+
+
+def first_line(problem: BaseException) -> str:
+    """An exception's message cut to one line: the line that names the problem when the
+    message has several (PyTorch's refusal of a pickle spans six, most of them advice)."""
+    lines = [line.strip() for line in str(problem).splitlines() if line.strip()]
+    named = [line for line in lines if "unsupported" in line.lower() or "error" in line.lower()]
+    return (named or lines or [type(problem).__name__])[0]
+
+
+def load_plain_torch(path: Path, what: str, remedy: str, error: type[TdcrError] = TdcrError) -> Any:
+    """``torch.load(path, weights_only=True)``: tensors, numbers, strings and containers only,
+    so loading never runs code. A pickle of anything else is refused unrun, and any other
+    unreadable file too, as ``error`` in one line naming ``path``; ``what`` names the kind of
+    file and ``remedy`` what to do."""
+    import torch  # here, not at the top: the plant and system identification never need PyTorch
+
+    try:
+        return torch.load(Path(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except pickle.UnpicklingError as problem:
+        raise error(
+            f"{path}: holds objects that are not plain data, refused without running them "
+            f"({first_line(problem)}); {remedy}"
+        ) from None
+    except Exception as problem:  # torch raises many types for a damaged file
+        raise error(
+            f"{path}: not a readable {what} ({type(problem).__name__}: {first_line(problem)}); {remedy}"
+        ) from None

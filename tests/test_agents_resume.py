@@ -87,9 +87,17 @@ def test_resumed_run_matches_the_uninterrupted_one_bit_for_bit(tmp_path, spec):
     assert (tmp_path / "resumed" / "evaluations.csv").read_text() == csv_text
     assert csv_text.count("\n") == 1 + len(SCHEDULE)  # header and one row per evaluation
 
-    # Without the env state the resumed run starts a fresh episode, and diverges from there.
-    shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "fresh" / "checkpoint")
-    (tmp_path / "fresh" / "checkpoint" / "environment.npz").unlink()
+    # A checkpoint file that is not what the run wrote is refused, never mended.
+    fresh_checkpoint = tmp_path / "fresh" / "checkpoint"
+    shutil.copytree(tmp_path / "whole" / "checkpoint", fresh_checkpoint)
+    (fresh_checkpoint / "environment.npz").unlink()
+    with pytest.raises(EnvStateError, match=r"environment\.npz: is missing \(SHA-256 recorded"):
+        train(spec, tmp_path / "fresh", resume=True)
+    # A checkpoint written without the env state (an env that cannot be saved, e.g. a bench)
+    # resumes with a fresh episode, and diverges from there.
+    state = json.loads((fresh_checkpoint / "state.json").read_text())
+    state["files"]["environment.npz"] = "missing"
+    (fresh_checkpoint / "state.json").write_text(json.dumps(state))
     fresh = train(spec, tmp_path / "fresh", resume=True).model.replay_buffer
     np.testing.assert_array_equal(fresh.observations[:CHECKPOINT], buffers[1].observations[:CHECKPOINT])
     assert not np.array_equal(fresh.observations[CHECKPOINT:TOTAL], buffers[1].observations[CHECKPOINT:TOTAL])

@@ -270,7 +270,7 @@ def test_model_file_of_another_version_is_refused(tmp_path):
 def test_model_file_with_missing_fields_is_refused(tmp_path):
     path = tmp_path / "model.npz"
     np.savez(path, w1=np.zeros((2, 2)))
-    with pytest.raises(ModelFileError, match=r"misses \['b1', 'w2', 'b2', 'meta'\]"):
+    with pytest.raises(ModelFileError, match=r"misses \['b1', 'b2', 'meta', 'w2'\]"):
         NarxModel.load(path)
     garbage = tmp_path / "garbage.npz"
     garbage.write_bytes(b"not a zip")

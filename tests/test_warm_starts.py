@@ -515,9 +515,9 @@ def test_randomised_backend_scales_the_start_and_targets_come_from_the_nominal_m
 
 
 def test_lone_strings_and_empty_prior_files_are_refused_clearly(tmp_path):
-    with pytest.raises(ValueError, match=r"must be a list, e.g. \['demos.parquet'\]"):
+    with pytest.raises(ValueError, match=r'must be a JSON list, e.g. \["demos.parquet"\]'):
         WarmStartConfig.from_dict({"prior_data": "demos.parquet"})
-    with pytest.raises(ValueError, match="arm init must be a list"):
+    with pytest.raises(ValueError, match=r'arm init must be a JSON list, e\.g\. \["a\.pt"\]'):
         Arm.from_value({"init": "a.pt"})
     with pytest.raises(ValueError, match="unknown RunSpec field"):
         Arm.from_value({"spec": {"motion_penalti": 1.0}})

@@ -156,3 +156,23 @@ def evaluation_schedule(
     fractions = (np.arange(n_evaluations) / (n_evaluations - 1)) ** early
     steps = np.round(fractions * total_steps / episode_steps) * episode_steps
     return sorted({int(min(s, total_steps)) for s in steps} | {int(total_steps)})
+
+
+def checked_evaluation_schedule(
+    total_steps: int, n_evaluations: int, early: float, episode_steps: int = EPISODE_STEPS
+) -> list[int]:
+    """:func:`evaluation_schedule` for a count the user asked for: refused, naming the most
+    this run can hold, when evaluations would fall on the same episode end and be dropped."""
+    schedule = evaluation_schedule(total_steps, n_evaluations, episode_steps, early)
+    if len(schedule) < n_evaluations:
+        most = max(
+            n
+            for n in range(2, n_evaluations)
+            if len(evaluation_schedule(total_steps, n, episode_steps, early)) == n
+        )
+        raise TdcrError(
+            f"--evaluations {n_evaluations} at {total_steps} steps gives only {len(schedule)} distinct "
+            f"evaluations (each falls on an episode end, every {episode_steps} steps, spaced by "
+            f"--eval-early {early:g}): ask for at most {most}, or train longer"
+        )
+    return schedule

@@ -9,6 +9,7 @@ online replay buffer, the RNG states and the environment's state (:mod:`tdcr.age
 from __future__ import annotations
 
 import json
+import pickle
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,15 @@ from tdcr.agents.env_state import (
     save_env_state,
     write_state_file,
 )
-from tdcr.io import atomic_path, write_json_atomic
+from tdcr.errors import is_integer, refuse_unknown_keys
+from tdcr.io import (
+    atomic_path,
+    file_digest,
+    first_line,
+    load_json_object,
+    load_plain_torch,
+    write_json_atomic,
+)
 
 MODEL_STATE_KEYS = (
     "_last_obs",
@@ -50,6 +59,12 @@ BUFFER_FIELDS = (
     "full",
 )
 """What a checkpoint keeps of the (online) replay buffer, in ``replay_buffer.npz``."""
+STATE_KEYS = ("num_timesteps", "evaluations", "files")
+"""The entries of a checkpoint's ``state.json``."""
+RNG_KEYS = {"torch", "numpy_keys", "numpy_position", "numpy_has_gauss", "numpy_gauss"}
+"""The entries every ``rng.pt`` holds (see :func:`rng_states`)."""
+PLAIN_VALUES = (bool, int, float, str, type(None))
+"""Values SB3 writes into ``model.zip``'s JSON as they are, never pickled."""
 
 
 def rng_states(model: SAC | None = None) -> dict[str, Any]:
@@ -80,6 +95,42 @@ def restore_rng_states(states: dict[str, Any], model: SAC | None = None) -> None
         model.action_space.np_random.bit_generator.state = json.loads(states["action_space"])
 
 
+CHECKPOINT_FILES = ("model.zip", "model_state.npz", "replay_buffer.npz", "rng.pt", ENV_STATE_FILE)
+"""The files of a checkpoint; ``state.json``, written last, records each one's SHA-256."""
+
+
+def restart_advice(folder: Path) -> str:
+    return f"restore the checkpoint as the run wrote it, or delete {folder} to start the run afresh"
+
+
+def read_checkpoint_state(folder: Path) -> dict[str, Any]:
+    """``state.json`` of the checkpoint in ``folder``, once every file of the checkpoint is
+    checked against the digest recorded when it was written: a file that was damaged, edited
+    or swapped for another run's is refused (:class:`EnvStateError`), never mended."""
+    path = folder / "state.json"
+    state = load_json_object(path)
+    refuse_unknown_keys(state, STATE_KEYS, f"{path}: unknown keys", EnvStateError)
+    digests, evaluations = state.get("files"), state.get("evaluations")
+    if (
+        not is_integer(state.get("num_timesteps"))
+        or not isinstance(evaluations, list)
+        or not isinstance(digests, dict)
+    ):
+        raise EnvStateError(
+            f"{path}: needs num_timesteps (an integer), evaluations (a list) and files (the digests of "
+            f"the checkpoint's files): not written by this tdcr's checkpoints; {restart_advice(folder)}"
+        )
+    for name in CHECKPOINT_FILES:
+        recorded, found = digests.get(name, "missing"), file_digest(folder / name)
+        if recorded != found:
+            what = "is missing" if found == "missing" else "differs from what the run wrote"
+            raise EnvStateError(
+                f"{folder / name}: {what} (SHA-256 recorded in state.json: {recorded[:12]}, found: "
+                f"{found[:12]}); {restart_advice(folder)}"
+            )
+    return state
+
+
 def pickled_entries(model_zip: Path) -> list[str]:
     """Keys of SB3's ``data`` document in ``model_zip`` that SB3 would unpickle on load."""
     try:
@@ -98,6 +149,16 @@ def load_without_unpickling(model_zip: Path, template: SAC, model_state: dict[st
     schedules: built from the run's own options) or by ``model_state``'s (what changes
     during a run); the networks and optimisers are read with ``torch.load(weights_only=True)``."""
     pickled = pickled_entries(model_zip)
+    plain = sorted(
+        key
+        for key in pickled
+        if key not in MODEL_STATE_KEYS and isinstance(getattr(template, key, None), PLAIN_VALUES)
+    )
+    if plain:
+        raise EnvStateError(
+            f"{model_zip}: holds pickled entries {plain} that SB3 stores as plain values; it was not "
+            f"written by this tdcr's checkpoints: {restart_advice(model_zip.parent)}"
+        )
     replacements = {
         key: model_state[key] if key in MODEL_STATE_KEYS else getattr(template, key)
         for key in pickled
@@ -109,7 +170,13 @@ def load_without_unpickling(model_zip: Path, template: SAC, model_state: dict[st
             f"{model_zip}: holds pickled entries {unknown} that a resume does not rebuild; it was not "
             "written by this tdcr's checkpoints: delete the checkpoint to start afresh"
         )
-    return type(template).load(model_zip, custom_objects=replacements, device="cpu")
+    try:
+        return type(template).load(model_zip, custom_objects=replacements, device="cpu")
+    except pickle.UnpicklingError as error:
+        raise EnvStateError(
+            f"{model_zip}: holds objects that are not plain data, refused without running them "
+            f"({first_line(error)}); {restart_advice(model_zip.parent)}"
+        ) from None
 
 
 def restore_replay_buffer(buffer, saved: dict[str, Any], path: Path) -> None:
@@ -169,7 +236,11 @@ class CheckpointCallback(BaseCallback):
         self._save_environment()
         write_json_atomic(
             self.folder / "state.json",
-            {"num_timesteps": int(self.model.num_timesteps), "evaluations": self.state.evaluations},
+            {
+                "num_timesteps": int(self.model.num_timesteps),
+                "evaluations": self.state.evaluations,
+                "files": {name: file_digest(self.folder / name) for name in CHECKPOINT_FILES},
+            },
         )
 
     def _save_environment(self) -> None:
@@ -179,12 +250,14 @@ class CheckpointCallback(BaseCallback):
             path.unlink(missing_ok=True)
 
     @staticmethod
-    def load(folder: Path, env: gym.Env, template: SAC) -> SAC:
+    def load(folder: Path, env: gym.Env, template: SAC) -> tuple[SAC, dict[str, Any]]:
         """The model checkpointed in ``folder`` (``template``: a fresh model of the run's
         options, for what SB3 would unpickle), set to continue on ``env`` where it stopped:
         replay buffer, RNG states and the environment's state restored in place (the
         evaluator shares the backend); without a saved state ``env`` is reset when training
-        continues. A file that does not fit gives :class:`EnvStateError` (one line)."""
+        continues. Returns it with the checkpoint's ``state.json``. A file that is not what
+        the run wrote, or does not fit, gives :class:`EnvStateError` (one line)."""
+        state = read_checkpoint_state(folder)
         model_state = load_values(folder / "model_state.npz")
         if not isinstance(model_state, dict):
             raise EnvStateError(f"{folder / 'model_state.npz'}: holds no model state; delete the checkpoint")
@@ -196,8 +269,11 @@ class CheckpointCallback(BaseCallback):
         restore_replay_buffer(
             model.replay_buffer, load_values(folder / "replay_buffer.npz"), folder / "replay_buffer.npz"
         )
-        restore_rng_states(torch.load(folder / "rng.pt", weights_only=True), model)
-        return model
+        rng = load_plain_torch(folder / "rng.pt", "RNG state file", restart_advice(folder), EnvStateError)
+        if not isinstance(rng, dict) or not rng.keys() >= RNG_KEYS:
+            raise EnvStateError(f"{folder / 'rng.pt'}: holds no RNG states; {restart_advice(folder)}")
+        restore_rng_states(rng, model)
+        return model, state
 
     def _on_training_start(self) -> None:
         self._started_at = self.model.num_timesteps

@@ -13,10 +13,10 @@ from tdcr.clitools import (
     force_option,
     given,
     json_option,
-    load_json_object,
     out_option,
     refuse_existing,
 )
+from tdcr.io import load_json_object
 from tdcr.plant.factory import plant_config_from
 
 backend_option = click.option(
@@ -177,7 +177,7 @@ def train(
     ``--seed`` and ``--utd`` override a ``--sac-config`` file only when given."""
     from dataclasses import replace
 
-    from tdcr.agents.callbacks import evaluation_schedule
+    from tdcr.agents.callbacks import checked_evaluation_schedule, evaluation_schedule
     from tdcr.agents.config import SacConfig, WarmStartConfig
     from tdcr.agents.training import TrainRun, train_run
 
@@ -195,7 +195,9 @@ def train(
         sac=config,
         warm=warm,
         total_steps=steps,
-        schedule=evaluation_schedule(steps, evaluations, early=eval_early),
+        schedule=(checked_evaluation_schedule if given(context, "evaluations") else evaluation_schedule)(
+            steps, evaluations, early=eval_early
+        ),
         init_policy=None if init == "random" else Path(init),
         guide=guide,
     )

@@ -11,6 +11,7 @@ are [256, 256], a 1e6 buffer and batch 256, which we do not use.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import ClassVar, Literal
 
@@ -39,10 +40,19 @@ class JsonConfig:
 
 
 def as_tuple(value, what: str) -> tuple:
-    """A JSON list as a tuple; a lone string (a likely slip for a one-element list) is refused."""
+    """A JSON list as a tuple; anything else, a string included (``"64,64"``, a likely slip
+    for a list), is refused with the list it probably meant as the example."""
     if isinstance(value, str) or not isinstance(value, list | tuple):
-        raise TdcrError(f"{what} must be a list, e.g. [{value!r}]. Got {value!r}")
+        raise TdcrError(f"{what} must be a JSON list, e.g. {json.dumps(meant_list(value))}. Got {value!r}")
     return tuple(value)
+
+
+def meant_list(value) -> list:
+    """The JSON list a scalar probably stood for: ``"64,64"`` → ``[64, 64]``, ``64`` → ``[64]``."""
+    if not isinstance(value, str):
+        return [value]
+    parts = [part.strip() for part in value.split(",") if part.strip()]
+    return [int(part) if part.lstrip("-").isdigit() else part for part in parts]
 
 
 _AUTO_START = {"ent_coef": " or 'auto_<initial value>'", "target_entropy": ""}

@@ -25,11 +25,22 @@ from tdcr.control import MpcController
 from tdcr.control.controller_file import check_controller_fits, is_controller_file, load_mpc_controller
 from tdcr.envs.evaluation import Policy
 from tdcr.envs.reach import FRAME
-from tdcr.errors import TdcrError
-from tdcr.io import atomic_path
+from tdcr.errors import TdcrError, is_integer, refuse_unknown_keys
+from tdcr.io import atomic_path, load_plain_torch
 
 POLICY_FORMAT = "tdcr-policy"
 POLICY_FORMAT_VERSION = 1
+POLICY_KEYS = (
+    "format",
+    "format_version",
+    "observation_size",
+    "action_size",
+    "net_arch",
+    "state_dict",
+    "metadata",
+)
+"""The entries of a policy file."""
+REMEDY = "train, clone or export the policy again"
 
 
 def mean_action(actor, observations: torch.Tensor) -> torch.Tensor:
@@ -72,13 +83,9 @@ def load_policy(path: Path) -> dict[str, Any]:
     """Read a policy file; errors name the file and the problem."""
     path = Path(path)
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        payload = load_plain_torch(path, "policy file", REMEDY, PolicyFileError)
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such policy file") from None
-    except Exception as error:  # torch raises many types for a bad file
-        raise PolicyFileError(
-            f"{path}: not a readable policy file ({type(error).__name__}: {error})"
-        ) from error
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         raise PolicyFileError(f"{path}: not a {POLICY_FORMAT} file")
     if payload.get("format_version") != POLICY_FORMAT_VERSION:
@@ -86,15 +93,32 @@ def load_policy(path: Path) -> dict[str, Any]:
             f"{path}: policy format version {payload.get('format_version')!r}; this tdcr reads "
             f"{POLICY_FORMAT_VERSION}"
         )
-    missing = [k for k in ("observation_size", "action_size", "net_arch", "state_dict") if k not in payload]
+    refuse_unknown_keys(payload, POLICY_KEYS, f"{path}: policy file has unknown entries", PolicyFileError)
+    missing = [k for k in POLICY_KEYS if k not in payload]
     if missing:
-        raise PolicyFileError(f"{path}: policy file misses {missing}")
+        raise PolicyFileError(f"{path}: policy file misses {missing}; {REMEDY}")
+    check_policy_fields(path, payload)
     for name, tensor in payload["state_dict"].items():
         if not isinstance(tensor, torch.Tensor) or not bool(torch.isfinite(tensor).all()):
             raise PolicyFileError(
                 f"{path}: weight {name!r} is not a finite tensor (a diverged or corrupt policy)"
             )
     return payload
+
+
+def check_policy_fields(path: Path, payload: dict[str, Any]) -> None:
+    """Refuse entries of the wrong type: sizes that are not positive integers, layers that
+    are not a list of them, a ``state_dict`` or ``metadata`` that is not a dict."""
+    layers = payload["net_arch"] if isinstance(payload["net_arch"], list) else [payload["net_arch"], None]
+    sizes = [payload["observation_size"], payload["action_size"], *layers]
+    if not all(is_integer(n) and n > 0 for n in sizes):
+        raise PolicyFileError(
+            f"{path}: observation_size, action_size and net_arch must be positive integers "
+            f"(net_arch a list of them). Got {sizes!r}; {REMEDY}"
+        )
+    for name in ("state_dict", "metadata"):
+        if not isinstance(payload[name], dict):
+            raise PolicyFileError(f"{path}: {name} is a {type(payload[name]).__name__}, not a dict; {REMEDY}")
 
 
 def load_weights(

@@ -8,7 +8,6 @@ The loop's parts live beside it: :mod:`tdcr.agents.callbacks` (evaluation, progr
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,11 +218,11 @@ def resume_model(
     evaluations so far."""
     if not (checkpoint / "model.zip").exists():
         raise FileNotFoundError(f"{checkpoint / 'model.zip'}: no checkpoint to resume from")
-    model = CheckpointCallback.load(checkpoint, env, build_model(env, config, warm))
+    model, state = CheckpointCallback.load(checkpoint, env, build_model(env, config, warm))
     if isinstance(env, JumpStart):
         env.total_steps = int(model.num_timesteps)
     attach_prior_policy(model, warm, init_policy)
-    return model, json.loads((checkpoint / "state.json").read_text())["evaluations"]
+    return model, state["evaluations"]
 
 
 def start_model(

@@ -12,11 +12,11 @@ from tdcr.clitools import (
     config_option,
     emit,
     json_option,
-    load_json_object,
     out_option,
     seed_option,
 )
 from tdcr.errors import TdcrError
+from tdcr.io import load_json_object
 from tdcr.plant.factory import plant_config_from, twin_config_from
 
 executor_option = click.option(

@@ -19,16 +19,16 @@ from __future__ import annotations
 import io
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 from scipy.optimize import minimize
 
-from tdcr.errors import TdcrError
+from tdcr.errors import TdcrError, check_field_types, refuse_unknown_keys
 from tdcr.experts.points import GRID_EXTENT, GRID_POINTS, command_grid
-from tdcr.io import write_bytes_atomic
+from tdcr.io import check_finite_arrays, read_npz, write_bytes_atomic
 from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.sysid.narx import (
     DelayLine,
@@ -172,12 +172,61 @@ class ExpertSet:
 
     @classmethod
     def load(cls, path: Path) -> ExpertSet:
-        with np.load(path, allow_pickle=False) as archive:
-            arrays = {name: archive[name] for name in archive.files}
-        meta = json.loads(str(arrays.pop("meta")))
+        """Read an experts file; errors name the file and what is wrong with it."""
+        arrays, meta = read_npz(path, EXPERT_ARRAYS, "experts file", "re-run `tdcr experts`")
         if meta.get("format") != EXPERTS_FORMAT:
             raise TdcrError(f"{path}: not a {EXPERTS_FORMAT} file (run `tdcr experts`)")
-        return cls(**arrays, config=ExpertConfig(**meta["config"]), metadata=meta["metadata"])
+        check_finite_arrays(path, arrays)
+        _check_expert_shapes(path, arrays)
+        metadata = meta.get("metadata")
+        if not isinstance(meta.get("config"), dict) or not isinstance(metadata, dict):
+            raise TdcrError(
+                f"{path}: metadata needs the objects 'config' and 'metadata'; re-run `tdcr experts`"
+            )
+        refuse_unknown_keys(
+            meta["config"], [f.name for f in fields(ExpertConfig)], f"{path}: config has unknown keys"
+        )
+        try:
+            config = ExpertConfig(**meta["config"])
+            check_field_types(config, "config.")
+        except (TypeError, ValueError) as error:
+            raise TdcrError(f"{path}: bad config ({error}); re-run `tdcr experts`") from None
+        return cls(**arrays, config=config, metadata=metadata)
+
+
+EXPERT_ARRAYS = tuple(f.name for f in fields(ExpertSet) if f.name not in ("config", "metadata"))
+"""The arrays of an experts file."""
+
+
+def _check_expert_shapes(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Refuse arrays that do not fit together: one row per trajectory, grid points and
+    trajectories of the same widths, start and goal indices of grid points."""
+    points, commands = arrays["points_mm"], arrays["points_commands_mm"]
+    inputs, positions, start = arrays["inputs_mm"], arrays["positions_mm"], arrays["start"]
+    n = len(start) if start.ndim == 1 else -1
+    problems = [
+        name
+        for name in ("start", "goal", "round", "tracking_cost", "diversity")
+        if arrays[name].shape != (n,)
+    ]
+    if inputs.ndim != 3 or len(inputs) != n or commands.ndim != 2 or inputs.shape[2] != commands.shape[1]:
+        problems.append("inputs_mm")
+    if (
+        positions.ndim != 3
+        or len(positions) != n
+        or points.ndim != 2
+        or positions.shape[2] != points.shape[1]
+    ):
+        problems.append("positions_mm")
+    if len(points) != len(commands):
+        problems.append("points_mm")
+    if problems:
+        shapes = {name: list(arrays[name].shape) for name in problems}
+        raise TdcrError(f"{path}: arrays of mismatched shapes {shapes}; re-run `tdcr experts`")
+    for name in ("start", "goal"):
+        index = arrays[name]
+        if index.dtype.kind not in "iu" or np.any(index < 0) or np.any(index >= len(points)):
+            raise TdcrError(f"{path}: {name} must be indices of the {len(points)} grid points")
 
 
 def optimise_round(

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import io
 import json
-import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,12 +28,13 @@ import numpy as np
 
 from tdcr import __version__
 from tdcr.errors import TdcrError
-from tdcr.io import write_bytes_atomic
+from tdcr.io import check_finite_arrays, read_npz, write_bytes_atomic
 from tdcr.plant.coordinates import Workspace
 from tdcr.sysid.network import N_INPUTS, N_OUTPUTS, NarxStructure, NarxWeights, Normaliser, regressor_matrix
 
 MODEL_FORMAT = "tdcr-narx"
 MODEL_FORMAT_VERSION = 1
+REMEDY = "re-run `tdcr sysid identify`"
 
 
 class ModelFileError(TdcrError):
@@ -108,23 +108,7 @@ class NarxModel:
     def load(cls, path: Path) -> NarxModel:
         """Read a model file; errors name the file and what is wrong with it."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as archive:
-                arrays = {name: archive[name] for name in archive.files}
-        except FileNotFoundError:
-            raise
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:  # empty or truncated
-            raise ModelFileError(
-                f"{path}: not a readable NARX model file ({type(error).__name__}: {error}); "
-                "re-run `tdcr sysid identify`"
-            ) from error
-        missing = [name for name in ("w1", "b1", "w2", "b2", "meta") if name not in arrays]
-        if missing:
-            raise ModelFileError(f"{path}: model file misses {missing}; re-run `tdcr sysid identify`")
-        try:
-            meta = json.loads(str(arrays["meta"]))
-        except json.JSONDecodeError as error:
-            raise ModelFileError(f"{path}: metadata is not JSON ({error})") from error
+        arrays, meta = read_npz(path, ("w1", "b1", "w2", "b2"), "NARX model file", REMEDY, ModelFileError)
         if meta.get("format") != MODEL_FORMAT:
             raise ModelFileError(f"{path}: not a {MODEL_FORMAT} file")
         if meta.get("format_version") != MODEL_FORMAT_VERSION:
@@ -145,16 +129,35 @@ class NarxModel:
             normaliser = Normaliser.from_dict(meta["normaliser"])
         except (KeyError, TypeError, ValueError) as error:
             raise ModelFileError(f"{path}: model metadata misses or has a bad field ({error})") from error
-        weights = NarxWeights(arrays["w1"], arrays["b1"], arrays["w2"], arrays["b2"])
-        expected = (structure.hidden, structure.n_regressors)
-        if weights.w1.shape != expected or weights.w2.shape != (structure.n_outputs, structure.hidden):
-            raise ModelFileError(
-                f"{path}: weight shapes {weights.w1.shape} do not match the delays {expected}"
-            )
+        weights = _checked_weights(path, arrays, structure)
+        metadata = meta.get("metadata", {})
+        if not isinstance(metadata, dict):
+            kind = type(metadata).__name__
+            raise ModelFileError(f"{path}: metadata's 'metadata' is a JSON {kind}, not an object")
         try:
-            return cls(structure, normaliser, weights, meta.get("metadata", {}))
+            return cls(structure, normaliser, weights, metadata)
         except ValueError as error:
             raise ModelFileError(f"{path}: {error}") from error
+
+
+def _checked_weights(path: Path, arrays: dict[str, np.ndarray], structure: NarxStructure) -> NarxWeights:
+    """The file's weights, each of the shape ``structure`` implies, real numbers, all finite
+    (a NaN weight would give NaN predictions everywhere it is used)."""
+    hidden, outputs = structure.hidden, structure.n_outputs
+    shapes = {
+        "w1": (hidden, structure.n_regressors),
+        "b1": (hidden,),
+        "w2": (outputs, hidden),
+        "b2": (outputs,),
+    }
+    for name, shape in shapes.items():
+        if arrays[name].shape != shape:
+            raise ModelFileError(
+                f"{path}: weight {name} has shape {arrays[name].shape}; the delays and widths in its "
+                f"metadata need {shape}; {REMEDY}"
+            )
+    check_finite_arrays(path, {f"weight {name}": arrays[name] for name in shapes}, ModelFileError)
+    return NarxWeights(*(arrays[name].astype(float) for name in shapes))
 
 
 def full_layout_weights(model: NarxModel) -> np.ndarray:

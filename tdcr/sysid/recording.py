@@ -101,10 +101,10 @@ class Recording:
         """Samples with a position: measured or repaired."""
         return self.valid | self.repaired
 
-    def check_signals(self) -> None:
+    def check_signals(self, source: Path | str = "the recording") -> None:
         """Refuse a recording whose time, command, displacement or tension column is not
-        finite (NaN or inf), naming the column and the first bad row: analyses of such a run
-        would silently report nonsense (a lag of 0, NaN gains)."""
+        finite (NaN or inf), naming ``source`` (its file), the column and the first bad row:
+        analyses of such a run would silently report nonsense (a lag of 0, NaN gains)."""
         signals = {
             "time_s": self.time_s[:, None],
             "command_{}_mm": self.commands_mm,
@@ -117,7 +117,7 @@ class Recording:
                 row, channel = (int(i[0]) for i in np.nonzero(bad))
                 column = pattern.format(TENDONS[channel])
                 raise RecordingError(
-                    f"the recording's column {column} is not finite at row {row} "
+                    f"{source}: column {column} is not finite at row {row} "
                     f"({values[row, channel]!r}); fix or re-record the run"
                 )
 
@@ -263,7 +263,7 @@ def _from_table(table: pa.Table, source: Path) -> Recording:
         metadata = json.loads(raw) if raw else {}
     except json.JSONDecodeError as error:
         raise RecordingError(f"{source}: metadata is not valid JSON ({error})") from error
-    if metadata.get("format") != FORMAT:
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
         raise RecordingError(f"{source}: metadata does not say format={FORMAT!r}; not a tdcr recording")
     if metadata.get("format_version") != FORMAT_VERSION:
         raise RecordingError(
@@ -292,6 +292,7 @@ def _from_table(table: pa.Table, source: Path) -> Recording:
     has_position = np.all(np.isfinite(positions), axis=1)
     if np.any(has_position != recording.known):
         raise RecordingError(f"{source}: positions disagree with the valid/repaired flags (corrupt file)")
+    recording.check_signals(source)
     return recording
 
 
