@@ -26,9 +26,10 @@ def test_model_env_passes_both_checkers():
     sb3_check_env(model_env())
 
 
-def test_plant_env_passes_sb3_checker():
-    # Gymnasium's checker also demands identical observations after two resets with the
-    # same seed, which a plant with hysteresis (like the bench) cannot give.
+def test_plant_env_passes_both_checkers():
+    # Gymnasium's checker demands identical observations after two resets with the same
+    # seed: a seeded reset returns the twin to its initial state (a bench could not).
+    gymnasium_check_env(ReachEnv(PlantBackend(MujocoTwin()), LocalTask(GOAL)), skip_render_check=True)
     sb3_check_env(ReachEnv(PlantBackend(MujocoTwin()), LocalTask(GOAL)))
 
 

@@ -1,12 +1,19 @@
-"""The observation's frame order over several steps (by hand) and the randomised backend's
-reproducibility from its seed."""
+"""The observation's frame order over several steps (by hand), the randomised backend's
+reproducibility from its seed, and seeded resets of the twin env (Gymnasium's contract)."""
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
+import pytest
+from conftest import ScriptedPlant
+from gymnasium.utils.env_checker import check_env as gymnasium_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from tdcr.agents.setup import RunSpec, make_backend
-from tdcr.envs import LocalTask, NarxBackend, RandomisedNarxBackend, ReachEnv
+from tdcr.envs import ENV_ID, LocalTask, NarxBackend, PlantBackend, RandomisedNarxBackend, ReachEnv
+from tdcr.plant import PlantError
+from tdcr.plant.bench import BenchPlant
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL_MM = np.array([35.0, -17.5, -185.0])
@@ -78,3 +85,69 @@ def test_a_run_spec_seeds_the_randomised_backend(tmp_path):
         return [(backend.reset(None), backend.gain)[1] for _ in range(5)]
 
     assert gains(3) == gains(3) and gains(3) != gains(4)
+
+
+ACTIONS = np.column_stack([np.sin(np.arange(40) / 4), np.cos(np.arange(40) / 5)])
+"""A fixed action sequence that bends the tip both ways."""
+
+
+def twin_rollout(env: gym.Env, seed: int | None) -> tuple[np.ndarray, np.ndarray, list]:
+    """Observations and rewards of a reset (seeded or not) and ``ACTIONS``, and the tip positions."""
+    observation, info = env.reset(seed=seed)
+    observations, rewards, positions = [observation], [], [info["position_mm"]]
+    for action in ACTIONS:
+        observation, reward, _, _, info = env.step(action)
+        observations.append(observation)
+        rewards.append(reward)
+        positions.append(info["position_mm"])
+    return np.array(observations), np.array(rewards), positions
+
+
+def true_tip_mm(env: gym.Env) -> np.ndarray:
+    """The twin's noise-free tip position (behind the safety layer)."""
+    return env.unwrapped.backend.plant.plant.tip_position_mm()
+
+
+def test_the_default_twin_env_by_id_passes_both_checkers():
+    gymnasium_check_env(gym.make(ENV_ID).unwrapped, skip_render_check=True)
+    sb3_check_env(gym.make(ENV_ID))
+
+
+def test_a_seeded_reset_of_the_twin_repeats_the_first_episode_bit_for_bit():
+    fresh, used = gym.make(ENV_ID), gym.make(ENV_ID)
+    first = twin_rollout(fresh, 7)
+    twin_rollout(used, 3)  # another seed, then an unseeded episode: the twin moves and remembers
+    twin_rollout(used, None)
+    again = twin_rollout(used, 7)
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert not np.array_equal(twin_rollout(used, 8)[0], first[0])  # the seed picks the tracker noise
+
+
+def test_an_unseeded_reset_keeps_the_twins_memory():
+    env = gym.make(ENV_ID)
+    observation, _ = env.reset(seed=0)
+    rest = true_tip_mm(env)
+    env.unwrapped.backend.plant.hold(np.full(2, 8.0), 3600.0)  # an hour bent towards +x, +y
+    bent_observation, _ = env.reset()
+    # Creep: after the hold the tension reset leaves the tip ~6 mm towards the bend (a
+    # fresh twin's reset leaves it on the axis), and the observation shows it.
+    np.testing.assert_array_less([4.0, 4.0], true_tip_mm(env)[:2] - rest[:2])
+    assert np.all(bent_observation[:2] > observation[:2])
+    env.reset(seed=0)
+    np.testing.assert_array_equal(true_tip_mm(env), rest)
+
+
+def test_a_seeded_reset_on_a_plant_that_cannot_forget_only_reseeds_the_env():
+    assert not BenchPlant.restorable and not ScriptedPlant.restorable
+    with pytest.raises(PlantError, match="cannot return to its initial state"):
+        ScriptedPlant().restore_initial_state(0)
+    plant = ScriptedPlant()
+    env = ReachEnv(PlantBackend(plant, action_delay_steps=0), LocalTask(GOAL_MM))
+    assert not env.backend.restore_initial_state(0)
+    env.reset(seed=0)
+    draw = env.np_random.random()
+    env.step(np.ones(2))
+    env.reset(seed=0)  # the env's generator starts over; the plant is only reset, its count goes on
+    assert env.np_random.random() == draw
+    assert (plant.resets, plant.steps) == (2, 1)

@@ -163,6 +163,43 @@ def test_same_seed_gives_bit_identical_readings():
     assert np.abs(noisy).max() > 0
 
 
+def test_a_restored_twin_is_a_fresh_one_reseeded():
+    def used_twin() -> MujocoTwin:
+        """Bent, held for an hour (creep) and left at a command (stiction play, motor state)."""
+        twin = MujocoTwin(DEFAULT)
+        twin.reset()
+        twin.hold((8.0, 8.0), 3600.0)
+        for _ in range(20):
+            twin.step((-8.0, 3.0))
+        return twin
+
+    def run(twin: MujocoTwin) -> tuple[list, np.ndarray]:
+        readings = [twin.reset()] + [twin.step((6.0 * math.sin(k / 5), 2.0)) for k in range(60)]
+        return readings, twin.tip_position_mm()
+
+    fresh, used, again = MujocoTwin(DEFAULT), used_twin(), used_twin()
+    used.restore_initial_state(5)
+    # The physics of a fresh twin, bit for bit (the tracker noise does not act on it) ...
+    expected = fresh.physics_state()
+    for name, value in used.physics_state().items():
+        np.testing.assert_array_equal(value, expected[name], err_msg=name)
+    assert (used.time_s, used.last_acceleration_m_s2) == (0.0, 0.0)
+    (readings, tip), (_, fresh_tip) = run(used), run(fresh)
+    np.testing.assert_array_equal(tip, fresh_tip)
+    # ... and the readings of any twin restored with the same seed; another seed, other noise.
+    again.restore_initial_state(5)
+    for a, b in zip(readings, run(again)[0], strict=True):
+        assert a.valid == b.valid and a.time_s == b.time_s
+        if a.valid:
+            np.testing.assert_array_equal(a.position_mm, b.position_mm)
+        np.testing.assert_array_equal(a.tendon_tension_n, b.tendon_tension_n)
+    other = used_twin()
+    other.restore_initial_state(6)
+    assert not np.array_equal(run(other)[0][0].tendon_tension_n, readings[0].tendon_tension_n)
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        other.restore_initial_state(-1)
+
+
 def test_tracker_noise_has_the_configured_spread():
     twin = MujocoTwin(DEFAULT)
     twin.reset()

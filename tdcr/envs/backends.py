@@ -76,6 +76,14 @@ class Backend(abc.ABC):
         """The same dynamics without randomisation, for targets, goals and evaluations."""
         return self
 
+    def restore_initial_state(self, seed: int) -> bool:
+        """Before a seeded env reset: return the dynamics to the state they were built in,
+        their random generators re-derived from ``seed``, where they can. True if they did;
+        False (the default) if they keep their memory: a real plant cannot forget its own;
+        a NARX model restarts from its settled state at every :meth:`reset` anyway (the
+        randomised backend's draws go on from its own generator)."""
+        return False
+
     @abc.abstractmethod
     def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
         """Return to neutral (or settle at ``start_command_mm``); the first position."""
@@ -227,6 +235,14 @@ class PlantBackend(Backend):
         self.deadline_misses = 0
         self._next_deadline: float | None = None
         self._invalid_run = 0
+
+    def restore_initial_state(self, seed: int) -> bool:
+        """The plant's initial state, seeded from ``seed``, if it is :attr:`~tdcr.plant.Plant.restorable`
+        (the twin: True); a bench is left as it is (False)."""
+        if not self.plant.restorable:
+            return False
+        self.plant.restore_initial_state(seed)
+        return True
 
     def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
         reading = self.plant.reset()

@@ -149,7 +149,9 @@ def rollout(
 ) -> Rollout:
     """Follow ``reference_mm`` from the neutral pose with ``policy``."""
     env = ReachEnv(backend, TrackTask(reference_mm, reward_weights=np.asarray(reward_weights)), **env_kwargs)
-    observation, _ = env.reset(seed=0)
+    # Unseeded: a seeded reset would return the twin to its initial state, and an evaluator
+    # shares the training plant, whose memory it must keep (the track task draws nothing).
+    observation, _ = env.reset()
     positions, actions, rewards, safe_stops = [], [], [], 0
     for _ in range(len(reference_mm)):
         action = np.asarray(policy(observation), dtype=float)

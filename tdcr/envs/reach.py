@@ -97,6 +97,15 @@ class ReachEnv(gym.Env):
     The backend is reset to neutral (tension reset on the plant; the model's rest), or to
     the task's start command held for a while (global task).
 
+    An unseeded ``reset()`` keeps the plant's memory, as a bench does: the rest position
+    after a tension reset depends on the history (stiction, creep). ``reset(seed=s)`` first
+    returns a restorable plant (the twin: ``plant.restorable``) to the state it was built
+    in, its tracker generator seeded from (``twin_config`` seed, ``s``), so two
+    ``reset(seed=s)`` give bit-identical observations and, under the same actions,
+    rollouts (Gymnasium's contract), and a seeded run on the twin repeats from its first
+    episode. A bench cannot forget (``restorable`` is False): there a seeded reset only
+    re-seeds the env's generator (``np_random``, the global task's draws).
+
     ## Episode end
 
     Never terminates; truncated by the env itself after the task's ``episode_steps`` (200 =
@@ -120,7 +129,8 @@ class ReachEnv(gym.Env):
 
     ## Version history
 
-    * v0: initial version.
+    * v0: initial version. A seeded reset restores the twin (above), as Gymnasium's contract
+      asks; the MDP is unchanged.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
@@ -175,6 +185,8 @@ class ReachEnv(gym.Env):
     # --- gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        if seed is not None:
+            self.backend.restore_initial_state(seed)
         start = self.task.reset(self.np_random)
         result = self.backend.reset(start)
         self._step = 0

@@ -77,6 +77,9 @@ def pose_position_mm(message: Any) -> np.ndarray | None:
 class BenchPlant(Plant):
     """The thesis's bench behind the plant protocol (see the module docstring).
 
+    It cannot return to its initial state (``restorable`` is False): its stiction and creep
+    are physical, so a seeded env reset on the bench only re-seeds the env's generator.
+
     Args:
         config: how to reach the bench; see :class:`BenchConfig`.
         pose_source: an object with ``next_sample(timeout_s) -> (time_s, skipped, position)``

@@ -174,6 +174,9 @@ class Plant(abc.ABC):
     simulated_hold: bool = False
     """True when :meth:`hold` is a simulator's fast path (not real-time stepping); the safety
     layer then hands a held, already safe command to it and checks its last reading."""
+    restorable: bool = False
+    """True when :meth:`restore_initial_state` can return the plant to the state it was built
+    in (a simulator). A real bench cannot: its hysteresis and creep are physical."""
 
     @property
     @abc.abstractmethod
@@ -201,6 +204,15 @@ class Plant(abc.ABC):
         for _ in range(steps - 1):
             reading = self.step(command)
         return reading
+
+    def restore_initial_state(self, seed: int) -> None:
+        """Return to the state the plant was built in, its random generators re-derived from
+        ``seed``; :meth:`reset` comes next, as on a new plant. Only where :attr:`restorable`:
+        by default a :class:`PlantError` (a real plant cannot forget its history)."""
+        raise PlantError(
+            f"{type(self).__name__} cannot return to its initial state (restorable is False): "
+            "its hysteresis and creep are physical; reset() it instead"
+        )
 
     def close(self) -> None:  # noqa: B027  (optional hook: most plants hold nothing to release)
         """Release hardware or simulator resources (no-op by default)."""

@@ -128,6 +128,15 @@ class SafePlant(Plant):
         return self.interventions["clipped"]
 
     @property
+    def restorable(self) -> bool:  # type: ignore[override]
+        return self.plant.restorable
+
+    def restore_initial_state(self, seed: int) -> None:
+        """The wrapped plant's (the layer's own state starts over at the next :meth:`reset`;
+        its intervention counts keep counting)."""
+        self.plant.restore_initial_state(seed)
+
+    @property
     def stops(self) -> int:
         """Safe stops so far."""
         return sum(self.interventions[reason] for reason in SAFE_STOPS)

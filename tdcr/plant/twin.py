@@ -79,12 +79,16 @@ class MujocoTwin(Plant):
         self.model = mujoco.MjModel.from_xml_string(build_mjcf(self.config))
         self.data = mujoco.MjData(self.model)
         self.clip_count = 0
-        self.time_s = 0.0
-        self._tracker = Tracker(self.config.tracker, np.random.default_rng(self.config.seed))
         self._tip_site = self.model.site("tip").id
         self._tip_body = self.model.body(f"seg{self.config.n_segments}").id
         self._elastic_stiffness = self.config.joint_stiffness_nm_rad
         self._creep_ratio = self.config.creep_stiffness_ratio
+        self._start(np.random.default_rng(self.config.seed))
+
+    def _start(self, tracker_rng: np.random.Generator) -> None:
+        """The state of a fresh twin (beside MuJoCo's data and model), with this tracker generator."""
+        self.time_s = 0.0
+        self._tracker = Tracker(self.config.tracker, tracker_rng)
         self._creep_reference = np.zeros(self.model.nq)
         self._zero_length_m = np.zeros(len(TENDON_NAMES))
         self._tendon_side_mm = np.zeros(len(TENDON_NAMES))
@@ -157,6 +161,24 @@ class MujocoTwin(Plant):
             self.time_s += chunk_s - resettle_s
             reading = self._step_for(command, resettle_s)
         return reading
+
+    # --- initial state ----------------------------------------------------------------------
+    restorable = True
+
+    def restore_initial_state(self, seed: int) -> None:
+        """Return to the state a fresh twin of this config is in, its tracker generator seeded
+        from ``(config.seed, seed)``: MuJoCo's data (``mj_resetData``), the model fields the
+        twin changes at run time (creep reference, tension/displacement mode), the creep
+        state, the stiction play, the displacement zero, the motor and delay state, the clock
+        and the tip load. Call :meth:`reset` next, as on a fresh twin; from there the same
+        ``seed`` and commands give bit-identical readings. ``clip_count`` keeps counting."""
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed must be an integer >= 0. Got {seed!r}")
+        fresh = mujoco.MjModel.from_xml_string(build_mjcf(self.config))
+        mujoco.mj_resetData(self.model, self.data)
+        for name in _MUTABLE_MODEL_FIELDS:
+            getattr(self.model, name)[...] = getattr(fresh, name)
+        self._start(np.random.default_rng([self.config.seed, int(seed)]))
 
     # --- state for checkpoints ------------------------------------------------------------
     physics_attributes = ("model", "data")
