@@ -88,8 +88,12 @@ def test_truncation_follows_the_tasks_episode_steps(model_path):
     assert [local.step(np.zeros(2))[3] for _ in range(200)].index(True) == 199
 
 
-@pytest.mark.slow
 def test_a_plain_sb3_script_trains_on_the_id(tmp_path, model_path):
+    """SAC by id in a fresh interpreter, as a plain script would: 210 steps with
+    ``learning_starts`` 200 give one episode (the env truncates at 200) and 210 − 200 = 10
+    gradient steps. The nets (16, 16), batch 16 and a 1000-step buffer keep it to seconds
+    (measured on 2 cores: 4 s, 30 s at load 11, mostly imports; the former 300 steps on SAC's
+    default nets took 16 s and 330 s), so the 600 s timeout only catches a hang."""
     kwargs = json.dumps({"backend": "model", "model": model_path, "task": "global"})
     script = textwrap.dedent(
         f"""
@@ -99,11 +103,21 @@ def test_a_plain_sb3_script_trains_on_the_id(tmp_path, model_path):
         import tdcr  # registers the env, nothing else is used
 
         env = gymnasium.make("tdcr/Reach-v0", **json.loads({kwargs!r}))
-        model = SAC("MlpPolicy", env, learning_starts=50, batch_size=32, seed=0, device="cpu")
-        model.learn(300)
-        print(json.dumps({{"steps": model.num_timesteps, "episodes": len(model.ep_info_buffer)}}))
+        model = SAC(
+            "MlpPolicy",
+            env,
+            buffer_size=1000,
+            learning_starts=200,
+            batch_size=16,
+            policy_kwargs={{"net_arch": [16, 16]}},
+            seed=0,
+            device="cpu",
+        )
+        model.learn(210)
+        summary = {{"steps": model.num_timesteps, "episodes": len(model.ep_info_buffer)}}
+        print(json.dumps({{**summary, "updates": model._n_updates}}))
         """
     )
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert json.loads(result.stdout.strip().splitlines()[-1]) == {"steps": 300, "episodes": 1}
+    assert json.loads(result.stdout.strip().splitlines()[-1]) == {"steps": 210, "episodes": 1, "updates": 10}
