@@ -7,9 +7,11 @@ exit status 2; any other exception is a bug in tdcr and shows its traceback. It 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 
@@ -17,9 +19,27 @@ class TdcrError(ValueError):
     """Bad input, data or files: the message says what was wrong and what to do."""
 
 
+@contextlib.contextmanager
+def about_file(path: Path | str | None) -> Iterator[None]:
+    """A :class:`TdcrError` raised inside about the data of ``path`` (a recording too short,
+    all its samples invalid) gets the file's name in front, unless it names it already: the
+    user must know which file to fix. ``None``: no file, errors as they are."""
+    try:
+        yield
+    except TdcrError as error:
+        if path is None or str(path) in str(error):
+            raise
+        raise type(error)(f"{path}: {error}") from error
+
+
 def is_number(value: Any) -> bool:
     """An int or float (JSON ``true`` is a bool, not a number); NaN is left to range checks."""
     return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def is_finite_number(value: Any) -> bool:
+    """A number (not a bool) that is neither NaN nor ±inf."""
+    return is_number(value) and math.isfinite(value)
 
 
 def is_integer(value: Any) -> bool:
@@ -64,3 +84,14 @@ def check_field_types(config: Any, prefix: str = "", error: type[TdcrError] = Td
         value = getattr(config, item.name)
         if check and not check[0](value):
             raise error(f"{prefix}{item.name} must be {check[1]}. Got {value!r}")
+
+
+def check_finite_fields(config: Any, prefix: str = "", error: type[TdcrError] = TdcrError) -> None:
+    """Refuse a dataclass field holding NaN or ±inf (a number or numbers in a tuple), naming
+    the field: a range check such as ``x > 0`` lets inf through, and NaN through ``x >= 0``'s
+    negation."""
+    for item in dataclasses.fields(config):
+        value = getattr(config, item.name)
+        numbers = value if isinstance(value, tuple) else (value,)
+        if any(is_number(v) and not math.isfinite(v) for v in numbers):
+            raise error(f"{prefix}{item.name} must be finite. Got {value!r}")

@@ -29,8 +29,9 @@ def _default_file_mode() -> int:
 def atomic_path(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it replaces ``path`` in one rename.
 
-    Readers see the old file or the new one, never half a file; on error the temporary
-    file is removed and ``path`` is untouched.
+    Readers see the old file or the new one, never half a file, also after a power loss (the
+    file and then its folder are fsync'd); on error the temporary file is removed and
+    ``path`` is untouched.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -39,18 +40,28 @@ def atomic_path(path: Path) -> Iterator[Path]:
     try:
         yield Path(temporary)
         os.chmod(temporary, _default_file_mode())
+        with open(temporary, "rb") as written:  # on disk before the rename makes it the file
+            os.fsync(written.fileno())
         os.replace(temporary, path)
+        sync_folder(path.parent)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+
+
+def sync_folder(folder: Path) -> None:
+    """fsync a folder, so that the renames in it survive a power loss, not only a kill."""
+    handle = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(handle)
+    finally:
+        os.close(handle)
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically, fsync'd before the rename."""
     with atomic_path(path) as temporary, open(temporary, "wb") as stream:
         stream.write(data)
-        stream.flush()
-        os.fsync(stream.fileno())
 
 
 def write_text_atomic(path: Path, text: str) -> None:

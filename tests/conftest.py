@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from tdcr.plant import Plant, PlantLimits, Reading
 from tdcr.sysid.narx import NarxModel
+from tdcr.sysid.recording import Recording, base_metadata
 from tdcr.sysid.synthetic import linear_narx
+
+CHECKPOINTED_RUN = ["--steps", "120", "--evaluations", "2", "--checkpoint-every", "100"]
+"""``tdcr train`` options of a run short enough for a test that checkpoints once (step 100)."""
+LOCAL_GOAL = ["--goal", "35", "-17.5", "-180"]
+"""A goal the linear model reaches (mm)."""
 
 
 @pytest.fixture
@@ -58,3 +66,31 @@ class TensionPlant(ScriptedPlant):
         return Reading(
             reading.time_s, reading.position_mm, reading.tendon_displacement_mm, tension, command.copy()
         )
+
+
+def write_recording(
+    path: Path, column: str | None = None, row: int = 5, repaired_rows: range | None = None
+) -> Path:
+    """60 samples of a smooth run; ``column`` (time, command, tension) gets a NaN at ``row``;
+    ``repaired_rows`` are marked as repaired gaps (not measured) instead of valid."""
+    count = 60
+    repaired = np.isin(np.arange(count), list(repaired_rows or ()))
+    time_s = np.arange(count) * 0.025
+    commands = 4 * np.column_stack([np.sin(4 * time_s), np.cos(3 * time_s)])
+    recording = Recording(
+        time_s=time_s,
+        commands_mm=commands,
+        displacement_mm=np.column_stack([commands, -commands[:, ::-1]]),
+        tension_n=np.full((count, 4), 0.15),
+        positions_mm=np.column_stack([8.75 * commands, np.full(count, -180.0)]),
+        valid=~repaired,
+        repaired=repaired,
+        clipped=np.zeros(count, dtype=bool),
+        metadata=base_metadata("identification", complete=True),
+    )
+    if column is not None:
+        columns = {"time": recording.time_s, "command": recording.commands_mm[:, 0]}
+        columns["tension"] = recording.tension_n[:, 1]
+        columns[column][row] = np.nan
+    recording.write(path)
+    return path

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import CHECKPOINTED_RUN, LOCAL_GOAL
 
 from tdcr.agents.config import SacConfig
 from tdcr.agents.env_state import EnvStateError, load_env_state, save_env_state
@@ -69,7 +70,8 @@ def test_resumed_run_matches_the_uninterrupted_one_bit_for_bit(tmp_path, spec):
     shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "resumed" / "checkpoint")
     # The interrupted run had written its step-350 row after the checkpoint; it is dropped
     # and evaluated again, not repeated.
-    shutil.copy(tmp_path / "whole" / "evaluations.csv", tmp_path / "resumed" / "evaluations.csv")
+    for name in ("evaluations.csv", "run.json"):
+        shutil.copy(tmp_path / "whole" / name, tmp_path / "resumed" / name)
     resumed = train(spec, tmp_path / "resumed", resume=True)
 
     assert resumed.model.num_timesteps == whole.model.num_timesteps == TOTAL
@@ -90,6 +92,7 @@ def test_resumed_run_matches_the_uninterrupted_one_bit_for_bit(tmp_path, spec):
     # A checkpoint file that is not what the run wrote is refused, never mended.
     fresh_checkpoint = tmp_path / "fresh" / "checkpoint"
     shutil.copytree(tmp_path / "whole" / "checkpoint", fresh_checkpoint)
+    shutil.copy(tmp_path / "whole" / "run.json", tmp_path / "fresh" / "run.json")
     (fresh_checkpoint / "environment.npz").unlink()
     with pytest.raises(EnvStateError, match=r"environment\.npz: is missing \(SHA-256 recorded"):
         train(spec, tmp_path / "fresh", resume=True)
@@ -199,4 +202,77 @@ def test_the_checkpointed_model_loads_without_unpickling(tmp_path):
     # ... and an entry a resume does not know is refused, not unpickled.
     with pytest.raises(EnvStateError, match=r"pickled entries \['evil'\]"):
         load_without_unpickling(crafted(evil=payload), model, state)
+    # ... and so is a pickle where SB3 writes a plain value (it is not replaced by the fresh
+    # model's: a tampered step count would restart the run at step 0).
+    with pytest.raises(EnvStateError, match=r"pickled entries \['num_timesteps'\] that SB3 stores as plain"):
+        load_without_unpickling(crafted(num_timesteps=payload), model, state)
     assert not marker.exists()
+
+
+def resumable_run(tmp_path: Path) -> list[str]:
+    """A 120-step run on the model, checkpointed at step 100; the arguments that resume it."""
+    from tdcr.cli import main
+
+    linear_narx().save(tmp_path / "linear.npz")
+    (tmp_path / "sac.json").write_text(json.dumps({"buffer_size": 300, "batch_size": 16}))
+    files = ["--model", str(tmp_path / "linear.npz"), "--sac-config", str(tmp_path / "sac.json")]
+    args = ["train", *files, *CHECKPOINTED_RUN, *LOCAL_GOAL, "--out", str(tmp_path / "run")]
+    assert main(args) == 0
+    return [*args, "--resume"]
+
+
+def with_digest_recorded(checkpoint: Path, name: str) -> None:
+    """Record ``name``'s present digest in ``state.json``, as if the run had written the file."""
+    from tdcr.io import file_digest
+
+    state = json.loads((checkpoint / "state.json").read_text())
+    state["files"][name] = file_digest(checkpoint / name)
+    (checkpoint / "state.json").write_text(json.dumps(state))
+
+
+@pytest.mark.parametrize("where", ["rng.pt", "model.zip:policy.pth"])
+def test_a_pickle_in_a_checkpoint_is_refused_in_one_line_even_with_its_digest(tmp_path, capsys, where):
+    """The digests catch any change; behind them, a pickle that a forger also recorded the
+    digest of is still refused unrun, in one line (not PyTorch's six lines of advice)."""
+    import io
+    import zipfile
+
+    from tdcr.cli import main
+
+    resume = resumable_run(tmp_path)
+    checkpoint, marker = tmp_path / "run" / "checkpoint", tmp_path / "ran"
+    buffer = io.BytesIO()
+    torch.save({"payload": Payload(marker)}, buffer)
+    name, _, member = where.partition(":")
+    if member:
+        with zipfile.ZipFile(checkpoint / name) as source:
+            members = {n: source.read(n) for n in source.namelist()}
+        members[member] = buffer.getvalue()
+        with zipfile.ZipFile(checkpoint / name, "w") as target:
+            for entry, content in members.items():
+                target.writestr(entry, content)
+    else:
+        (checkpoint / name).write_bytes(buffer.getvalue())
+    with_digest_recorded(checkpoint, name)
+    capsys.readouterr()
+    assert main(resume) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err, err
+    assert name in err and "holds objects that are not plain data" in err, err
+    assert not marker.exists()
+
+
+def test_a_crash_while_a_checkpoint_is_written_resumes_from_the_previous_one(tmp_path, capsys):
+    """A checkpoint is complete once its ``state.json`` (written last) is there; until then the
+    last complete one waits beside it. A crash between the two leaves a half-written
+    ``checkpoint/`` and the complete ``checkpoint.previous/``: the resume takes the latter."""
+    from tdcr.cli import main
+
+    resume = resumable_run(tmp_path)
+    checkpoint = tmp_path / "run" / "checkpoint"
+    checkpoint.rename(tmp_path / "run" / "checkpoint.previous")
+    checkpoint.mkdir()
+    (checkpoint / "model.zip").write_bytes(b"half a zip")
+    capsys.readouterr()
+    assert main([*resume, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["steps"] == 120

@@ -10,13 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import write_recording
 
 from tdcr.agents.config import SacConfig
 from tdcr.agents.policy_file import save_actor_of
 from tdcr.agents.sac import TdcrSAC
 from tdcr.cli import main
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
-from tdcr.sysid.recording import Recording, base_metadata
+from tdcr.io import file_digest
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = ("--goal", "35", "-17.5", "-180")
@@ -194,30 +195,6 @@ def test_a_bad_policy_file_is_named_and_leaves_no_run_behind(
     assert "bad_policy.pt" in err and not evaluate_out.exists()
 
 
-def write_recording(path: Path, column: str | None = None, row: int = 5) -> Path:
-    """60 samples of a smooth run; ``column`` (time, command, tension) gets a NaN at ``row``."""
-    count = 60
-    time_s = np.arange(count) * 0.025
-    commands = 4 * np.column_stack([np.sin(4 * time_s), np.cos(3 * time_s)])
-    recording = Recording(
-        time_s=time_s,
-        commands_mm=commands,
-        displacement_mm=np.column_stack([commands, -commands[:, ::-1]]),
-        tension_n=np.full((count, 4), 0.15),
-        positions_mm=np.column_stack([8.75 * commands, np.full(count, -180.0)]),
-        valid=np.ones(count, dtype=bool),
-        repaired=np.zeros(count, dtype=bool),
-        clipped=np.zeros(count, dtype=bool),
-        metadata=base_metadata("identification", complete=True),
-    )
-    if column is not None:
-        columns = {"time": recording.time_s, "command": recording.commands_mm[:, 0]}
-        columns["tension"] = recording.tension_n[:, 1]
-        columns[column][row] = np.nan
-    recording.write(path)
-    return path
-
-
 @pytest.mark.parametrize(
     ("column", "name"), [("time", "time_s"), ("command", "command_a_mm"), ("tension", "tension_b_n")]
 )
@@ -269,6 +246,12 @@ def test_train_resume_with_other_options_is_refused_naming_them(tmp_path, capsys
     older = json.loads(before)  # a run started before these fields existed: it had their defaults
     del older["sac"]["learner"], older["sac"]["smoothness_temporal"], older["warm_start"]["prior_pull"]
     (out / "run.json").write_text(json.dumps(older))
+    err = refused(capsys, *args)  # the checkpoint vouches for the run.json it was started with
+    assert "run.json: differs from what the run wrote" in err
+    state_path = out / "checkpoint" / "state.json"  # as if an older tdcr had written both
+    state = json.loads(state_path.read_text())
+    state["files"]["run.json"] = file_digest(out / "run.json")
+    state_path.write_text(json.dumps(state))
     resumed = run_json(capsys, *args)  # the same options: continues from the checkpoint at step 100
     assert resumed["steps"] == 120
 
@@ -280,3 +263,43 @@ def test_collect_resume_of_a_finished_run_with_other_samples_is_refused(tmp_path
     assert "n_planned (run: 100, now: 150)" in err
     kept = run_json(capsys, "sysid", "collect", "--samples", "100", *sizes, "--resume")
     assert kept["identification"]["samples"] == 100
+
+
+# --- small refusals -----------------------------------------------------------------------
+def test_robustness_refuses_a_policy_for_another_env_before_anything_runs(tmp_path, capsys, model_file):
+    from tdcr.agents.policy_file import save_policy
+    from tdcr.experts.trajectories import ExpertConfig, generate_experts
+
+    experts = tmp_path / "experts.npz"
+    generate_experts(linear_narx(), ExpertConfig(grid=2, horizon=5, per_pair=1, max_iterations=2)).save(
+        experts
+    )
+    actor = torch.nn.Module()
+    actor.latent_pi = torch.nn.Sequential(torch.nn.Linear(10, 8), torch.nn.ReLU())
+    actor.mu = torch.nn.Linear(8, 2)
+    small = save_policy(tmp_path / "small.pt", actor, 10, 2, [8])
+    out = tmp_path / "out"
+    args = ("robustness", "--model", str(model_file), "--experts", str(experts), "--policy", str(small))
+    err = refused(capsys, *args, "--out", str(out))
+    assert "small.pt: policy expects observations of size 10, the environment gives 90" in err
+    assert not out.exists()
+
+
+def test_a_net_arch_given_as_a_string_is_refused_with_a_list_that_parses(tmp_path, capsys, model_file):
+    sac = tmp_path / "sac.json"
+    sac.write_text(json.dumps({"net_arch": "64,64"}))
+    err = refused(capsys, *train_args(model_file, tmp_path / "run", "--sac-config", str(sac)))
+    suggested = err.split("e.g. ")[1].split(". Got")[0]
+    assert json.loads(suggested) == [64, 64]
+    sac.write_text(json.dumps({"net_arch": json.loads(suggested)}))
+    assert main(train_args(model_file, tmp_path / "run", "--sac-config", str(sac))) == 0
+
+
+def test_more_evaluations_than_a_run_can_hold_are_refused_naming_the_most(tmp_path, capsys, model_file):
+    """Evaluations sit at episode ends (200 steps): at 104·(k/2)² for k = 0, 1, 2 they round
+    to 0, 0 and 200 (capped at the run's 104), only 2 distinct ones."""
+    args = train_args(model_file, tmp_path / "run")
+    args[args.index("--steps") + 1], args[args.index("--evaluations") + 1] = "104", "3"
+    err = refused(capsys, *args)
+    assert "--evaluations 3 at 104 steps gives only 2 distinct evaluations" in err and "at most 2" in err
+    assert not (tmp_path / "run").exists()

@@ -161,10 +161,12 @@ def test_an_interrupted_trial_resumes_from_its_checkpoint_and_ends_as_the_whole_
     # The interrupted trial: its checkpoint at step 250 of 400, and the CSV rows written after it.
     interrupted = tmp_path / "interrupted" / "trials" / "random-seed0"
     shutil.copytree(whole / "checkpoint", interrupted / "checkpoint")
-    shutil.copy(whole / "evaluations.csv", interrupted / "evaluations.csv")
+    for name in ("evaluations.csv", "run.json"):  # what an interrupted run had written
+        shutil.copy(whole / name, interrupted / name)
     assert json.loads((interrupted / "checkpoint" / "state.json").read_text())["num_timesteps"] == 250
+    record = (interrupted / "run.json").stat().st_ino  # a start rewrites run.json, a resume does not
     run_study(study, tmp_path / "interrupted", workers=1, progress=False)
-    assert not (interrupted / "run.json").exists()  # resumed, not started again (that writes run.json)
+    assert (interrupted / "run.json").stat().st_ino == record
     finished = [json.loads((folder / "trial.json").read_text()) for folder in (whole, interrupted)]
     assert finished[1]["evaluations"] == finished[0]["evaluations"]
     assert finished[1]["final_rollout"] == finished[0]["final_rollout"]
@@ -176,7 +178,7 @@ def test_a_rerun_with_other_options_is_refused_naming_the_field_and_keeps_the_tr
     run_study(study, tmp_path, workers=1, progress=False)
     trial = tmp_path / "trials" / "random-seed0" / "trial.json"
     stamp = trial.stat().st_mtime
-    refused = r"random-seed0 holds a trial run with other options.*trial\.trial\.steps "
+    refused = r"random-seed0/trial_spec\.json: records a trial run with other options.*trial\.trial\.steps "
     with pytest.raises(TdcrError, match=refused):
         run_study(replace(study, episodes=3), tmp_path, workers=1, progress=False)
     assert trial.stat().st_mtime == stamp
@@ -204,8 +206,13 @@ def test_a_rewritten_input_file_is_a_change_the_pipeline_reruns(tmp_path, tiny_s
 def test_finished_trials_are_read_back_not_rerun(tmp_path):
     folder = tmp_path / "done"
     folder.mkdir()
-    (folder / "trial.json").write_text(json.dumps({"arm": "x", "seed": 0, "marker": 42}))
-    assert run_trials([{"folder": str(folder)}], progress=False) == [{"arm": "x", "seed": 0, "marker": 42}]
+    result = {"arm": "x", "seed": 0, "steps": 200, "wall_seconds": 1.5}
+    result["evaluations"] = [{"step": 0, "score_mm": 9.0, "return": -1.0}]
+    (folder / "trial.json").write_text(json.dumps(result))
+    assert run_trials([{"folder": str(folder), "arm": "x", "seed": 0}], progress=False) == [result]
+    # ... and one that is not this trial's result is refused, not summarised
+    with pytest.raises(TdcrError, match=r"trial\.json: not the result of trial y-seed0"):
+        run_trials([{"folder": str(folder), "arm": "y", "seed": 0}], progress=False)
 
 
 def test_fingerprints_follow_the_inputs_a_stage_reads():

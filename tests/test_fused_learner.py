@@ -163,6 +163,7 @@ def test_a_fused_run_is_reproducible_and_resumes_bit_for_bit(tmp_path):
 
     whole, again = run(tmp_path / "whole"), run(tmp_path / "again")
     shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "resumed" / "checkpoint")
+    shutil.copy(tmp_path / "whole" / "run.json", tmp_path / "resumed" / "run.json")
     resumed = run(tmp_path / "resumed", resume=True)
     assert whole.model._n_updates == resumed.model._n_updates == 2 * (300 - 100)
     assert resumed.model.learner == "fused"

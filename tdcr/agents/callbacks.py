@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from tdcr.envs.evaluation import Policy
 from tdcr.envs.tasks import EPISODE_STEPS
-from tdcr.errors import TdcrError
+from tdcr.errors import TdcrError, is_finite_number, is_integer
 from tdcr.io import write_text_atomic
 
 Evaluator = Callable[[Policy], dict[str, float]]
@@ -30,6 +30,19 @@ class TrainState:
 
     evaluations: list[dict[str, Any]] = field(default_factory=list)
     wall_seconds: float = 0.0
+
+
+def valid_evaluations(evaluations: Any) -> bool:
+    """Whether ``evaluations`` (read back from a file) is a list of evaluations: objects with
+    an integer ``step`` and a finite ``score_mm`` and ``return``, which the best-policy
+    choice and the studies use."""
+    return isinstance(evaluations, list) and all(
+        isinstance(e, dict)
+        and is_integer(e.get("step"))
+        and is_finite_number(e.get("score_mm"))
+        and is_finite_number(e.get("return"))
+        for e in evaluations
+    )
 
 
 def best_evaluation(evaluations: list[dict[str, Any]]) -> dict[str, Any] | None:

@@ -9,7 +9,9 @@ online replay buffer, the RNG states and the environment's state (:mod:`tdcr.age
 from __future__ import annotations
 
 import json
+import os
 import pickle
+import shutil
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -20,7 +22,7 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
-from tdcr.agents.callbacks import TrainState
+from tdcr.agents.callbacks import TrainState, valid_evaluations
 from tdcr.agents.env_state import (
     ENV_STATE_FILE,
     EnvStateError,
@@ -36,6 +38,7 @@ from tdcr.io import (
     first_line,
     load_json_object,
     load_plain_torch,
+    sync_folder,
     write_json_atomic,
 )
 
@@ -96,7 +99,9 @@ def restore_rng_states(states: dict[str, Any], model: SAC | None = None) -> None
 
 
 CHECKPOINT_FILES = ("model.zip", "model_state.npz", "replay_buffer.npz", "rng.pt", ENV_STATE_FILE)
-"""The files of a checkpoint; ``state.json``, written last, records each one's SHA-256."""
+"""The files of a checkpoint; ``state.json``, written last, records each one's SHA-256 (and
+the run's ``run.json``'s)."""
+RUN_RECORD = "run.json"
 
 
 def restart_advice(folder: Path) -> str:
@@ -111,24 +116,53 @@ def read_checkpoint_state(folder: Path) -> dict[str, Any]:
     state = load_json_object(path)
     refuse_unknown_keys(state, STATE_KEYS, f"{path}: unknown keys", EnvStateError)
     digests, evaluations = state.get("files"), state.get("evaluations")
-    if (
-        not is_integer(state.get("num_timesteps"))
-        or not isinstance(evaluations, list)
-        or not isinstance(digests, dict)
+    if digests is None and "num_timesteps" in state:
+        raise EnvStateError(
+            f"{path}: a checkpoint written before checkpoints recorded their files' digests (an older "
+            f"tdcr); it cannot be checked, so it is not resumed: delete {folder} to start the run afresh"
+        )
+    if not (
+        is_integer(state.get("num_timesteps"))
+        and valid_evaluations(evaluations)
+        and isinstance(digests, dict)
     ):
         raise EnvStateError(
-            f"{path}: needs num_timesteps (an integer), evaluations (a list) and files (the digests of "
-            f"the checkpoint's files): not written by this tdcr's checkpoints; {restart_advice(folder)}"
+            f"{path}: needs num_timesteps (an integer), evaluations (objects with an integer step and a "
+            "finite score_mm and return) and files (the digests of the checkpoint's files): not written "
+            f"by this tdcr's checkpoints; {restart_advice(folder)}"
         )
-    for name in CHECKPOINT_FILES:
-        recorded, found = digests.get(name, "missing"), file_digest(folder / name)
+    for name, file in checkpoint_files(folder).items():
+        recorded, found = digests.get(name, "missing"), file_digest(file)
         if recorded != found:
             what = "is missing" if found == "missing" else "differs from what the run wrote"
             raise EnvStateError(
-                f"{folder / name}: {what} (SHA-256 recorded in state.json: {recorded[:12]}, found: "
-                f"{found[:12]}); {restart_advice(folder)}"
+                f"{file}: {what} (SHA-256 recorded in {path}: {str(recorded)[:12]}, "
+                f"found: {found[:12]}); {restart_advice(folder)}"
             )
     return state
+
+
+def previous_checkpoint(folder: Path) -> Path:
+    """Where the last complete checkpoint waits while the one in ``folder`` is written."""
+    return folder.with_name(f"{folder.name}.previous")
+
+
+def complete_checkpoint(run_folder: Path) -> Path | None:
+    """The checkpoint of the run in ``run_folder`` to resume from: ``checkpoint/`` once its
+    ``state.json`` (written last) is there; the previous one if a crash interrupted writing it;
+    None if the run has neither. A complete checkpoint whose files do not match its digests is
+    not passed over for an older one: :func:`read_checkpoint_state` refuses it."""
+    folder = Path(run_folder) / "checkpoint"
+    for candidate in (folder, previous_checkpoint(folder)):
+        if (candidate / "state.json").exists():
+            return candidate
+    return None
+
+
+def checkpoint_files(folder: Path) -> dict[str, Path]:
+    """The files a checkpoint in ``folder`` vouches for by name: its own and the run's
+    ``run.json`` beside it (what the run was started with, which a resume compares)."""
+    return {**{name: folder / name for name in CHECKPOINT_FILES}, RUN_RECORD: folder.parent / RUN_RECORD}
 
 
 def pickled_entries(model_zip: Path) -> list[str]:
@@ -168,7 +202,7 @@ def load_without_unpickling(model_zip: Path, template: SAC, model_state: dict[st
     if unknown:
         raise EnvStateError(
             f"{model_zip}: holds pickled entries {unknown} that a resume does not rebuild; it was not "
-            "written by this tdcr's checkpoints: delete the checkpoint to start afresh"
+            f"written by this tdcr's checkpoints: {restart_advice(model_zip.parent)}"
         )
     try:
         return type(template).load(model_zip, custom_objects=replacements, device="cpu")
@@ -221,7 +255,17 @@ class CheckpointCallback(BaseCallback):
         self._started_at = 0
 
     def save(self) -> None:
-        self.folder.mkdir(parents=True, exist_ok=True)
+        """Write a complete checkpoint: the last complete one is kept beside it
+        (``checkpoint.previous``) until this one's ``state.json``, written last, is in place,
+        so a crash while writing leaves one to resume from (:func:`complete_checkpoint`)."""
+        previous = previous_checkpoint(self.folder)
+        if (self.folder / "state.json").exists():
+            shutil.rmtree(previous, ignore_errors=True)
+            os.replace(self.folder, previous)
+            sync_folder(self.folder.parent)  # the swap on disk before the new files are
+        elif self.folder.exists():  # a checkpoint a crash left half-written
+            shutil.rmtree(self.folder)
+        self.folder.mkdir(parents=True)
         with atomic_path(self.folder / "model.zip") as temporary:
             self.model.save(temporary)
         write_state_file(
@@ -239,9 +283,10 @@ class CheckpointCallback(BaseCallback):
             {
                 "num_timesteps": int(self.model.num_timesteps),
                 "evaluations": self.state.evaluations,
-                "files": {name: file_digest(self.folder / name) for name in CHECKPOINT_FILES},
+                "files": {name: file_digest(path) for name, path in checkpoint_files(self.folder).items()},
             },
         )
+        shutil.rmtree(previous, ignore_errors=True)
 
     def _save_environment(self) -> None:
         """Save the training envs' state, or remove a stale one if they cannot be saved."""
@@ -260,7 +305,9 @@ class CheckpointCallback(BaseCallback):
         state = read_checkpoint_state(folder)
         model_state = load_values(folder / "model_state.npz")
         if not isinstance(model_state, dict):
-            raise EnvStateError(f"{folder / 'model_state.npz'}: holds no model state; delete the checkpoint")
+            raise EnvStateError(
+                f"{folder / 'model_state.npz'}: holds no model state; {restart_advice(folder)}"
+            )
         model = load_without_unpickling(folder / "model.zip", template, model_state)
         saved = folder / ENV_STATE_FILE
         model.set_env(env, force_reset=not saved.exists())

@@ -16,6 +16,7 @@ from tdcr.clitools import (
     out_option,
     refuse_existing,
 )
+from tdcr.errors import about_file
 from tdcr.io import load_json_object
 from tdcr.plant.factory import plant_config_from
 
@@ -182,14 +183,18 @@ def train(
     from tdcr.agents.training import TrainRun, train_run
 
     spec = make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode)
-    config = SacConfig.from_dict(load_json_object(sac_config)) if sac_config else SacConfig()
+    with about_file(sac_config):
+        config = SacConfig.from_dict(load_json_object(sac_config)) if sac_config else SacConfig()
     options = {"seed": ("seed", seed), "utd": ("gradient_steps", utd)}
     config = replace(
         config, **{field: v for name, (field, v) in options.items() if not sac_config or given(context, name)}
     )
-    warm = (
-        WarmStartConfig.from_dict(load_json_object(warm_start_path)) if warm_start_path else WarmStartConfig()
-    )
+    with about_file(warm_start_path):
+        warm = (
+            WarmStartConfig.from_dict(load_json_object(warm_start_path))
+            if warm_start_path
+            else WarmStartConfig()
+        )
     run = TrainRun(
         spec=spec,
         sac=config,

@@ -15,7 +15,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import ClassVar, Literal
 
-from tdcr.errors import TdcrError, check_field_types, refuse_unknown_keys
+from tdcr.errors import TdcrError, check_field_types, check_finite_fields, refuse_unknown_keys
 
 
 class JsonConfig:
@@ -128,6 +128,7 @@ class SacConfig(JsonConfig):
 
     def __post_init__(self) -> None:
         check_field_types(self, f"{self.WHAT}: ")
+        check_finite_fields(self, f"{self.WHAT}: ")
         if not self.net_arch or any(n < 1 for n in self.net_arch):
             raise TdcrError(f"net_arch must be positive layer sizes. Got {self.net_arch}")
         if self.batch_size < 1 or self.buffer_size < self.batch_size:
@@ -242,6 +243,7 @@ class WarmStartConfig(JsonConfig):
 
     def __post_init__(self) -> None:
         check_field_types(self, f"{self.WHAT}: ")
+        check_finite_fields(self, f"{self.WHAT}: ")
         if self.initial_action_std is not None and not self.initial_action_std > 0:
             raise TdcrError(f"initial_action_std must be > 0. Got {self.initial_action_std}")
         if not 0 <= self.prior_fraction <= 1:

@@ -49,6 +49,7 @@ TRANSITION_COLUMNS = (
     "position_mm",
 )
 """The columns of a transitions file, in order."""
+DEMONSTRATIONS_FORMAT = "tdcr-demonstrations"
 
 
 @dataclass
@@ -83,36 +84,33 @@ class Demonstrations:
                     pa.array(self.next_observation.ravel(), pa.float32()), size
                 ),
                 "terminated": pa.array(np.zeros(len(self.step), dtype=bool)),
-                "truncated": pa.array(self.truncated),
+                "truncated": pa.array(self.truncated, pa.bool_()),
                 "position_mm": pa.FixedSizeListArray.from_arrays(
                     pa.array(np.asarray(self.positions_mm, dtype=float).ravel(), pa.float64()), 3
                 ),
             }
-        ).replace_schema_metadata({"tdcr": json.dumps({"format": "tdcr-demonstrations", **metadata})})
+        ).replace_schema_metadata({"tdcr": json.dumps({"format": DEMONSTRATIONS_FORMAT, **metadata})})
         with atomic_path(Path(path)) as temporary:
             pq.write_table(table, temporary)
 
     @classmethod
     def from_parquet(cls, path: Path) -> Demonstrations:
-        """Read a transitions file; one that is unreadable or lacks a column is refused, naming it."""
+        """Read a transitions file; one that is unreadable, lacks or adds a column, has a column
+        of another type, nulls or non-finite values, actions outside [-1, 1] or metadata that
+        does not say it is a transitions file is refused, naming it."""
         try:
             table = pq.read_table(path)
         except FileNotFoundError:
             raise
         except (pa.ArrowInvalid, OSError) as error:
             raise TdcrError(f"{path}: not a readable Parquet transitions file ({error})") from None
-        missing = [name for name in TRANSITION_COLUMNS if name not in table.column_names]
-        if missing:
-            raise TdcrError(
-                f"{path}: transitions file misses column(s) {missing} (written by an older tdcr?); "
-                "re-run `tdcr clone` (or the sim expert) to rewrite it"
-            )
+        _check_table(path, table)
 
         def matrix(name: str) -> np.ndarray:
             column = table.column(name).combine_chunks()
             return column.values.to_numpy().reshape(len(column), column.type.list_size)
 
-        return cls(
+        demonstrations = cls(
             table.column("episode").to_numpy(),
             table.column("step").to_numpy(),
             matrix("observation"),
@@ -122,6 +120,61 @@ class Demonstrations:
             table.column("truncated").to_numpy(),
             matrix("position_mm"),
         )
+        for name in ("observation", "action", "reward", "next_observation", "positions_mm"):
+            if not np.all(np.isfinite(getattr(demonstrations, name))):
+                raise TdcrError(f"{path}: column {name} is not finite; {REWRITE}")
+        if np.any(np.abs(demonstrations.action) > 1):
+            raise TdcrError(f"{path}: actions lie outside [-1, 1] (the env's action space); {REWRITE}")
+        return demonstrations
+
+
+REWRITE = "re-run `tdcr clone` (or the sim expert) to rewrite it"
+COLUMN_TYPES = {
+    "episode": pa.int32(),
+    "step": pa.int32(),
+    "observation": pa.float32(),
+    "action": pa.float32(),
+    "reward": pa.float32(),
+    "next_observation": pa.float32(),
+    "terminated": pa.bool_(),
+    "truncated": pa.bool_(),
+    "position_mm": pa.float64(),
+}
+"""Each column's type (of its values, for the fixed-size list columns)."""
+LIST_COLUMNS = ("observation", "action", "next_observation", "position_mm")
+
+
+def _check_table(path: Path, table: pa.Table) -> None:
+    """Refuse a table that is not a transitions file as :meth:`Demonstrations.to_parquet` writes it."""
+    columns = set(table.column_names)
+    missing, unknown = sorted(set(TRANSITION_COLUMNS) - columns), sorted(columns - set(TRANSITION_COLUMNS))
+    if missing or unknown:
+        found = f"misses column(s) {missing}" if missing else f"has unknown column(s) {unknown}"
+        raise TdcrError(f"{path}: transitions file {found} (written by another tdcr?); {REWRITE}")
+    try:
+        metadata = json.loads((table.schema.metadata or {}).get(b"tdcr", b"{}"))
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        metadata = None
+    if not isinstance(metadata, dict) or metadata.get("format") != DEMONSTRATIONS_FORMAT:
+        raise TdcrError(f"{path}: metadata does not say format={DEMONSTRATIONS_FORMAT!r}; {REWRITE}")
+    for name, value_type in COLUMN_TYPES.items():
+        column_type = table.schema.field(name).type
+        if name in LIST_COLUMNS:
+            ok = pa.types.is_fixed_size_list(column_type) and column_type.value_type == value_type
+        else:
+            ok = column_type == value_type
+        expected = f"fixed-size list<{value_type}>" if name in LIST_COLUMNS else str(value_type)
+        if not ok:
+            raise TdcrError(f"{path}: column {name} has type {column_type}, expected {expected}; {REWRITE}")
+        column = table.column(name)
+        values = column.combine_chunks().flatten() if name in LIST_COLUMNS else column
+        if column.null_count or values.null_count:
+            raise TdcrError(f"{path}: column {name} has missing values; {REWRITE}")
+    sizes = {name: table.schema.field(name).type.list_size for name in ("observation", "next_observation")}
+    if sizes["observation"] != sizes["next_observation"]:
+        raise TdcrError(f"{path}: observations and next observations differ in size ({sizes}); {REWRITE}")
+    if table.schema.field("position_mm").type.list_size != 3:
+        raise TdcrError(f"{path}: column position_mm must hold 3 coordinates (x, y, z); {REWRITE}")
 
 
 class TransitionRecorder:

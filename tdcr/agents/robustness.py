@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.agents.policy_file import PolicyFile
+from tdcr.agents.policy_file import PolicyFile, check_controller
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.experts.trajectories import ExpertSet
 from tdcr.io import write_json_atomic
@@ -64,15 +64,20 @@ def open_loop_spread(
     return OpenLoopRuns(np.array(paths, dtype=float))
 
 
+def expert_env(model, experts, start: int, goal: int) -> ReachEnv:
+    """The model env of a trajectory from expert point ``start`` to ``goal``."""
+    task = LocalTask(experts.points_mm[goal], start_command=experts.points_commands_mm[start])
+    return ReachEnv(NarxBackend(model), task)
+
+
 def sim_expert_inputs(
     policy_path: Path, model, experts, start: int, goal: int, steps: int = 40
 ) -> np.ndarray:
     """The commands (mm) the sim expert gives on the model going from point ``start`` to ``goal``."""
     policy = PolicyFile(policy_path)
-    backend = NarxBackend(model)
-    env = ReachEnv(
-        backend, LocalTask(experts.points_mm[goal], start_command=experts.points_commands_mm[start])
-    )
+    env = expert_env(model, experts, start, goal)
+    backend = env.backend
+    check_controller(policy, env, str(policy_path))
     observation, _ = env.reset(seed=0)
     commands = []
     for _ in range(steps):
@@ -137,5 +142,5 @@ def run_robustness(
     """``tdcr robustness``: :func:`robustness_study` from files, a bad policy file refused
     before the plant is built or anything is written."""
     model, experts = NarxModel.load(model_path), ExpertSet.load(experts_path)
-    PolicyFile(policy_path)
+    check_controller(PolicyFile(policy_path), expert_env(model, experts, 0, 0), str(policy_path))
     return robustness_study(model, experts, policy_path, build_plant(plant_config), folder, repeats)

@@ -25,13 +25,13 @@ from tdcr.agents.callbacks import (
     TrainState,
     best_evaluation,
 )
-from tdcr.agents.checkpoint import CheckpointCallback
+from tdcr.agents.checkpoint import CheckpointCallback, complete_checkpoint
 from tdcr.agents.config import SacConfig, WarmStartConfig
 from tdcr.agents.critics import RegularisedCriticPolicy, critic_update
 from tdcr.agents.fused import NO_SMOOTHNESS, ActionSmoothness, ActorTerms, fused_train
 from tdcr.agents.guides import JumpStart
 from tdcr.agents.policy_file import PolicyFile, check_controller, load_controller, mean_action, save_actor_of
-from tdcr.agents.replay import MixedReplayBuffer
+from tdcr.agents.replay import MixedReplayBuffer, load_prior
 from tdcr.agents.warm_setup import (
     NoCorrection,
     attach_prior_policy,
@@ -216,9 +216,10 @@ def resume_model(
 ) -> tuple[SAC, list[dict[str, Any]]]:
     """The agent checkpointed in ``checkpoint``, set to continue on ``env``, and the run's
     evaluations so far."""
-    if not (checkpoint / "model.zip").exists():
-        raise FileNotFoundError(f"{checkpoint / 'model.zip'}: no checkpoint to resume from")
-    model, state = CheckpointCallback.load(checkpoint, env, build_model(env, config, warm))
+    complete = complete_checkpoint(checkpoint.parent)
+    if complete is None:
+        raise FileNotFoundError(f"{checkpoint / 'state.json'}: no complete checkpoint to resume from")
+    model, state = CheckpointCallback.load(complete, env, build_model(env, config, warm))
     if isinstance(env, JumpStart):
         env.total_steps = int(model.num_timesteps)
     attach_prior_policy(model, warm, init_policy)
@@ -236,7 +237,7 @@ def start_model(
 ) -> SAC:
     """A fresh, warm-started agent in a new run ``folder``, whose ``run.json`` is ``record``,
     what the warm start did and ``run_metadata``."""
-    if (folder / "model.zip").exists() or (folder / "checkpoint" / "model.zip").exists():
+    if (folder / "model.zip").exists() or complete_checkpoint(folder) is not None:
         raise FileExistsError(
             f"{folder} already holds a run; pass --resume to continue it or choose another --out"
         )
@@ -279,6 +280,8 @@ def train_sac(
     guide = load_controller(guide_policy) if guide_policy else None
     if guide is not None:  # before the run folder is made
         check_controller(guide, env, str(guide_policy))
+    if warm.prior_data:  # before the run folder is made, as the replay buffer will read them
+        load_prior(warm.prior_data, int(env.observation_space.shape[0]), int(env.action_space.shape[0]))
     env = wrap_with_guide(env, warm, guide)
     if resume:
         model, state.evaluations = resume_model(checkpoint, env, config, warm, init_policy)

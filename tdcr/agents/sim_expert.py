@@ -20,6 +20,7 @@ import numpy as np
 from tdcr.agents.apg import train_apg
 from tdcr.agents.apg_config import ApgConfig
 from tdcr.agents.callbacks import evaluation_schedule
+from tdcr.agents.checkpoint import complete_checkpoint
 from tdcr.agents.config import SacConfig
 from tdcr.agents.policy_file import PolicyFile
 from tdcr.agents.replay import policy_transitions
@@ -67,7 +68,7 @@ def train_sim_expert(
         assembled.evaluator,
         schedule,
         checkpoint_every=max(steps // 4, 200),
-        resume=(folder / "checkpoint" / "model.zip").exists(),
+        resume=complete_checkpoint(folder) is not None,
         progress=True,
         run_metadata={"spec": spec.to_dict(), "role": title},
     )

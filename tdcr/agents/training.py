@@ -13,7 +13,7 @@ from tdcr.agents.policy_file import check_policy_file
 from tdcr.agents.sac import train_sac
 from tdcr.agents.setup import RunSpec, assemble
 from tdcr.errors import TdcrError
-from tdcr.io import json_differences
+from tdcr.io import json_differences, load_json_object
 
 
 def refuse_changed_resume(
@@ -23,7 +23,7 @@ def refuse_changed_resume(
     naming every field that differs (``defining``: top-level keys of ``run_file``). A field
     that ``run_file`` lacks under a key of ``defaults`` (a config field added after the run
     was started) counts as that default, the behaviour the run had."""
-    recorded = json.loads(Path(run_file).read_text())
+    recorded = load_json_object(run_file)
     for key, values in (defaults or {}).items():
         if isinstance(recorded.get(key), dict):
             recorded[key] = {**json.loads(json.dumps(values)), **recorded[key]}

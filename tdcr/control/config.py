@@ -7,6 +7,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from tdcr.errors import TdcrError, check_field_types, check_finite_fields
+
+
+class ConfigValueError(TdcrError):
+    """An MPC setting of the wrong type (a string for a number) or not finite."""
+
 
 @dataclass(frozen=True)
 class MpcConfig:
@@ -42,6 +48,8 @@ class MpcConfig:
     """Step of the forward differences of the Jacobian (mm)."""
 
     def __post_init__(self) -> None:
+        check_field_types(self, error=ConfigValueError)
+        check_finite_fields(self, error=ConfigValueError)
         if self.horizon < 1 or self.iterations < 1:
             raise ValueError(f"horizon and iterations must be >= 1. Got {self.horizon}, {self.iterations}")
         if not self.max_step_mm > 0 or self.move_weight < 0 or not self.difference_mm > 0:

@@ -11,19 +11,20 @@ that loads it, which instead checks that the two agree (:func:`check_controller_
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from tdcr.control.config import MpcConfig
 from tdcr.control.mpc import MpcController
-from tdcr.errors import TdcrError, refuse_unknown_keys
-from tdcr.io import file_digest, write_json_atomic
+from tdcr.errors import TdcrError, is_finite_number, refuse_unknown_keys
+from tdcr.io import file_digest, load_json_object, write_json_atomic
 from tdcr.plant.coordinates import Workspace
 from tdcr.sysid.narx import NarxModel
 
 CONTROLLER_FORMAT = "tdcr-mpc-controller"
+CONTROLLER_KEYS = ("format", "model", "model_sha256", "config", "workspace_mm", "tendon_limit_mm")
+"""The entries of a controller file."""
 CONTROLLER_SUFFIX = ".json"
 """Controller files are ``.json``; policy files (networks) are ``.pt``."""
 
@@ -50,31 +51,38 @@ def save_mpc_controller(path: Path, model_path: Path, controller: MpcController)
 
 
 def load_mpc_controller(path: Path) -> MpcController:
-    """The MPC controller a controller file describes, with a fresh state."""
-    try:
-        payload = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as error:
-        raise TdcrError(f"cannot read controller file {path}: {error}") from error
-    if not isinstance(payload, dict) or payload.get("format") != CONTROLLER_FORMAT:
+    """The MPC controller a controller file describes, with a fresh state; a file that is not
+    one, or has an entry of the wrong type or out of range, is refused naming it."""
+    payload = load_json_object(path)
+    if payload.get("format") != CONTROLLER_FORMAT:
         raise TdcrError(
             f"{path} is not a controller file (format {CONTROLLER_FORMAT!r}); "
             "write one with `tdcr mpc export`"
         )
-    model_path = Path(payload["model"])
+    refuse_unknown_keys(payload, CONTROLLER_KEYS, f"{path}: unknown entries")
+    missing = [key for key in CONTROLLER_KEYS if key not in payload]
+    if missing:
+        raise TdcrError(f"{path}: controller file misses {missing}; export it again (`tdcr mpc export`)")
+    model_path = Path(str(payload["model"]))
     if file_digest(model_path) != payload["model_sha256"]:
         raise TdcrError(
             f"controller file {path}: its model {model_path} is missing or has changed since "
             "the controller was exported; export it again (`tdcr mpc export`)"
         )
-    config = dict(payload["config"])
-    refuse_unknown_keys(config, MpcConfig.__dataclass_fields__, f"{path}: unknown MPC setting(s)")
-    config["tracking_weights"] = tuple(config["tracking_weights"])
-    return MpcController(
-        NarxModel.load(model_path),
-        MpcConfig(**config),
-        workspace=Workspace.from_dict(payload["workspace_mm"]),
-        tendon_limit_mm=float(payload["tendon_limit_mm"]),
-    )
+    try:
+        config = dict(payload["config"])
+        refuse_unknown_keys(config, MpcConfig.__dataclass_fields__, f"{path}: unknown MPC setting(s)")
+        config["tracking_weights"] = tuple(config.get("tracking_weights", MpcConfig.tracking_weights))
+        mpc = MpcConfig(**config)
+        workspace = Workspace.from_dict(payload["workspace_mm"])
+    except (TypeError, ValueError, AttributeError, KeyError) as error:
+        raise TdcrError(
+            f"{path}: bad controller setting ({error}); export it again (`tdcr mpc export`)"
+        ) from None
+    limit = payload["tendon_limit_mm"]
+    if not (is_finite_number(limit) and limit > 0):
+        raise TdcrError(f"{path}: tendon_limit_mm must be a finite number > 0. Got {limit!r}")
+    return MpcController(NarxModel.load(model_path), mpc, workspace=workspace, tendon_limit_mm=float(limit))
 
 
 def check_controller_fits(controller: MpcController, backend, source: str) -> None:

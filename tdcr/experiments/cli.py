@@ -15,7 +15,7 @@ from tdcr.clitools import (
     out_option,
     seed_option,
 )
-from tdcr.errors import TdcrError
+from tdcr.errors import TdcrError, about_file
 from tdcr.io import load_json_object
 from tdcr.plant.factory import plant_config_from, twin_config_from
 
@@ -107,7 +107,7 @@ def study(
 ) -> None:
     """Experiments on the plant: the sample-complexity study (fig. 4.13), local, global, hysteresis."""
     from tdcr.experiments.named import named_study_config, run_hysteresis
-    from tdcr.experiments.study import run_study
+    from tdcr.experiments.study import run_study, trial_specs
 
     out = out or Path("runs/study") / name
     if name == "hysteresis":
@@ -122,6 +122,8 @@ def study(
     config = named_study_config(
         name, plant_config_from(config_path), arms, seeds, episodes, evaluations, eval_early
     )
+    with about_file(arms_path):  # the arms' settings merged with the study's, checked now
+        trial_specs(config, out)
     emit(run_study(config, out, executor, workers), as_json)
 
 

@@ -17,8 +17,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from tdcr.errors import TdcrError, is_finite_number, refuse_unknown_keys
 from tdcr.experiments.profiles import Profile
-from tdcr.io import write_json_atomic
+from tdcr.io import load_json_object, write_json_atomic
 from tdcr.plant import ConfigError, TwinConfig
 from tdcr.plant.factory import PlantConfig
 
@@ -65,6 +66,29 @@ def fingerprint(stage: Stage, profile: Profile, twin: PlantConfig, seed: int, do
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
+STAGE_KEYS = ("fingerprint", "seconds", "finished")
+"""What ``pipeline.json`` records of each finished stage."""
+
+
+def read_pipeline_state(path: Path) -> dict[str, Any]:
+    """``pipeline.json``, checked: a profile name and, per finished stage, its fingerprint (a
+    string) and finite ``seconds`` and ``finished`` (a damaged record is refused, not rerun over)."""
+    state = load_json_object(path)
+    refuse_unknown_keys(state, ("profile", "stages"), f"{path}: unknown entries")
+    stages = state.get("stages")
+    fits = isinstance(state.get("profile"), str) and isinstance(stages, dict)
+    for record in stages.values() if fits else ():
+        fits = fits and isinstance(record, dict) and set(record) == set(STAGE_KEYS)
+        fits = fits and isinstance(record["fingerprint"], str)
+        fits = fits and all(is_finite_number(record[k]) for k in ("seconds", "finished"))
+    if not fits:
+        raise TdcrError(
+            f"{path}: not a pipeline record (a profile name and, per stage, {list(STAGE_KEYS)}: a string "
+            "and two finite numbers); delete it to run every stage again"
+        )
+    return state
+
+
 def run_stages(
     stages: list[Stage],
     folder: Path,
@@ -86,7 +110,7 @@ def run_stages(
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     state_path = folder / "pipeline.json"
-    done = json.loads(state_path.read_text())["stages"] if state_path.exists() else {}
+    done = read_pipeline_state(state_path)["stages"] if state_path.exists() else {}
     ctx = Context(folder, profile, twin, seed, executor, workers)
     write_json_atomic(
         folder / "pipeline_config.json", {"profile": asdict(profile), "twin": twin.to_dict(), "seed": seed}

@@ -38,7 +38,7 @@ from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError, refuse_unknown_keys
 from tdcr.experiments.statistics import ArmSummary, area_under_curve, steps_to_threshold, verdicts
 from tdcr.experiments.study_plots import plot_learning_curves, plot_rollouts
-from tdcr.experiments.trials import run_trials
+from tdcr.experiments.trials import refuse_changed_trials, run_trials
 from tdcr.io import write_json_atomic
 
 
@@ -187,6 +187,23 @@ def trial_specs(config: StudyConfig, folder: Path) -> list[dict[str, Any]]:
     return trials
 
 
+def check_trial_files(trials: list[dict[str, Any]]) -> None:
+    """Read every policy, guide and prior-data file the trials name, once each, before anything
+    is written: a damaged one is refused in one line, not in a trial with its progress bar open."""
+    from tdcr.agents.demonstrations import Demonstrations
+    from tdcr.agents.policy_file import PolicyFile, load_controller
+
+    readers = {"init": PolicyFile, "guide": load_controller}
+    checked: set[tuple[str, str]] = set()
+    for trial in trials:
+        files = [(kind, trial[kind]) for kind in readers if trial[kind]]
+        files += [("prior_data", path) for path in trial["warm"].get("prior_data", ())]
+        for kind, path in files:
+            if (kind, path) not in checked:
+                checked.add((kind, path))
+                readers.get(kind, Demonstrations.from_parquet)(Path(path))
+
+
 def summarise(results: list[dict], config: StudyConfig) -> dict[str, ArmSummary]:
     """Group trial results by arm."""
     arms: dict[str, ArmSummary] = {}
@@ -233,9 +250,13 @@ def run_study(
     A trial folder holding a trial run with other options or inputs is refused, or with
     ``replace_changed`` run again (:func:`tdcr.experiments.trials.run_trials`)."""
     folder = Path(folder)
+    trials = trial_specs(config, folder)
+    check_trial_files(trials)
+    if not replace_changed:
+        refuse_changed_trials(trials)
     folder.mkdir(parents=True, exist_ok=True)
     write_json_atomic(folder / "study_config.json", config.to_dict())
-    results = run_trials(trial_specs(config, folder), executor, workers, address, progress, replace_changed)
+    results = run_trials(trials, executor, workers, address, progress, replace_changed)
     arms = summarise(results, config)
     rng = np.random.default_rng(0)
     figures = {name: arm.metrics(rng, config.steps) for name, arm in arms.items()}

@@ -19,8 +19,9 @@ from typing import Any
 
 from tqdm import tqdm
 
-from tdcr.errors import TdcrError
-from tdcr.io import file_digest, json_differences, write_json_atomic
+from tdcr.agents.callbacks import valid_evaluations
+from tdcr.errors import TdcrError, is_finite_number, is_integer, refuse_unknown_keys
+from tdcr.io import file_digest, json_differences, load_json_object, write_json_atomic
 
 EXECUTORS = ("local", "ray")
 """Where trials run: a local process pool, or Ray."""
@@ -29,6 +30,44 @@ TRIAL_RESULT = "trial.json"
 ``result.json``, which training writes before the final rollout.)"""
 TRIAL_SPEC = "trial_spec.json"
 """Written when a trial starts: :func:`trial_record` of the trial."""
+
+
+TRIAL_RESULT_KEYS = (
+    "arm",
+    "seed",
+    "evaluations",
+    "steps",
+    "wall_seconds",
+    "final_rollout",
+    "best_rollout",
+    "best_evaluation",
+    "description",
+)
+"""The entries of ``trial.json``."""
+
+
+def read_trial_result(path: Path, trial: dict[str, Any]) -> dict[str, Any]:
+    """A finished trial's ``trial.json``, checked before a study summarises it: its arm and seed,
+    integer steps, and evaluations with integer steps and finite scores and returns."""
+    result = load_json_object(path)
+    refuse_unknown_keys(result, TRIAL_RESULT_KEYS, f"{path}: unknown entries")
+    evaluations = result.get("evaluations")
+    fits = (
+        result.get("arm") == trial["arm"]
+        and result.get("seed") == trial["seed"]
+        and is_integer(result.get("steps"))
+        and is_finite_number(result.get("wall_seconds"))
+        and valid_evaluations(evaluations)
+        and len(evaluations) > 0
+    )
+    if not fits:
+        raise TdcrError(
+            f"{path}: not the result of trial {trial['arm']}-seed{trial['seed']} (it needs arm, seed, "
+            "integer steps, finite wall_seconds and evaluations with integer steps and finite score_mm "
+            "and return); "
+            "delete its folder to run the trial again"
+        )
+    return result
 
 
 def trial_record(trial: dict[str, Any]) -> dict[str, Any]:
@@ -59,17 +98,22 @@ def _shaped_like(recorded: Any, now: Any) -> Any:
 
 
 def changed_trials(trials: Iterable[dict[str, Any]]) -> dict[Path, list[str]]:
-    """Folder → differences, for every trial whose folder holds a trial started with
+    """``trial_spec.json`` → differences, for every trial whose folder holds a trial started with
     another record (:func:`trial_record`). A folder without ``trial_spec.json`` (nothing
     started there, or a trial of a tdcr before the record) is not compared."""
     changed = {}
     for trial in trials:
         path = Path(trial["folder"]) / TRIAL_SPEC
         if path.exists():
-            recorded = json.loads(path.read_text())
+            recorded = load_json_object(path)
+            if set(recorded) != {"trial", "files"} or not all(isinstance(v, dict) for v in recorded.values()):
+                raise TdcrError(
+                    f"{path}: not a trial record (an object of the objects 'trial' and 'files'); "
+                    "delete its folder to run the trial again"
+                )
             differences = json_differences(recorded, _shaped_like(recorded, trial_record(trial)), "trial")
             if differences:
-                changed[path.parent] = differences
+                changed[path] = differences
     return changed
 
 
@@ -79,6 +123,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from tdcr.agents.callbacks import evaluation_schedule
+    from tdcr.agents.checkpoint import complete_checkpoint
     from tdcr.agents.config import SacConfig, WarmStartConfig
     from tdcr.agents.policy_file import PolicyFile
     from tdcr.agents.sac import BEST_POLICY, train_sac
@@ -88,7 +133,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(1)
     folder = Path(trial["folder"])
     if (folder / TRIAL_RESULT).exists():
-        return json.loads((folder / TRIAL_RESULT).read_text())
+        return read_trial_result(folder / TRIAL_RESULT, trial)
     folder.mkdir(parents=True, exist_ok=True)
     if not (folder / TRIAL_SPEC).exists():
         write_json_atomic(folder / TRIAL_SPEC, trial_record(trial))
@@ -96,7 +141,7 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     assembled = assemble(spec)
     sac = SacConfig.from_dict({**trial["sac"], "seed": trial["seed"]})
     schedule = evaluation_schedule(trial["steps"], trial["evaluations"], early=trial["eval_early"])
-    resume = (folder / "checkpoint" / "model.zip").exists()
+    resume = complete_checkpoint(folder) is not None
     result = train_sac(
         assembled.env,
         sac,
@@ -144,6 +189,18 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     return payload
 
 
+def refuse_changed_trials(trials: list[dict[str, Any]]) -> None:
+    """Refuse to run ``trials`` where a folder holds a trial started with other options or
+    inputs (:func:`changed_trials`), naming the first and its differences."""
+    changed = changed_trials(trials)
+    if changed:
+        path, differences = next(iter(changed.items()))
+        raise TdcrError(
+            f"{path}: records a trial run with other options or inputs ({len(changed)} such trials): "
+            f"{'; '.join(differences)}; repeat its options, or choose another --out"
+        )
+
+
 def run_trials(
     trials: Iterable[dict[str, Any]],
     executor: str = "local",
@@ -161,21 +218,16 @@ def run_trials(
     if executor not in EXECUTORS:
         raise TdcrError(f"executor must be one of {list(EXECUTORS)}. Got {executor!r}")
     trials = list(trials)
-    changed = changed_trials(trials)
-    if changed and not replace_changed:
-        folder, differences = next(iter(changed.items()))
-        raise TdcrError(
-            f"{folder} holds a trial run with other options or inputs ({len(changed)} such trials): "
-            f"{'; '.join(differences)}; repeat its options, or choose another --out"
-        )
-    for folder in changed:
-        shutil.rmtree(folder)
+    if not replace_changed:
+        refuse_changed_trials(trials)
+    for path in changed_trials(trials):
+        shutil.rmtree(path.parent)
     results: dict[int, dict] = {}
     pending = []
     for index, trial in enumerate(trials):
         done = Path(trial["folder"]) / TRIAL_RESULT
         if done.exists():
-            results[index] = json.loads(done.read_text())
+            results[index] = read_trial_result(done, trial)
         else:
             pending.append(index)
     bar = tqdm(total=len(trials), initial=len(results), desc="trials", unit="trial", disable=not progress)

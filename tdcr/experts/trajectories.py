@@ -220,6 +220,8 @@ def _check_expert_shapes(path: Path, arrays: dict[str, np.ndarray]) -> None:
         problems.append("positions_mm")
     if len(points) != len(commands):
         problems.append("points_mm")
+    if n == 0 or len(points) == 0:
+        problems.append("start")
     if problems:
         shapes = {name: list(arrays[name].shape) for name in problems}
         raise TdcrError(f"{path}: arrays of mismatched shapes {shapes}; re-run `tdcr experts`")

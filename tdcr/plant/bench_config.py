@@ -31,7 +31,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from tdcr.errors import refuse_unknown_keys
+import numpy as np
+
+from tdcr.errors import is_finite_number, refuse_unknown_keys
 from tdcr.plant.config import TRACKER_RATE_HZ, ConfigError
 from tdcr.plant.interface import PlantError
 
@@ -124,6 +126,19 @@ class BenchConfig:
             len(self.registration) != 4 or any(len(row) != 4 for row in self.registration)
         ):
             raise ConfigError("bench config: registration must be a 4×4 matrix (list of 4 rows of 4 numbers)")
+        if self.registration is not None and not np.all(np.isfinite(self.registration)):
+            raise ConfigError("bench config: registration must hold finite numbers")
+        if self.workspace_mm is not None:
+            bounds = self.workspace_mm
+            shaped = isinstance(bounds, dict) and set(bounds) == set("xyz")
+            shaped = shaped and all(
+                len(b) == 2 and all(is_finite_number(v) for v in b) and b[0] < b[1] for b in bounds.values()
+            )
+            if not shaped:
+                raise ConfigError(
+                    "bench config: workspace_mm must map x, y and z each to [min, max], finite numbers "
+                    f"with min < max. Got {bounds!r}"
+                )
 
     @property
     def topics(self) -> dict[str, str]:

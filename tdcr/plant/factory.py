@@ -11,11 +11,12 @@ the twin only. In JSON a bench is an object with ``"kind": "bench"``; anything e
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from tdcr.errors import TdcrError, about_file
+from tdcr.io import load_json_object
 from tdcr.plant.bench_config import BenchConfig
 from tdcr.plant.config import ConfigError, TwinConfig
 from tdcr.plant.interface import Plant
@@ -37,14 +38,15 @@ def plant_config_from_dict(data: Mapping[str, Any], source: str = "plant config"
 
 
 def load_plant_config(path: Path) -> PlantConfig:
-    """Read a twin or bench config from a JSON file."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise ConfigError(f"{path}: cannot read a JSON plant config ({error})") from error
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a JSON object of twin or bench parameters")
-    return plant_config_from_dict(data, source=str(path))
+    """Read a twin or bench config from a JSON file; every error names the file."""
+    data = load_json_object(path)
+    with about_file(path):
+        try:
+            return plant_config_from_dict(data, source=str(path))
+        except TdcrError:
+            raise
+        except (TypeError, ValueError, AttributeError) as error:  # a value of the wrong kind in a field
+            raise ConfigError(f"{path}: {error}") from None
 
 
 def plant_config_from(choice: PlantChoice = None, seed: int | None = None) -> PlantConfig:

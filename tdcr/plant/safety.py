@@ -171,7 +171,8 @@ class SafePlant(Plant):
             if fault is None:
                 return reading
             self._intervene(fault)
-            self.last_stop = SafeStop(fault, reading)
+            if self.last_stop is None:  # a safe stop's own reset keeps the reading that caused it
+                self.last_stop = SafeStop(fault, reading)
         self._intervene("sensor_fault_stop")
         raise SensorFaultError(
             f"the plant's reset reading was unsafe {RESET_ATTEMPTS} times in a row ({fault}: tensions "

@@ -14,13 +14,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import blas
 
+from tdcr.errors import TdcrError
 from tdcr.sysid.network import NarxStructure, NarxWeights
 
 CHUNK = 2000
 """Samples per block of Jacobian rows when accumulating JᵀJ."""
 
 
-class TrainingError(ValueError):
+class TrainingError(TdcrError):
     """Training cannot proceed (non-finite errors, a diverging free run, too little data)."""
 
 

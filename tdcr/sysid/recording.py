@@ -252,6 +252,9 @@ def _from_table(table: pa.Table, source: Path) -> Recording:
     missing = [name for name in SCHEMA.names if name not in table.column_names]
     if missing:
         raise RecordingError(f"{source}: not a tdcr recording, missing column(s) {missing}")
+    unknown = [name for name in table.column_names if name not in SCHEMA.names]
+    if unknown:
+        raise RecordingError(f"{source}: not a tdcr recording, unknown column(s) {unknown}")
     for name in SCHEMA.names:
         if table.schema.field(name).type != SCHEMA.field(name).type:
             raise RecordingError(
@@ -261,10 +264,12 @@ def _from_table(table: pa.Table, source: Path) -> Recording:
     raw = (table.schema.metadata or {}).get(b"tdcr")
     try:
         metadata = json.loads(raw) if raw else {}
-    except json.JSONDecodeError as error:
-        raise RecordingError(f"{source}: metadata is not valid JSON ({error})") from error
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise RecordingError(f"{source}: metadata is not valid JSON ({error})") from None
     if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
         raise RecordingError(f"{source}: metadata does not say format={FORMAT!r}; not a tdcr recording")
+    if table.num_rows == 0 and metadata.get("complete"):  # a crashed run may end before its first row
+        raise RecordingError(f"{source}: a finished recording of no samples; record the run again")
     if metadata.get("format_version") != FORMAT_VERSION:
         raise RecordingError(
             f"{source}: recording format version {metadata.get('format_version')!r}, "

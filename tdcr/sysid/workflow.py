@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from tdcr.errors import about_file
 from tdcr.io import write_json_atomic
 from tdcr.plant.factory import build_plant
 
@@ -58,10 +59,11 @@ def run_repair(source: Path, target: Path, max_invalid: float, force: bool) -> d
     from tdcr.sysid.recording import read_recording
     from tdcr.sysid.repair import reconstruction_check, repair_recording
 
-    recording = read_recording(source)
-    repaired = repair_recording(recording, max_invalid_fraction=max_invalid)
+    with about_file(source):
+        recording = read_recording(source)
+        repaired = repair_recording(recording, max_invalid_fraction=max_invalid)
+        check = reconstruction_check(recording.positions_mm, recording.valid, np.random.default_rng(0))
     repaired.write(target, force=force)
-    check = reconstruction_check(recording.positions_mm, recording.valid, np.random.default_rng(0))
     plot = plot_reconstruction_check(check, target.with_name(f"{target.stem}_reconstruction.png"))
     return {
         "source": str(source),
@@ -79,7 +81,8 @@ def run_analyze(source: Path, folder: Path, max_lag: int) -> dict[str, Any]:
     from tdcr.sysid.analysis import correlation_analysis
     from tdcr.sysid.recording import read_recording
 
-    result = correlation_analysis(read_recording(source), max_lag)
+    with about_file(source):
+        result = correlation_analysis(read_recording(source), max_lag)
     folder.mkdir(parents=True, exist_ok=True)
     plot = plot_cross_correlation(result, folder / "correlation.png")
     lags = {f"{c}_to_{a}": result.peak_lag(i, j) for i, c in enumerate("AB") for j, a in enumerate("xyz")}
@@ -98,7 +101,8 @@ def run_identify(source: Path, target: Path, train_config) -> dict[str, Any]:
     from tdcr.sysid.recording import read_recording
     from tdcr.sysid.train import identify
 
-    model = identify(read_recording(source), train_config, progress=True)
+    with about_file(source):
+        model = identify(read_recording(source), train_config, progress=True)
     model.save(target)
     meta = model.metadata
     return {
@@ -122,8 +126,10 @@ def run_validate(model_path: Path, run: Path, step: Path | None, folder: Path) -
     from tdcr.sysid.validate import step_comparison, validate
 
     model = NarxModel.load(model_path)
-    validation = validate(model, _repaired(read_recording(run)))
-    comparison = None if step is None else step_comparison(model, _repaired(read_recording(step)))
+    with about_file(run):
+        validation = validate(model, _repaired(read_recording(run)))
+    with about_file(step):
+        comparison = None if step is None else step_comparison(model, _repaired(read_recording(step)))
     folder.mkdir(parents=True, exist_ok=True)
     payload: dict[str, Any] = {
         "model": str(model_path),
