@@ -303,3 +303,16 @@ def test_more_evaluations_than_a_run_can_hold_are_refused_naming_the_most(tmp_pa
     err = refused(capsys, *args)
     assert "--evaluations 3 at 104 steps gives only 2 distinct evaluations" in err and "at most 2" in err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_validation_run_shorter_than_the_models_delays_is_refused_naming_it(tmp_path, capsys, model_file):
+    from tdcr.sysid.recording import read_recording
+
+    short = tmp_path / "short.parquet"
+    recording = read_recording(write_recording(tmp_path / "run.parquet"))
+    rows = {
+        name: getattr(recording, name)[:1] for name in recording.__dataclass_fields__ if name != "metadata"
+    }
+    type(recording)(**rows, metadata={**recording.metadata, "complete": False}).write(short)
+    err = refused(capsys, "sysid", "validate", str(model_file), str(short), "--out", str(tmp_path / "v"))
+    assert "short.parquet: the validation run has 1 samples" in err and not (tmp_path / "v").exists()

@@ -57,6 +57,10 @@ def validate(model: NarxModel, recording: Recording) -> Validation:
     """Predict the whole run from its commands (free run) and one step ahead."""
     _require_known(recording, "validation")
     seeds = model.structure.max_delay
+    if len(recording) <= seeds:
+        raise TdcrError(
+            f"the validation run has {len(recording)} samples; the model's delays need more than {seeds}"
+        )
     predicted = model.free_run_mm(recording.commands_mm, recording.positions_mm[:seeds])
     one_step = model.one_step_mm(recording.commands_mm, recording.positions_mm)
     return Validation(
