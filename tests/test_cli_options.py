@@ -316,3 +316,27 @@ def test_a_validation_run_shorter_than_the_models_delays_is_refused_naming_it(tm
     type(recording)(**rows, metadata={**recording.metadata, "complete": False}).write(short)
     err = refused(capsys, "sysid", "validate", str(model_file), str(short), "--out", str(tmp_path / "v"))
     assert "short.parquet: the validation run has 1 samples" in err and not (tmp_path / "v").exists()
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        (b"", "at least one row"),
+        (b"a_mm,b_mm,x_mm,y_mm,z_mm,valid_samples\n", "at least one row"),
+        (b"a_mm,b_mm,x_mm,y_mm\n0,0,1,2\n", "KeyError"),
+        (b"a_mm,b_mm,x_mm,y_mm,z_mm,valid_samples\n0,0,1,two,3,9\n", "ValueError"),
+        (b"a_mm,b_mm,x_mm,y_mm,z_mm,valid_samples\n0,0,1,nan,3,9\n", "finite positions"),
+        (b"\x93NUMPY\xff\xfe binary", "UnicodeDecodeError"),
+    ],
+)
+def test_a_bad_sweep_csv_is_refused_before_the_experts_are_made(
+    tmp_path, capsys, model_file, content, problem
+):
+    sweep = tmp_path / "sweep.csv"
+    sweep.write_bytes(content)
+    out = tmp_path / "experts"
+    err = refused(
+        capsys, "experts", "--model", str(model_file), "--grid", "2", "--sweep", str(sweep), "--out", str(out)
+    )
+    assert "sweep.csv" in err and problem in err
+    assert not out.exists()

@@ -11,15 +11,28 @@ from pathlib import Path
 
 import numpy as np
 
+from tdcr.errors import TdcrError
 from tdcr.io import write_json_atomic
+
+SWEEP_AXES = ("x_mm", "y_mm", "z_mm")
+REWRITE = "write one with `tdcr plant sweep`"
 
 
 def read_sweep(path: Path) -> np.ndarray:
-    """Positions (mm) from a ``tdcr plant sweep`` CSV."""
-    with Path(path).open() as stream:
-        return np.array(
-            [[float(r["x_mm"]), float(r["y_mm"]), float(r["z_mm"])] for r in csv.DictReader(stream)]
-        )
+    """Positions (mm) from a ``tdcr plant sweep`` CSV: at least one row, finite x, y, z; a
+    file that is not one is refused naming it."""
+    try:
+        with Path(path).open(newline="") as stream:
+            rows = list(csv.DictReader(stream))
+        positions = np.array([[float(row[axis]) for axis in SWEEP_AXES] for row in rows], dtype=float)
+    except (UnicodeDecodeError, csv.Error, KeyError, TypeError, ValueError) as error:
+        raise TdcrError(
+            f"{path}: not a sweep CSV with columns {list(SWEEP_AXES)} of numbers ({type(error).__name__}: "
+            f"{error}); {REWRITE}"
+        ) from None
+    if positions.ndim != 2 or len(positions) == 0 or not np.all(np.isfinite(positions)):
+        raise TdcrError(f"{path}: a sweep CSV needs at least one row of finite positions; {REWRITE}")
+    return positions
 
 
 def run_experts(model_path: Path, folder: Path, config, sweep: Path | None) -> dict:
@@ -27,12 +40,12 @@ def run_experts(model_path: Path, folder: Path, config, sweep: Path | None) -> d
     from tdcr.experts.trajectories import generate_experts
     from tdcr.sysid.narx import NarxModel
 
-    model = NarxModel.load(model_path)  # a bad model file is refused before anything is made
+    model = NarxModel.load(model_path)  # bad inputs are refused before anything is made
+    plant_points = read_sweep(sweep) if sweep else None
     experts = generate_experts(model, config)
     experts.metadata["model"] = str(model_path)
     folder.mkdir(parents=True, exist_ok=True)
     experts.save(folder / "experts.npz")
-    plant_points = read_sweep(sweep) if sweep else None
     far = int(np.argmax(np.linalg.norm(experts.points_mm - experts.points_mm[0], axis=1)))
     plots = {
         "points": str(plot_points(experts, folder / "points.png", plant_points)),
