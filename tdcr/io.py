@@ -152,10 +152,12 @@ def check_finite_arrays(
 
 def first_line(problem: BaseException) -> str:
     """An exception's message cut to one line: the line that names the problem when the
-    message has several (PyTorch's refusal of a pickle spans six, most of them advice)."""
+    message has several (PyTorch's refusal of a pickle spans six, most of them advice: the
+    line naming the unsupported global, without the advice after it)."""
     lines = [line.strip() for line in str(problem).splitlines() if line.strip()]
-    named = [line for line in lines if "unsupported" in line.lower() or "error" in line.lower()]
-    return (named or lines or [type(problem).__name__])[0]
+    unsupported = [line.split(". ")[0] for line in lines if "unsupported" in line.lower()]
+    named = [line for line in lines if "error" in line.lower()]
+    return (unsupported or named or lines or [type(problem).__name__])[0]
 
 
 def load_plain_torch(path: Path, what: str, remedy: str, error: type[TdcrError] = TdcrError) -> Any:

@@ -259,6 +259,7 @@ def test_a_pickle_in_a_checkpoint_is_refused_in_one_line_even_with_its_digest(tm
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err, err
     assert name in err and "holds objects that are not plain data" in err, err
+    assert "Unsupported global" in err and "weights_only=False" not in err, err
     assert not marker.exists()
 
 
