@@ -160,6 +160,16 @@ def first_line(problem: BaseException) -> str:
     return (unsupported or named or lines or [type(problem).__name__])[0]
 
 
+def refused_pickle(
+    path: Path, problem: pickle.UnpicklingError, remedy: str, error: type[TdcrError] = TdcrError
+) -> TdcrError:
+    """The one-line error for a file whose pickle PyTorch refused to run (``weights_only``)."""
+    return error(
+        f"{path}: holds objects that are not plain data, refused without running them "
+        f"({first_line(problem)}); {remedy}"
+    )
+
+
 def load_plain_torch(path: Path, what: str, remedy: str, error: type[TdcrError] = TdcrError) -> Any:
     """``torch.load(path, weights_only=True)``: tensors, numbers, strings and containers only,
     so loading never runs code. A pickle of anything else is refused unrun, and any other
@@ -172,10 +182,7 @@ def load_plain_torch(path: Path, what: str, remedy: str, error: type[TdcrError] 
     except FileNotFoundError:
         raise
     except pickle.UnpicklingError as problem:
-        raise error(
-            f"{path}: holds objects that are not plain data, refused without running them "
-            f"({first_line(problem)}); {remedy}"
-        ) from None
+        raise refused_pickle(path, problem, remedy, error) from None
     except Exception as problem:  # torch raises many types for a damaged file
         raise error(
             f"{path}: not a readable {what} ({type(problem).__name__}: {first_line(problem)}); {remedy}"

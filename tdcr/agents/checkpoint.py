@@ -35,9 +35,9 @@ from tdcr.errors import is_integer, refuse_unknown_keys
 from tdcr.io import (
     atomic_path,
     file_digest,
-    first_line,
     load_json_object,
     load_plain_torch,
+    refused_pickle,
     sync_folder,
     write_json_atomic,
 )
@@ -207,10 +207,7 @@ def load_without_unpickling(model_zip: Path, template: SAC, model_state: dict[st
     try:
         return type(template).load(model_zip, custom_objects=replacements, device="cpu")
     except pickle.UnpicklingError as error:
-        raise EnvStateError(
-            f"{model_zip}: holds objects that are not plain data, refused without running them "
-            f"({first_line(error)}); {restart_advice(model_zip.parent)}"
-        ) from None
+        raise refused_pickle(model_zip, error, restart_advice(model_zip.parent), EnvStateError) from None
 
 
 def restore_replay_buffer(buffer, saved: dict[str, Any], path: Path) -> None:

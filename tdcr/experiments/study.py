@@ -38,7 +38,7 @@ from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError, refuse_unknown_keys
 from tdcr.experiments.statistics import ArmSummary, area_under_curve, steps_to_threshold, verdicts
 from tdcr.experiments.study_plots import plot_learning_curves, plot_rollouts
-from tdcr.experiments.trials import refuse_changed_trials, run_trials
+from tdcr.experiments.trials import changed_trials, refuse_changed, run_trials
 from tdcr.io import write_json_atomic
 
 
@@ -252,8 +252,8 @@ def run_study(
     folder = Path(folder)
     trials = trial_specs(config, folder)
     check_trial_files(trials)
-    if not replace_changed:
-        refuse_changed_trials(trials)
+    if not replace_changed:  # before study_config.json is rewritten
+        refuse_changed(changed_trials(trials))
     folder.mkdir(parents=True, exist_ok=True)
     write_json_atomic(folder / "study_config.json", config.to_dict())
     results = run_trials(trials, executor, workers, address, progress, replace_changed)

@@ -189,10 +189,9 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     return payload
 
 
-def refuse_changed_trials(trials: list[dict[str, Any]]) -> None:
-    """Refuse to run ``trials`` where a folder holds a trial started with other options or
-    inputs (:func:`changed_trials`), naming the first and its differences."""
-    changed = changed_trials(trials)
+def refuse_changed(changed: dict[Path, list[str]]) -> None:
+    """Refuse to run trials when :func:`changed_trials` found folders holding a trial started
+    with other options or inputs, naming the first and its differences."""
     if changed:
         path, differences = next(iter(changed.items()))
         raise TdcrError(
@@ -218,9 +217,10 @@ def run_trials(
     if executor not in EXECUTORS:
         raise TdcrError(f"executor must be one of {list(EXECUTORS)}. Got {executor!r}")
     trials = list(trials)
+    changed = changed_trials(trials)
     if not replace_changed:
-        refuse_changed_trials(trials)
-    for path in changed_trials(trials):
+        refuse_changed(changed)
+    for path in changed:
         shutil.rmtree(path.parent)
     results: dict[int, dict] = {}
     pending = []
