@@ -17,8 +17,8 @@ import json
 
 import numpy as np
 
-from tdcr.agents.policy_file import PolicyFile
 from tdcr.envs.registration import make_reach
+from tdcr.policies.policy_file import PolicyFile
 
 SETTLED = 60
 """Last steps of the episode that count as settled."""

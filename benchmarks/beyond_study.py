@@ -23,12 +23,12 @@ from pathlib import Path
 
 import torch
 
-from tdcr.agents.setup import RunSpec
-from tdcr.agents.sim_expert import train_sim_expert
+from tdcr.apg.sim_expert import train_sim_expert
 from tdcr.experiments.beyond import beyond_arms, global_arms
-from tdcr.experiments.students import clone_students
 from tdcr.experiments.study import StudyConfig, run_study
+from tdcr.imitation.students import clone_students
 from tdcr.plant import TwinConfig
+from tdcr.policies.setup import RunSpec
 
 
 def sim_expert(pipeline: Path, folder: Path, steps: int, robust: bool) -> dict:

@@ -4,7 +4,7 @@ For each network size and UTD, these learners run ``model.learn`` on the NARX re
 the same process, alternating, each repeat after a warm-up past ``learning_starts``:
 
 * ``sb3``: SB3's ``SAC.train`` (``learner="sb3"``);
-* ``fused``: the fused update (``learner="fused"``, :mod:`tdcr.agents.fused`);
+* ``fused``: the fused update (``learner="fused"``, :mod:`tdcr.sac.fused`);
 * ``compiled``: the fused update with its network computations (:class:`StepFunctions`)
   through ``torch.compile`` (inductor's C++ backend, PyTorch's own random draws);
 * ``graph``: a probe of what SBX does, in PyTorch: the fused step (entropy coefficient,
@@ -49,11 +49,11 @@ import torch
 import torch.nn.functional as F
 from stable_baselines3.common.monitor import Monitor
 
-from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.fused import EAGER, StepFunctions, fused_train, squashed_gaussian
-from tdcr.agents.sac import build_model
 from tdcr.clitools import emit
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.fused import EAGER, StepFunctions, fused_train, squashed_gaussian
+from tdcr.sac.learner import build_model
 from tdcr.sysid.synthetic import linear_narx
 
 NETS = ((64, 64), (256, 256))
@@ -178,7 +178,7 @@ def adam(params, grads, moments, squares, step, lr: float, betas=(0.9, 0.999), e
 
 
 def graph_step(state: dict, batch: tuple, noises: tuple, step, settings: tuple) -> dict:
-    """:func:`tdcr.agents.fused.sac_step` with a learned α as a pure function: ``state`` holds
+    """:func:`tdcr.sac.fused.sac_step` with a learned α as a pure function: ``state`` holds
     the actor, critic and target tensors, log α and each one's Adam moments; ``batch`` is
     (s, a, s', r, done), ``noises`` the normal draws at s and s', ``step`` the Adam step
     count and ``settings`` (γ, τ, learning rate, target entropy)."""

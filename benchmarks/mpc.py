@@ -1,6 +1,6 @@
 """MPC on the evaluation protocol: metrics, solve time per step, deadline misses.
 
-Runs :func:`tdcr.agents.mpc.evaluate_mpc` on the model and on the default twin (through
+Runs :func:`tdcr.policies.mpc.evaluate_mpc` on the model and on the default twin (through
 the plant backend and its safety layer) over the 12-goal step and skew-sine references,
 on one core (BLAS threads pinned to 1), and once more on the twin in the 40 Hz real-time
 mode with a solve budget, counting missed deadlines and over-budget solves. Prints one JSON
@@ -33,9 +33,9 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.interpolate import RegularGridInterpolator  # noqa: E402
 
-from tdcr.agents.mpc import evaluate_mpc  # noqa: E402
-from tdcr.agents.setup import RunSpec, assemble  # noqa: E402
 from tdcr.control import MpcConfig  # noqa: E402
+from tdcr.policies.mpc import evaluate_mpc  # noqa: E402
+from tdcr.policies.setup import RunSpec, assemble  # noqa: E402
 from tdcr.sysid.narx import BatchNarxSimulator, NarxModel, settled_history  # noqa: E402
 
 TARGETS = {

@@ -22,13 +22,13 @@ import numpy as np
 import torch
 from stable_baselines3.common.monitor import Monitor
 
-from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.policy_file import save_actor_of
-from tdcr.agents.replay import policy_transitions
-from tdcr.agents.sac import build_model
-from tdcr.agents.warm_setup import initialise
 from tdcr.clitools import emit
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend
+from tdcr.policies.policy_file import save_actor_of
+from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.learner import build_model
+from tdcr.sac.replay import policy_transitions
+from tdcr.sac.warm_setup import initialise
 from tdcr.sysid.synthetic import linear_narx
 
 

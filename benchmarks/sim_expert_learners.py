@@ -1,11 +1,11 @@
 """Learners for the sim expert compared: wall time, score on the model, zero-shot on the twin.
 
-* ``apg``: analytic policy gradients through the NARX model (``tdcr.agents.apg``);
+* ``apg``: analytic policy gradients through the NARX model (``tdcr.apg.learner``);
 * ``sac``: SB3 SAC on the batched env (``BatchReachEnv``), the FastSAC recipe: hundreds of
   envs, a few updates per vector step, batches in the thousands.
 
 Both write the policy file and ``sim_expert.json`` (model step/skew rollouts, zero-shot plant
-rollouts, lag bound) through ``tdcr.agents.sim_expert.finish_sim_expert``.
+rollouts, lag bound) through ``tdcr.apg.sim_expert.finish_sim_expert``.
 
     python benchmarks/sim_expert_learners.py --model runs/sysid/model.npz --learner apg --out runs/cmp/apg
     python benchmarks/sim_expert_learners.py --model runs/sysid/model.npz --learner sac --out runs/cmp/sac
@@ -21,13 +21,13 @@ from pathlib import Path
 import torch
 from stable_baselines3 import SAC
 
-from tdcr.agents.apg_config import ApgConfig
-from tdcr.agents.policy_file import PolicyFile, save_actor_of
-from tdcr.agents.setup import RunSpec, assemble
-from tdcr.agents.sim_expert import finish_sim_expert, nominal_spec, train_apg_sim_expert
+from tdcr.apg.config import ApgConfig
+from tdcr.apg.sim_expert import finish_sim_expert, nominal_spec, train_apg_sim_expert
 from tdcr.clitools import emit
 from tdcr.envs.batched import BatchReachEnv
 from tdcr.plant import TwinConfig
+from tdcr.policies.policy_file import PolicyFile, save_actor_of
+from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sysid.narx import NarxModel
 
 

@@ -15,9 +15,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from tdcr.agents.setup import RunSpec
 from tdcr.clitools import emit
 from tdcr.experiments.study import StudyConfig, run_study
+from tdcr.policies.setup import RunSpec
 from tdcr.sysid.synthetic import linear_narx
 
 

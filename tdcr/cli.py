@@ -15,14 +15,16 @@ import traceback
 import click
 
 from tdcr import __version__
-from tdcr.agents.cli import clone_command, evaluate, robustness, train
-from tdcr.agents.mpc_cli import mpc
 from tdcr.errors import TdcrError
 from tdcr.experiments.cli import pipeline, study
 from tdcr.experts.cli import experts
+from tdcr.imitation.cli import clone_command, dagger
 from tdcr.plant import InvalidCommandError, PlantError
 from tdcr.plant.bench_cli import bench
 from tdcr.plant.cli import plant
+from tdcr.policies.cli import evaluate, robustness
+from tdcr.policies.mpc_cli import mpc
+from tdcr.sac.cli import train
 from tdcr.sysid.cli import sysid
 from tdcr.sysid.train import TrainingError
 
@@ -46,7 +48,8 @@ one line. Everything else is an internal error and shows its traceback."""
 def cli(debug: bool) -> None:
     """tdcr: take a tendon-driven continuum robot from no model to a learned controller.
 
-    Stages: plant (twin + interface) → sysid → experts → envs → agents → experiments → report.
+    Stages: plant (twin + interface) → sysid → experts → control → envs → policies → sac →
+    imitation, apg → experiments → report.
     """
 
 
@@ -60,6 +63,7 @@ cli.add_command(evaluate)
 cli.add_command(robustness)
 cli.add_command(study)
 cli.add_command(pipeline)
+mpc.add_command(dagger)
 cli.add_command(mpc)
 
 

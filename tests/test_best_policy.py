@@ -11,12 +11,12 @@ import pytest
 import torch
 from stable_baselines3.common.monitor import Monitor
 
-from tdcr.agents.callbacks import best_evaluation
-from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.policy_file import PolicyFile, save_actor_of
-from tdcr.agents.sac import BEST_POLICY, TdcrSAC, train_sac
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend
 from tdcr.envs.evaluation import goal_evaluator
+from tdcr.policies.policy_file import PolicyFile, save_actor_of
+from tdcr.sac.callbacks import best_evaluation
+from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.learner import BEST_POLICY, TdcrSAC, train_sac
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, -17.5, -180.0])

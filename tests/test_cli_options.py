@@ -12,12 +12,12 @@ import pytest
 import torch
 from conftest import write_recording
 
-from tdcr.agents.config import SacConfig
-from tdcr.agents.policy_file import save_actor_of
-from tdcr.agents.sac import TdcrSAC
 from tdcr.cli import main
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.io import file_digest
+from tdcr.policies.policy_file import save_actor_of
+from tdcr.sac.config import SacConfig
+from tdcr.sac.learner import TdcrSAC
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = ("--goal", "35", "-17.5", "-180")
@@ -267,8 +267,8 @@ def test_collect_resume_of_a_finished_run_with_other_samples_is_refused(tmp_path
 
 # --- small refusals -----------------------------------------------------------------------
 def test_robustness_refuses_a_policy_for_another_env_before_anything_runs(tmp_path, capsys, model_file):
-    from tdcr.agents.policy_file import save_policy
     from tdcr.experts.trajectories import ExpertConfig, generate_experts
+    from tdcr.policies.policy_file import save_policy
 
     experts = tmp_path / "experts.npz"
     generate_experts(linear_narx(), ExpertConfig(grid=2, horizon=5, per_pair=1, max_iterations=2)).save(

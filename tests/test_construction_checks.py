@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import pytest
 
-from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.setup import RunSpec
 from tdcr.errors import TdcrError
 from tdcr.experiments.trials import run_trials
 from tdcr.plant import ConfigError, TwinConfig
+from tdcr.policies.setup import RunSpec
+from tdcr.sac.config import SacConfig, WarmStartConfig
 
 
 @pytest.mark.parametrize(

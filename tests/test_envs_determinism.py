@@ -10,10 +10,10 @@ from conftest import ScriptedPlant
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from tdcr.agents.setup import RunSpec, make_backend
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend, PlantBackend, RandomisedNarxBackend, ReachEnv
 from tdcr.plant import PlantError
 from tdcr.plant.bench import BenchPlant
+from tdcr.policies.setup import RunSpec, make_backend
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL_MM = np.array([35.0, -17.5, -185.0])

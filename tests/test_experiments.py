@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tdcr.agents.setup import RunSpec, assemble
 from tdcr.control.controller_file import load_mpc_controller
 from tdcr.errors import TdcrError
 from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
@@ -26,6 +25,7 @@ from tdcr.experiments.statistics import (
 from tdcr.experiments.study import StudyConfig, run_study
 from tdcr.experiments.trials import run_trials
 from tdcr.plant import TwinConfig
+from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sysid.synthetic import linear_narx
 
 

@@ -7,13 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tdcr.agents.clone import CloneConfig, clone
-from tdcr.agents.config import SacConfig
-from tdcr.agents.demonstrations import Demonstrations
-from tdcr.agents.expert_replay import replay_experts
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.experts.trajectories import ExpertConfig, ExpertSet, generate_experts
+from tdcr.imitation.clone import CloneConfig, clone
+from tdcr.imitation.expert_replay import replay_experts
+from tdcr.policies.demonstrations import Demonstrations
+from tdcr.sac.config import SacConfig
 from tdcr.sysid.synthetic import linear_narx
 
 

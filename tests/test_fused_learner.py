@@ -16,14 +16,14 @@ import torch
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
-from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.fused import EAGER, ActionSmoothness, fused_train, squashed_sample
-from tdcr.agents.policy_file import save_actor_of
-from tdcr.agents.sac import build_model, train_sac
-from tdcr.agents.setup import RunSpec, assemble
-from tdcr.agents.warm_setup import initialise
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend
 from tdcr.errors import TdcrError
+from tdcr.policies.policy_file import save_actor_of
+from tdcr.policies.setup import RunSpec, assemble
+from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.fused import EAGER, ActionSmoothness, fused_train, squashed_sample
+from tdcr.sac.learner import build_model, train_sac
+from tdcr.sac.warm_setup import initialise
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, -17.5, -180.0])

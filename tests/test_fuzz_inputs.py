@@ -26,13 +26,13 @@ import pytest
 from conftest import CHECKPOINTED_RUN, LOCAL_GOAL, write_recording
 from fuzzing import BYTE_MUTATIONS, MUTATIONS, ByteKind, JsonKind, Mutator, NpzKind, ParquetKind, TorchKind
 
-from tdcr.agents.config import SacConfig
-from tdcr.agents.demonstrations import Demonstrations
-from tdcr.agents.policy_file import save_actor_of
-from tdcr.agents.sac import TdcrSAC
 from tdcr.cli import main
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
+from tdcr.policies.demonstrations import Demonstrations
+from tdcr.policies.policy_file import save_actor_of
+from tdcr.sac.config import SacConfig
+from tdcr.sac.learner import TdcrSAC
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = LOCAL_GOAL

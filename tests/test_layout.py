@@ -14,8 +14,21 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "tdcr"
-STAGES = ("plant", "sysid", "experts", "control", "envs", "agents", "experiments", "report")
-"""The pipeline's order: a stage may import its own package and the stages before it."""
+STAGES = (
+    "plant",
+    "sysid",
+    "experts",
+    "control",
+    "envs",
+    "policies",
+    "sac",
+    "imitation",
+    "apg",
+    "experiments",
+    "report",
+)
+"""The pipeline's order: a stage may import its own package and the stages before it, its
+command-line modules included (a command of a later stage is mounted by the root, ``tdcr.cli``)."""
 ORCHESTRATORS = {"tdcr.experiments.pipeline"}
 """The pipeline runs every stage, the report included, so it may import them all (through
 their libraries: it imports no command-line module either)."""
@@ -101,7 +114,7 @@ def test_stages_import_only_themselves_and_earlier_stages():
     offenders = [
         f"{module} -> {target}"
         for module, targets in import_graph().items()
-        if module not in ORCHESTRATORS and not is_cli(module) and stage_of(module) is not None
+        if module not in ORCHESTRATORS and stage_of(module) is not None
         for target in targets
         if stage_of(target) is not None and stage_of(target) > stage_of(module)
     ]
@@ -154,3 +167,15 @@ def test_the_long_module_marker_is_read_from_the_docstring(source, expected):
 )
 def test_the_cycle_finder_finds_cycles(graph, expected):
     assert find_cycle(graph) == expected
+
+
+def allowed_in_docstring(package: str) -> list[str]:
+    """The stages a package's docstring says it may import (its ``May import:`` sentence)."""
+    docstring = ast.get_docstring(ast.parse((PACKAGE / package / "__init__.py").read_text())) or ""
+    sentence = docstring.split("May import:", 1)[1].split(".")[0] if "May import:" in docstring else ""
+    return [word for word in sentence.replace(",", " ").split() if word in STAGES]
+
+
+@pytest.mark.parametrize("position", range(len(STAGES)))
+def test_each_stage_says_what_it_may_import(position):
+    assert allowed_in_docstring(STAGES[position]) == list(STAGES[:position])

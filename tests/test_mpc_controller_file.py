@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.mpc import export_mpc
-from tdcr.agents.policy_file import PolicyFile, check_controller, load_controller, save_actor_of
-from tdcr.agents.sac import train_sac
 from tdcr.cli import main
 from tdcr.control import MpcConfig, MpcController
 from tdcr.control.controller_file import load_mpc_controller, save_mpc_controller
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.errors import TdcrError
+from tdcr.policies.mpc import export_mpc
+from tdcr.policies.policy_file import PolicyFile, check_controller, load_controller, save_actor_of
+from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.learner import train_sac
 from tdcr.sysid.narx import NarxModel, NarxStructure, NarxWeights
 from tdcr.sysid.synthetic import linear_narx
 

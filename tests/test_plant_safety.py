@@ -244,8 +244,8 @@ def expected_safety() -> dict:
 def test_collection_sweeps_and_replays_command_the_twin_through_the_layer(
     twin_commands_only_through_the_layer, tmp_path
 ):
-    from tdcr.agents.robustness import open_loop_spread
     from tdcr.plant.sweep import steady_state_sweep
+    from tdcr.policies.robustness import open_loop_spread
     from tdcr.sysid.collect import collect_run
     from tdcr.sysid.excitation import ExcitationConfig
     from tdcr.sysid.recording import read_recording
@@ -274,7 +274,7 @@ def test_the_fidelity_analyses_command_the_twin_through_the_layer(twin_commands_
 
 
 def test_training_and_evaluation_plants_are_behind_the_layer(twin_commands_only_through_the_layer):
-    from tdcr.agents.setup import RunSpec, assemble
+    from tdcr.policies.setup import RunSpec, assemble
 
     assembled = assemble(RunSpec(backend="plant", task="local", safety_max_step_mm=3.0))
     assert assembled.description["safety"] == {**expected_safety(), "max_step_mm": 3.0}

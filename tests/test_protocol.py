@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tdcr.agents.setup import RunSpec, assemble
 from tdcr.envs.evaluation import ReferenceEvaluator, step_reference
 from tdcr.experiments.beyond import beyond_arms, global_arms
 from tdcr.experiments.study import Arm, StudyConfig, trial_specs
 from tdcr.experts.trajectories import ExpertConfig, grid_commands
+from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sysid.synthetic import linear_narx
 
 

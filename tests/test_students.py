@@ -7,10 +7,10 @@ import json
 import pytest
 import torch
 
-from tdcr.agents.demonstrations import Demonstrations
-from tdcr.agents.policy_file import PolicyFile
-from tdcr.experiments.students import clone_one_student, clone_students
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
+from tdcr.imitation.students import clone_one_student, clone_students
+from tdcr.policies.demonstrations import Demonstrations
+from tdcr.policies.policy_file import PolicyFile
 from tdcr.sysid.synthetic import linear_narx
 
 HORIZON = 20

@@ -16,19 +16,19 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
-from tdcr.agents.config import SacConfig, WarmStartConfig
-from tdcr.agents.critics import RegularisedCriticPolicy, pretrain_critic
-from tdcr.agents.demonstrations import TransitionRecorder
-from tdcr.agents.guides import JumpStart, ResidualAction
-from tdcr.agents.policy_file import PolicyFile, save_actor_of
-from tdcr.agents.replay import MixedReplayBuffer
-from tdcr.agents.sac import TdcrSAC, build_model
-from tdcr.agents.setup import RunSpec, make_backend
-from tdcr.agents.warm_setup import deployed_policy, initialise, set_action_std
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend, RandomisedNarxBackend, ReachEnv
 from tdcr.errors import TdcrError
 from tdcr.experiments.statistics import fewer_steps_factor
 from tdcr.experiments.study import Arm, StudyConfig, run_study, trial_specs
+from tdcr.policies.demonstrations import TransitionRecorder
+from tdcr.policies.guides import JumpStart, ResidualAction
+from tdcr.policies.policy_file import PolicyFile, save_actor_of
+from tdcr.policies.setup import RunSpec, make_backend
+from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.critics import RegularisedCriticPolicy, pretrain_critic
+from tdcr.sac.learner import TdcrSAC, build_model
+from tdcr.sac.replay import MixedReplayBuffer
+from tdcr.sac.warm_setup import deployed_policy, initialise, set_action_std
 from tdcr.sysid.synthetic import linear_narx
 
 GOAL = np.array([35.0, -17.5, -180.0])
@@ -507,7 +507,7 @@ def test_randomised_backend_scales_the_start_and_targets_come_from_the_nominal_m
     spec = RunSpec(
         backend="model", model_path=paths[0], ensemble_paths=(paths[1],), randomise_gain=0.1, task="global"
     )
-    from tdcr.agents.setup import assemble
+    from tdcr.policies.setup import assemble
 
     first, second = assemble(spec).description, assemble(replace(spec, randomisation_seed=7)).description
     plain = assemble(replace(spec, ensemble_paths=(), randomise_gain=0.0)).description

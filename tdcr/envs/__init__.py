@@ -1,8 +1,10 @@
-"""Stage 3, environments: a Gymnasium env over a model or plant backend, tasks and evaluation.
+"""Stage 4, environments: a Gymnasium env over a model or plant backend, tasks and evaluation.
 
 ``gymnasium.make("tdcr/Reach-v0", backend=..., task=...)`` (registered by ``import tdcr``)
 gives the env, truncated after the task's ``episode_steps``; backend and task may be objects
 or plain data (:mod:`tdcr.envs.registration`).
+
+May import: plant, sysid, experts, control.
 """
 
 from tdcr import ENV_ID

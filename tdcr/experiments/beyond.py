@@ -32,8 +32,8 @@ mpc_residual               agent learns a correction of ±10 % of the range on t
 
 from __future__ import annotations
 
-from tdcr.agents.config import WarmStartConfig
 from tdcr.experiments.study import Arm
+from tdcr.sac.config import WarmStartConfig
 
 LOW_ENTROPY = {"ent_coef": "auto_0.001", "policy_warmup": True}
 """A learned entropy coefficient starting at 0.001 (SB3 starts at 1, which with rewards of

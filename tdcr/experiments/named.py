@@ -8,12 +8,12 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from tdcr.agents.setup import RunSpec
 from tdcr.experiments.study import StudyConfig
 from tdcr.plant import TwinConfig
 from tdcr.plant.characterise import creep_experiment
 from tdcr.plant.factory import PlantConfig
 from tdcr.plant.figures import plot_creep
+from tdcr.policies.setup import RunSpec
 
 STUDIES = ("sample-complexity", "local", "global")
 """The named studies that train agents (``hysteresis`` is a plant experiment)."""

@@ -123,7 +123,7 @@ def _experts(ctx: Context) -> dict:
 
 
 def _clone(ctx: Context) -> dict:
-    from tdcr.experiments.students import clone_students
+    from tdcr.imitation.students import clone_students
 
     run = clone_students(
         ctx.path("sysid/model.npz"),
@@ -138,9 +138,9 @@ def _clone(ctx: Context) -> dict:
 
 def _sim_expert(ctx: Context) -> dict:
     """The sim expert by analytic policy gradients through the model."""
-    from tdcr.agents.apg_config import ApgConfig
-    from tdcr.agents.setup import RunSpec
-    from tdcr.agents.sim_expert import train_apg_sim_expert
+    from tdcr.apg.config import ApgConfig
+    from tdcr.apg.sim_expert import train_apg_sim_expert
+    from tdcr.policies.setup import RunSpec
 
     spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
     return train_apg_sim_expert(
@@ -189,9 +189,9 @@ def _ensemble(ctx: Context) -> dict:
 
 def _robust_sim_expert(ctx: Context) -> dict:
     """The robust sim expert: analytic policy gradients on the randomised ensemble."""
-    from tdcr.agents.apg_config import ApgConfig
-    from tdcr.agents.setup import RunSpec
-    from tdcr.agents.sim_expert import train_apg_sim_expert
+    from tdcr.apg.config import ApgConfig
+    from tdcr.apg.sim_expert import train_apg_sim_expert
+    from tdcr.policies.setup import RunSpec
 
     spec = RunSpec(
         backend="model",
@@ -219,8 +219,8 @@ def _mpc(ctx: Context) -> dict:
     """MPC on the identified model beside the student (seed 0) and the sim experts, on the
     evaluation protocol, on the model and on the twin (the report's controller table), and
     MPC for the twin as a controller file (a residual guide for `tdcr train` and studies)."""
-    from tdcr.agents.mpc import CONTROLLER_FILE, controllers_on_protocol, export_mpc
     from tdcr.control import MpcConfig
+    from tdcr.policies.mpc import CONTROLLER_FILE, controllers_on_protocol, export_mpc
 
     policies = {
         "student": ctx.path("clone/student-seed0.pt"),

@@ -28,9 +28,9 @@ def beyond_stage(ctx: Context) -> dict:
 
 
 def robustness_stage(ctx: Context) -> dict:
-    from tdcr.agents.robustness import robustness_study
     from tdcr.experts.trajectories import ExpertSet
     from tdcr.plant.factory import build_plant
+    from tdcr.policies.robustness import robustness_study
     from tdcr.sysid.narx import NarxModel
 
     experts = ExpertSet.load(ctx.path("experts/experts.npz"))
@@ -46,8 +46,8 @@ def robustness_stage(ctx: Context) -> dict:
 
 
 def study_config(ctx: Context, arms: dict, episodes: int, evaluations: int, seeds: int, **spec_changes):
-    from tdcr.agents.setup import RunSpec
     from tdcr.experiments.study import StudyConfig
+    from tdcr.policies.setup import RunSpec
 
     spec = replace(RunSpec(backend="plant", task="local", twin_config=ctx.twin.to_dict()), **spec_changes)
     return StudyConfig(arms=arms, seeds=seeds, episodes=episodes, evaluations=evaluations, spec=spec)

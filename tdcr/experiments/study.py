@@ -32,14 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from tdcr.agents.config import SacConfig, WarmStartConfig, as_tuple
-from tdcr.agents.setup import RunSpec
 from tdcr.envs.tasks import EPISODE_STEPS
 from tdcr.errors import TdcrError, refuse_unknown_keys
 from tdcr.experiments.statistics import ArmSummary, area_under_curve, steps_to_threshold, verdicts
 from tdcr.experiments.study_plots import plot_learning_curves, plot_rollouts
 from tdcr.experiments.trials import changed_trials, refuse_changed, run_trials
 from tdcr.io import write_json_atomic
+from tdcr.policies.setup import RunSpec
+from tdcr.sac.config import SacConfig, WarmStartConfig, as_tuple
 
 
 @dataclass(frozen=True)
@@ -190,8 +190,8 @@ def trial_specs(config: StudyConfig, folder: Path) -> list[dict[str, Any]]:
 def check_trial_files(trials: list[dict[str, Any]]) -> None:
     """Read every policy, guide and prior-data file the trials name, once each, before anything
     is written: a damaged one is refused in one line, not in a trial with its progress bar open."""
-    from tdcr.agents.demonstrations import Demonstrations
-    from tdcr.agents.policy_file import PolicyFile, load_controller
+    from tdcr.policies.demonstrations import Demonstrations
+    from tdcr.policies.policy_file import PolicyFile, load_controller
 
     readers = {"init": PolicyFile, "guide": load_controller}
     checked: set[tuple[str, str]] = set()

@@ -19,9 +19,9 @@ from typing import Any
 
 from tqdm import tqdm
 
-from tdcr.agents.callbacks import valid_evaluations
 from tdcr.errors import TdcrError, is_finite_number, is_integer, refuse_unknown_keys
 from tdcr.io import file_digest, json_differences, load_json_object, write_json_atomic
+from tdcr.sac.callbacks import valid_evaluations
 
 EXECUTORS = ("local", "ray")
 """Where trials run: a local process pool, or Ray."""
@@ -122,13 +122,13 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
     import torch
 
-    from tdcr.agents.callbacks import evaluation_schedule
-    from tdcr.agents.checkpoint import complete_checkpoint
-    from tdcr.agents.config import SacConfig, WarmStartConfig
-    from tdcr.agents.policy_file import PolicyFile
-    from tdcr.agents.sac import BEST_POLICY, train_sac
-    from tdcr.agents.setup import RunSpec, assemble
     from tdcr.envs.evaluation import STEPS_PER_GOAL, plot_rollout, rollout, skew_sine_reference
+    from tdcr.policies.policy_file import PolicyFile
+    from tdcr.policies.setup import RunSpec, assemble
+    from tdcr.sac.callbacks import evaluation_schedule
+    from tdcr.sac.checkpoint import complete_checkpoint
+    from tdcr.sac.config import SacConfig, WarmStartConfig
+    from tdcr.sac.learner import BEST_POLICY, train_sac
 
     torch.set_num_threads(1)
     folder = Path(trial["folder"])

@@ -1,1 +1,4 @@
-"""Stage 2, experts: target points on the model and trajectory-optimised expert demonstrations."""
+"""Stage 2, experts: target points on the model and trajectory-optimised expert demonstrations.
+
+May import: plant, sysid.
+"""

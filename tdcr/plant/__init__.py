@@ -1,4 +1,7 @@
-"""Stage 0, the plant: the robot interface and its MuJoCo twin (no Gymnasium, no rewards)."""
+"""Stage 0, the plant: the robot interface and its MuJoCo twin (no Gymnasium, no rewards).
+
+May import: no other stage (the shared helpers of ``tdcr`` only).
+"""
 
 from tdcr.plant.config import ConfigError, TrackerConfig, TwinConfig
 from tdcr.plant.interface import (

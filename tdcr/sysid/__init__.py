@@ -1,1 +1,4 @@
-"""Stage 1, system identification: excitation runs, gap repair, and a two-stage NARX model."""
+"""Stage 1, system identification: excitation runs, gap repair, and a two-stage NARX model.
+
+May import: plant.
+"""

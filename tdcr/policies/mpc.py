@@ -1,0 +1,210 @@
+"""MPC on the evaluation protocol: the baseline every learned controller is held against.
+
+:func:`evaluate_mpc` runs :class:`tdcr.control.MpcController` on the model or on the plant
+(the twin, through the plant backend, so the safety layer sits in front) over the
+12-goal step and skew-sine references of :mod:`tdcr.envs.evaluation`, with the same goals
+the learned policies are evaluated on (``tdcr evaluate --task global``), and reports the
+protocol's metrics with the compute per step; :func:`controllers_on_protocol` runs it beside
+policy files (the student, the sim experts) on the model and on the twin.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from tdcr.control import MpcConfig, MpcController
+from tdcr.control.controller_file import save_mpc_controller
+from tdcr.envs import Backend, PlantBackend
+from tdcr.envs.evaluation import Policy, global_reference, plot_rollout, rollout
+from tdcr.io import write_bytes_atomic, write_json_atomic
+from tdcr.policies.policy_file import PolicyFile
+from tdcr.policies.setup import RunSpec, assemble, make_backend
+from tdcr.sysid.narx import NarxModel
+
+REFERENCES = ("step", "skew")
+BACKENDS = ("model", "plant")
+CONTROLLER_FILE = "mpc_controller.json"
+"""The name ``tdcr mpc export`` and the pipeline's ``mpc`` stage give the controller file."""
+
+
+def controller_for(model: NarxModel, backend, config: MpcConfig) -> MpcController:
+    """An MPC controller matched to ``backend``: its workspace, tendon limit and action delay."""
+    config = replace(config, action_delay_steps=backend.action_delay_steps)
+    return MpcController(model, config, workspace=backend.workspace, tendon_limit_mm=backend.tendon_limit_mm)
+
+
+def export_mpc(
+    model_path: Path, config: MpcConfig, path: Path, backend: str = "plant", twin_config: dict | None = None
+) -> Path:
+    """Write MPC on ``model_path`` as a controller file matched to ``backend`` (its workspace,
+    tendon limit and action delay; the plant: the twin of ``twin_config``), for use as a
+    residual guide or wherever a policy file is read (:func:`tdcr.policies.policy_file.load_controller`)."""
+    spec = RunSpec(backend=backend, model_path=str(model_path), twin_config=twin_config or {})
+    controller = controller_for(NarxModel.load(Path(model_path)), make_backend(spec), config)
+    return save_mpc_controller(Path(path), Path(model_path), controller)
+
+
+class TimedPolicy:
+    """A policy that records its compute time per call (s)."""
+
+    def __init__(self, policy: Policy) -> None:
+        self.policy, self.seconds = policy, []
+
+    def __call__(self, observation):
+        started = time.perf_counter()
+        action = self.policy(observation)
+        self.seconds.append(time.perf_counter() - started)
+        return action
+
+    def summary(self) -> dict:
+        times = np.asarray(self.seconds) * 1e3
+        return {
+            "compute_median_ms": float(np.median(times)),
+            "compute_p99_ms": float(np.percentile(times, 99)),
+        }
+
+
+def protocol_rollouts(
+    make_policy: Callable[[Backend], Policy],
+    spec: RunSpec,
+    prefix: str,
+    title: str,
+    out: Path | None = None,
+    realtime: bool = False,
+    references: tuple[str, ...] = REFERENCES,
+) -> dict:
+    """Any policy (made per reference for the backend) on the evaluation protocol of ``spec``
+    (its global task's 12 goals): metrics, compute per step, and on the plant the deadline
+    misses (``realtime``: paced at 40 Hz) and the safety layer's interventions. Plots and
+    rollouts go to ``out/<prefix>_<backend>_<reference>.{png,npz}``."""
+    assembled = assemble(spec)
+    backend = assembled.backend
+    goals = np.array(assembled.description["evaluation_goals_mm"])
+    neutral = backend.reset(None).position_mm
+    results: dict = {}
+    for name in references:
+        reference = global_reference(name, goals, neutral)
+        policy = TimedPolicy(make_policy(backend))
+        if isinstance(backend, PlantBackend):
+            backend.realtime = realtime
+            backend.deadline_misses = 0
+            backend.plant.interventions.clear()
+        result = rollout(policy, backend, reference)
+        entry = {**result.metrics(), **policy.summary()}
+        if hasattr(policy.policy, "stats"):
+            entry.update(policy.policy.stats.summary())
+        entry["max_rate_mm"] = float(np.abs(np.diff(result.actions, axis=0)).max() * backend.tendon_limit_mm)
+        entry["max_command_mm"] = float(np.abs(result.actions).max() * backend.tendon_limit_mm)
+        if isinstance(backend, PlantBackend):
+            entry["deadline_misses"] = backend.deadline_misses if realtime else None
+            entry["safety_interventions"] = dict(backend.plant.interventions)
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            stem = f"{prefix}_{spec.backend}_{name}"
+            entry["plot"] = str(
+                plot_rollout(result, out / f"{stem}.png", f"{title} on the {spec.backend} ({name})")
+            )
+            np.savez(
+                out / f"{stem}.npz",
+                reference_mm=result.reference_mm,
+                positions_mm=result.positions_mm,
+                actions=result.actions,
+            )
+        results[name] = entry
+    return results
+
+
+def evaluate_mpc(
+    model_path: Path,
+    config: MpcConfig,
+    backend: str = "model",
+    twin_config: dict | None = None,
+    out: Path | None = None,
+    realtime: bool = False,
+    references: tuple[str, ...] = REFERENCES,
+    record: bool = True,
+) -> dict:
+    """MPC on the evaluation protocol; metrics per reference, solve times, safety interventions.
+
+    On the plant the safety layer's rate limit is set to the controller's own
+    (``max_step_mm``), so any rate-limit intervention would show a violated constraint.
+    ``realtime`` paces the plant backend at 40 Hz and counts missed deadlines. Plots and
+    rollouts go to ``out``, and with ``record`` the results to ``out/mpc.json``.
+    """
+    spec = RunSpec(
+        backend=backend,
+        model_path=str(model_path),
+        twin_config=twin_config or {},
+        task="global",
+        safety_max_step_mm=config.max_step_mm,
+    )
+    model = NarxModel.load(Path(model_path))
+    results: dict = {"config": config.to_dict(), "backend": backend, "run_spec": spec.to_dict()}
+    make = lambda b: controller_for(model, b, config)  # noqa: E731
+    results.update(
+        protocol_rollouts(make, spec, "mpc", f"MPC (H = {config.horizon})", out, realtime, references)
+    )
+    if out is not None and record:
+        write_bytes_atomic(out / "mpc.json", json.dumps(results, indent=2).encode())
+    return results
+
+
+def policy_rollouts(
+    model_path: Path,
+    policies: dict[str, Path],
+    folder: Path,
+    twin_config: dict | None = None,
+    backends: tuple[str, ...] = BACKENDS,
+) -> dict:
+    """Policy files (e.g. the students, the sim experts) on the evaluation protocol, on the
+    model and on the plant: metrics and compute per step, per policy and backend."""
+    results: dict = {}
+    for backend in backends:
+        spec = RunSpec(
+            backend=backend, model_path=str(model_path), twin_config=twin_config or {}, task="global"
+        )
+        for name, path in policies.items():
+            rollouts = protocol_rollouts(lambda _b, p=path: PolicyFile(p), spec, name, name, Path(folder))
+            results.setdefault(name, {})[backend] = rollouts
+    return results
+
+
+def controllers_on_protocol(
+    model_path: Path,
+    config: MpcConfig,
+    policies: dict[str, Path],
+    folder: Path,
+    twin_config: dict | None = None,
+) -> dict:
+    """MPC beside the learned controllers (``policies``: name → policy file) on the
+    evaluation protocol, on the model and on the twin, each with its compute per step:
+    the pipeline's ``mpc`` stage. Writes ``folder/mpc.json`` (``controllers``: name →
+    backend → reference → metrics) and a plot and rollout per run."""
+    folder = Path(folder)
+    controllers = {
+        "mpc": {
+            backend: {
+                name: entry
+                for name, entry in evaluate_mpc(
+                    model_path, config, backend, twin_config, folder, record=False
+                ).items()
+                if name in REFERENCES
+            }
+            for backend in BACKENDS
+        },
+        **policy_rollouts(model_path, policies, folder, twin_config),
+    }
+    payload = {
+        "mpc_config": config.to_dict(),
+        "model": str(model_path),
+        "policies": {name: str(path) for name, path in policies.items()},
+        "controllers": controllers,
+    }
+    write_json_atomic(folder / "mpc.json", payload)
+    return payload
