@@ -96,6 +96,16 @@ def json_differences(recorded: Any, given_value: Any, name: str) -> list[str]:
     return [] if recorded == given_value else [f"{name} (run: {recorded!r}, now: {given_value!r})"]
 
 
+def with_defaults(recorded: Any, defaults: Any) -> Any:
+    """``recorded`` (a run's record) with every field it lacks, at any depth, filled from
+    ``defaults``: a config field added to tdcr after the run started counts as its default,
+    the behaviour the run had. The one rule for comparing a run with a resume of it."""
+    if not (isinstance(recorded, dict) and isinstance(defaults, dict)):
+        return recorded
+    filled = json.loads(json.dumps({key: value for key, value in defaults.items() if key not in recorded}))
+    return {**filled, **{key: with_defaults(value, defaults.get(key)) for key, value in recorded.items()}}
+
+
 def file_digest(path: str | Path) -> str:
     """SHA-256 of a file's content, or a note that it is missing."""
     if not Path(path).is_file():

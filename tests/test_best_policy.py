@@ -15,7 +15,7 @@ from tdcr.envs import ENV_ID, LocalTask, NarxBackend
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.policies.policy_file import PolicyFile, save_actor_of
 from tdcr.sac.callbacks import best_evaluation
-from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.config import SacConfig, SacRun, WarmStartConfig
 from tdcr.sac.learner import BEST_POLICY, TdcrSAC, train_sac
 from tdcr.sysid.synthetic import linear_narx
 
@@ -48,15 +48,8 @@ def test_best_evaluation_is_the_highest_return_and_the_earliest_of_equals():
 
 def test_the_best_policy_is_the_one_evaluated_at_the_best_evaluation_not_the_last(tmp_path):
     folder = tmp_path / "run"
-    result = train_sac(
-        local_env(),
-        SacConfig(seed=0),
-        400,
-        folder,
-        scripted_returns([-3.0, -1.0, -2.0]),
-        SCHEDULE,
-        checkpoint_every=0,
-    )
+    run = SacRun(SacConfig(seed=0), 400, SCHEDULE)
+    result = train_sac(local_env(), scripted_returns([-3.0, -1.0, -2.0]), run, folder, checkpoint_every=0)
     scores = [e["score_mm"] for e in result.state.evaluations]
     assert len(set(scores)) == 3  # three different policies were evaluated
     best = PolicyFile(folder / BEST_POLICY)
@@ -74,28 +67,12 @@ def test_the_best_policy_is_the_one_evaluated_at_the_best_evaluation_not_the_las
 
 def test_a_resumed_run_keeps_the_best_of_its_earlier_evaluations(tmp_path):
     folder = tmp_path / "run"
-    train_sac(
-        local_env(),
-        SacConfig(seed=1),
-        400,
-        folder,
-        scripted_returns([-1.0, -2.0, -3.0]),
-        SCHEDULE,
-        checkpoint_every=200,
-    )
+    run = SacRun(SacConfig(seed=1), 400, SCHEDULE)
+    train_sac(local_env(), scripted_returns([-1.0, -2.0, -3.0]), run, folder, checkpoint_every=200)
     assert PolicyFile(folder / BEST_POLICY).metadata["best_evaluation"]["step"] == 0
     stamp = (folder / BEST_POLICY).stat().st_mtime_ns
     # continue from the checkpoint at step 200 (evaluations 0 and 200 done): step 400 is redone
-    resumed = train_sac(
-        local_env(),
-        SacConfig(seed=1),
-        400,
-        folder,
-        scripted_returns([-1.5]),
-        SCHEDULE,
-        checkpoint_every=200,
-        resume=True,
-    )
+    resumed = train_sac(local_env(), scripted_returns([-1.5]), run, folder, checkpoint_every=200, resume=True)
     assert [e["step"] for e in resumed.state.evaluations] == SCHEDULE
     assert (folder / BEST_POLICY).stat().st_mtime_ns == stamp  # −1.5 does not beat −1 from before
     assert PolicyFile(folder / BEST_POLICY).metadata["best_evaluation"]["step"] == 0
@@ -106,17 +83,9 @@ def test_a_residual_runs_best_policy_deploys_guide_plus_correction(tmp_path):
         TdcrSAC("MlpPolicy", local_env(), **SacConfig(seed=3).sb3_kwargs()), tmp_path / "g.pt"
     )
     warm = WarmStartConfig(guide="residual", residual_scale=0.1)
-    result = train_sac(
-        local_env(),
-        SacConfig(seed=2),
-        200,
-        tmp_path / "run",
-        scripted_returns([-2.0, -1.0]),  # the last evaluation is the best: same weights as policy.pt
-        [0, 200],
-        checkpoint_every=0,
-        warm=warm,
-        guide_policy=guide,
-    )
+    run = SacRun(SacConfig(seed=2), 200, [0, 200], warm, guide=guide)
+    # the last evaluation is the best: same weights as policy.pt
+    result = train_sac(local_env(), scripted_returns([-2.0, -1.0]), run, tmp_path / "run", checkpoint_every=0)
     best = PolicyFile(tmp_path / "run" / BEST_POLICY)
     assert best.metadata["residual_of"] == {"guide": str(guide), "scale": 0.1}
     observations = np.random.default_rng(0).uniform(-1, 1, (5, 90)).astype(np.float32)

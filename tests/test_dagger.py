@@ -134,7 +134,7 @@ def test_cli_trains_and_compares_the_dagger_student(tmp_path, capsys, dagger_run
 
 
 def test_the_cli_defaults_are_the_configs():
-    from tdcr.policies.mpc_cli import dagger
+    from tdcr.imitation.cli import dagger
 
     defaults = {option.name: option.default for option in dagger.params}
     config = DaggerConfig()

@@ -187,6 +187,23 @@ def test_a_rerun_with_other_options_is_refused_naming_the_field_and_keeps_the_tr
     assert trial.stat().st_mtime == stamp
 
 
+def test_a_field_a_trial_record_lacks_counts_as_its_default_as_for_train_resume(tmp_path, tiny_study):
+    """One rule for a config field added to tdcr after a trial started (as ``tdcr train
+    --resume``'s, tested in test_cli_options): the record's missing field is its default. A rerun
+    with the default is the same trial; with another value it is a change, named."""
+    study = replace(tiny_study, seeds=1)
+    run_study(study, tmp_path, workers=1, progress=False)
+    record_path = tmp_path / "trials" / "random-seed0" / "trial_spec.json"
+    older = json.loads(record_path.read_text())  # as written before these fields existed
+    del older["trial"]["sac"]["learner"], older["trial"]["warm"]["prior_pull"], older["trial"]["spec"]["grid"]
+    record_path.write_text(json.dumps(older))
+    stamp = (tmp_path / "trials" / "random-seed0" / "trial.json").stat().st_mtime
+    run_study(study, tmp_path, workers=1, progress=False)  # the defaults: nothing reruns
+    assert (tmp_path / "trials" / "random-seed0" / "trial.json").stat().st_mtime == stamp
+    with pytest.raises(TdcrError, match=r"trial\.trial\.spec\.grid \(run: 3, now: 4\)"):
+        run_study(replace(study, spec=replace(study.spec, grid=4)), tmp_path, workers=1, progress=False)
+
+
 def test_a_rewritten_input_file_is_a_change_the_pipeline_reruns(tmp_path, tiny_study):
     study = replace(tiny_study, seeds=1)
     first = run_study(study, tmp_path, workers=1, progress=False)
@@ -254,12 +271,14 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     lines: list[str] = []
     first = run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
     assert set(first["stages"]) == {stage.name for stage in STAGES}
+    assert first["stages_run"] == [stage.name for stage in STAGES]  # what `tdcr pipeline` prints
+    assert first["report"] == str(tmp_path / "report.html")
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["missing_figures"] == []
     assert set(summary["sample_complexity"]["arms"]) == {"random", "student", "sim_expert"}
-    assert {"rlpd", "residual", "jump_start", "crossq", "robust_sim_expert", "mpc_residual"} <= set(
-        summary["beyond"]["arms"]
-    )
+    beyond_arms = {"rlpd", "residual", "jump_start", "crossq", "robust_sim_expert", "mpc_residual"}
+    beyond_arms |= {"mpc_alone"}
+    assert beyond_arms <= set(summary["beyond"]["arms"])
     assert set(summary["global"]["arms"]) == {
         "random",
         "shaped",
@@ -275,6 +294,9 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     best = max(expert["evaluations"], key=lambda e: e["return"])
     assert expert["policy"] == str(tmp_path / "sim_expert" / "best_policy.pt")
     assert summary["sim_expert"]["best_evaluation"]["step"] == best["step"]
+    # its lag bound is for the plant's measured lag, and its zero-shot score is the mpc stage's
+    correlation = json.loads((tmp_path / "sysid" / "correlation.json").read_text())
+    assert expert["lag_bound"]["lag_steps"] == correlation["peak_lag_samples"]["A_to_x"]
     study_arms = json.loads((tmp_path / "study" / "study_config.json").read_text())["arms"]
     assert study_arms["sim_expert"]["init"] == [expert["policy"]]
     global_trial = json.loads((tmp_path / "global/trials/random-seed0/trial.json").read_text())
@@ -293,6 +315,9 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
         for run in mpc["controllers"]["mpc"][backend].values():
             assert run["max_rate_mm"] <= 2.0 + 1e-6 and run["max_command_mm"] <= 8.0 + 1e-6
     assert mpc["controllers"]["mpc"]["plant"]["step"]["solves"] == 12 * 200
+    for key, reference in (("plant", "step"), ("plant_skew", "skew")):  # one policy, one score
+        on_plant = mpc["controllers"]["sim_expert"]["plant"][reference]
+        assert on_plant["rms_error_mm"] == expert["rollouts"][key]["rms_error_mm"]
     controller_file = tmp_path / "mpc" / "mpc_controller.json"  # MPC for the twin
     controller = load_mpc_controller(controller_file)
     assert controller.config.horizon == 10 and controller.config.action_delay_steps == 1
@@ -301,8 +326,9 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     local = assemble(RunSpec(backend="plant", task="local"))
     assert residual["evaluations"][0]["score_mm"] == local.evaluator(controller)["score_mm"]
     lines.clear()
-    run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
+    again = run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
     assert all("up to date, skipped" in line for line in lines)
+    assert again["stages_run"] == [] and set(again["stages"]) == set(first["stages"])
     assert json.loads((tmp_path / "mpc" / "mpc.json").read_text()) == mpc  # not recomputed
 
 

@@ -20,7 +20,7 @@ from tdcr.envs import ENV_ID, LocalTask, NarxBackend
 from tdcr.errors import TdcrError
 from tdcr.policies.policy_file import save_actor_of
 from tdcr.policies.setup import RunSpec, assemble
-from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.config import SacConfig, SacRun, WarmStartConfig
 from tdcr.sac.fused import EAGER, ActionSmoothness, fused_train, squashed_sample
 from tdcr.sac.learner import build_model, train_sac
 from tdcr.sac.warm_setup import initialise
@@ -150,16 +150,8 @@ def test_a_fused_run_is_reproducible_and_resumes_bit_for_bit(tmp_path):
 
     def run(folder, resume=False):
         assembled = assemble(spec)
-        return train_sac(
-            assembled.env,
-            config,
-            300,
-            folder,
-            assembled.evaluator,
-            [0, 300],
-            checkpoint_every=200,
-            resume=resume,
-        )
+        run = SacRun(config, 300, [0, 300])
+        return train_sac(assembled.env, assembled.evaluator, run, folder, checkpoint_every=200, resume=resume)
 
     whole, again = run(tmp_path / "whole"), run(tmp_path / "again")
     shutil.copytree(tmp_path / "whole" / "checkpoint", tmp_path / "resumed" / "checkpoint")

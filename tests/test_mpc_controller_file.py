@@ -17,7 +17,7 @@ from tdcr.envs.evaluation import goal_evaluator
 from tdcr.errors import TdcrError
 from tdcr.policies.mpc import export_mpc
 from tdcr.policies.policy_file import PolicyFile, check_controller, load_controller, save_actor_of
-from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.config import SacConfig, SacRun, WarmStartConfig
 from tdcr.sac.learner import train_sac
 from tdcr.sysid.narx import NarxModel, NarxStructure, NarxWeights
 from tdcr.sysid.synthetic import linear_narx
@@ -96,7 +96,7 @@ def test_residual_sac_on_mpc_starts_as_mpc_and_deploys_mpc_plus_its_correction(t
     warm = WarmStartConfig(guide="residual", residual_scale=0.1, critic_only_steps=300)
     env = ReachEnv(NarxBackend(linear_narx()), LocalTask(GOAL))
     result = train_sac(
-        env, SacConfig(seed=0), 200, tmp_path / "run", evaluator, [0, 200], warm=warm, guide_policy=path
+        env, evaluator, SacRun(SacConfig(seed=0), 200, [0, 200], warm, guide=path), tmp_path / "run"
     )
     alone = evaluator(load_controller(path))
     # The residual agent's mean correction starts at 0 and the actor does not learn in the

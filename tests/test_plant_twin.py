@@ -44,7 +44,7 @@ def test_workspace_matches_constant_curvature_geometry():
     workspace = measure_workspace(DEFAULT)
     length = 1000 * DEFAULT.backbone_length_m
     lateral = settled(DEFAULT, (8.0, 0.0))
-    # Documented range (README): about ±68 mm lateral at ±8 mm.
+    # Documented range (SPEC; docs/twin.md measures ±66.7 mm): about ±68 mm lateral at ±8 mm.
     assert 58.0 < lateral[0] < 78.0
     assert workspace["x"][0] == pytest.approx(-workspace["x"][1], abs=1.5)
     # A constant-curvature arc of length L whose tip is displaced d sideways rises by

@@ -13,7 +13,7 @@ import torch
 from conftest import CHECKPOINTED_RUN, LOCAL_GOAL
 
 from tdcr.policies.setup import RunSpec, assemble
-from tdcr.sac.config import SacConfig
+from tdcr.sac.config import SacConfig, SacRun
 from tdcr.sac.env_state import EnvStateError, load_env_state, save_env_state
 from tdcr.sac.learner import TrainResult, train_sac
 from tdcr.sysid.synthetic import linear_narx
@@ -27,15 +27,9 @@ SCHEDULE = [0, 200, TOTAL]
 def train(spec: RunSpec, folder, resume: bool = False) -> TrainResult:
     """A run on a freshly assembled env, as a new process would build it."""
     assembled = assemble(spec)
+    run = SacRun(CONFIG, TOTAL, SCHEDULE)
     return train_sac(
-        assembled.env,
-        CONFIG,
-        TOTAL,
-        folder,
-        assembled.evaluator,
-        SCHEDULE,
-        checkpoint_every=CHECKPOINT,
-        resume=resume,
+        assembled.env, assembled.evaluator, run, folder, checkpoint_every=CHECKPOINT, resume=resume
     )
 
 

@@ -19,7 +19,7 @@ from tdcr.envs import ENV_ID, LocalTask, NarxBackend, ReachEnv
 from tdcr.envs.evaluation import goal_evaluator
 from tdcr.policies.policy_file import PolicyFile, PolicyFileError, save_actor_of, warm_start
 from tdcr.sac.callbacks import evaluation_schedule
-from tdcr.sac.config import SacConfig
+from tdcr.sac.config import SacConfig, SacRun
 from tdcr.sac.learner import TdcrSAC, train_sac
 from tdcr.sysid.synthetic import linear_narx
 
@@ -33,9 +33,8 @@ def local_env():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_tiny_sac_run_reduces_the_error_on_an_easy_goal(tmp_path, seed):
     evaluator = goal_evaluator(NarxBackend(linear_narx()), GOAL)
-    result = train_sac(
-        local_env(), SacConfig(seed=seed), 1000, tmp_path / "run", evaluator, [0, 1000], checkpoint_every=0
-    )
+    run = SacRun(SacConfig(seed=seed), 1000, [0, 1000])
+    result = train_sac(local_env(), evaluator, run, tmp_path / "run", checkpoint_every=0)
     before, after = (e["score_mm"] for e in result.state.evaluations)
     assert after < 0.8 * before
     for name in ("run.json", "evaluations.csv", "policy.pt", "model.zip", "result.json"):
@@ -187,10 +186,9 @@ def test_rng_states_round_trip_through_a_weights_only_file(tmp_path):
 
 def test_a_finished_run_is_not_overwritten(tmp_path):
     evaluator = goal_evaluator(NarxBackend(linear_narx()), GOAL)
-    train_sac(local_env(), SacConfig(seed=0), 120, tmp_path / "run", evaluator, [0, 120], checkpoint_every=0)
+    run = SacRun(SacConfig(seed=0), 120, [0, 120])
+    train_sac(local_env(), evaluator, run, tmp_path / "run", checkpoint_every=0)
     stamp = (tmp_path / "run" / "model.zip").stat().st_mtime
     with pytest.raises(FileExistsError, match="--resume"):
-        train_sac(
-            local_env(), SacConfig(seed=0), 120, tmp_path / "run", evaluator, [0, 120], checkpoint_every=0
-        )
+        train_sac(local_env(), evaluator, run, tmp_path / "run", checkpoint_every=0)
     assert (tmp_path / "run" / "model.zip").stat().st_mtime == stamp

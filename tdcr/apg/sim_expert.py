@@ -19,36 +19,40 @@ import numpy as np
 
 from tdcr.apg.config import ApgConfig
 from tdcr.apg.learner import train_apg
-from tdcr.envs import PlantBackend
 from tdcr.envs.evaluation import (
     STEPS_PER_GOAL,
     Rollout,
-    global_reference,
-    plot_rollout,
-    rollout,
 )
 from tdcr.io import write_json_atomic
-from tdcr.plant import TwinConfig
-from tdcr.plant.factory import build_plant
+from tdcr.plant.factory import PlantConfig
 from tdcr.plotting import new_figure, save_figure
 from tdcr.policies.policy_file import PolicyFile
+from tdcr.policies.protocol import protocol_rollouts
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sac.callbacks import evaluation_schedule
 from tdcr.sac.checkpoint import complete_checkpoint
-from tdcr.sac.config import SacConfig
+from tdcr.sac.config import SacConfig, SacRun
 from tdcr.sac.learner import BEST_POLICY, train_sac
 from tdcr.sac.replay import policy_transitions
 from tdcr.sysid.narx import NarxModel
 
 PRIOR_EPISODES = 50
 """Episodes of the trained sim expert on the (first) model kept as prior data."""
-PLANT_LAG_STEPS = 11
-"""The plant's lag from command to tip (samples): what bounds a policy that sees
-only the current goal on a moving reference."""
+THESIS_LAG_STEPS = 11
+"""The thesis's lag from command to tip (samples, the cross-correlation peak of fig. 3.8):
+the lag bound's default where the plant's own was not measured (the pipeline passes the
+``analyze`` stage's peak A→x)."""
 
 
 def train_sim_expert(
-    spec: RunSpec, steps: int, n_evaluations: int, folder: Path, seed: int, twin: TwinConfig, title: str
+    spec: RunSpec,
+    steps: int,
+    n_evaluations: int,
+    folder: Path,
+    seed: int,
+    twin: PlantConfig,
+    title: str,
+    lag_steps: int = THESIS_LAG_STEPS,
 ) -> dict:
     """Train SAC on the model backend of ``spec`` (global task), resuming a killed run. The sim
     expert is the run's best policy by validation return (``best_policy.pt``), as in the thesis
@@ -56,17 +60,15 @@ def train_sim_expert(
     it is rolled out on the model (step and skew-sine references, figs. 4.11, 4.12) and
     zero-shot on the plant (fig. 4.9), records ``PRIOR_EPISODES`` episodes on the model as
     prior data (``rollouts.parquet``) and is what later stages start from. The metrics go to
-    ``sim_expert.json``."""
+    ``sim_expert.json``, beside the lag bound for a plant of ``lag_steps``."""
     folder = Path(folder)
     assembled = assemble(spec)
     schedule = evaluation_schedule(steps, n_evaluations, early=1.0)
     result = train_sac(
         assembled.env,
-        SacConfig(seed=seed),
-        steps,
-        folder,
         assembled.evaluator,
-        schedule,
+        SacRun(SacConfig(seed=seed), steps, schedule),
+        folder,
         checkpoint_every=max(steps // 4, 200),
         resume=complete_checkpoint(folder) is not None,
         progress=True,
@@ -82,11 +84,18 @@ def train_sim_expert(
         result.state.evaluations,
         {"learner": "sac", "final_policy": str(folder / "policy.pt")},
         best,
+        lag_steps,
     )
 
 
 def train_apg_sim_expert(
-    spec: RunSpec, config: ApgConfig, folder: Path, seed: int, twin: TwinConfig, title: str
+    spec: RunSpec,
+    config: ApgConfig,
+    folder: Path,
+    seed: int,
+    twin: PlantConfig,
+    title: str,
+    lag_steps: int = THESIS_LAG_STEPS,
 ) -> dict:
     """The sim expert by analytic policy gradients through the model(s) of ``spec`` (its
     ensemble, delay and gain randomisation included; global task's points), validated on the
@@ -113,7 +122,9 @@ def train_apg_sim_expert(
         metadata={"spec": spec.to_dict(), "role": title},
     )
     learner = {"learner": "apg", "config": config.to_dict(), "seconds": result.seconds}
-    return finish_sim_expert(spec, folder, seed, twin, title, result.evaluations, learner, result.policy_path)
+    return finish_sim_expert(
+        spec, folder, seed, twin, title, result.evaluations, learner, result.policy_path, lag_steps
+    )
 
 
 def nominal_spec(spec: RunSpec) -> RunSpec:
@@ -121,7 +132,7 @@ def nominal_spec(spec: RunSpec) -> RunSpec:
     return replace(spec, ensemble_paths=(), randomise_delay_steps=0, randomise_gain=0.0)
 
 
-def lag_bound(reference_mm: np.ndarray, lag_steps: int = PLANT_LAG_STEPS) -> dict:
+def lag_bound(reference_mm: np.ndarray, lag_steps: int) -> dict:
     """The metrics of a tip that follows ``reference_mm`` exactly, ``lag_steps`` late (holding
     the start before): what a policy seeing only the current goal cannot beat on a moving
     reference with a plant of that lag."""
@@ -137,11 +148,12 @@ def finish_sim_expert(
     spec: RunSpec,
     folder: Path,
     seed: int,
-    twin: TwinConfig,
+    twin: PlantConfig,
     title: str,
     evaluations: list[dict],
     learner: dict,
     policy_path: Path,
+    lag_steps: int = THESIS_LAG_STEPS,
 ) -> dict:
     """Roll the sim expert ``policy_path`` (the run's best policy by validation, as in the
     thesis: "the agent's policy that lead to the highest return on the validation
@@ -151,26 +163,21 @@ def finish_sim_expert(
     validation curve (fig. 4.10); write ``sim_expert.json``. Later stages start from it."""
     policy = PolicyFile(policy_path)
     plain_model = assemble(nominal_spec(spec))
-    goals = np.array(plain_model.description["evaluation_goals_mm"])
-    neutral = plain_model.backend.reset(None).position_mm
-    references = {kind: global_reference(kind, goals, neutral) for kind in ("step", "skew")}
-    rollouts = {}
-    for name, reference in references.items():
-        run = rollout(policy, plain_model.backend, reference)
-        plot = plot_rollout(run, folder / f"rollout_{name}.png", f"{title} on the model ({name})")
-        rollouts[name] = {**run.metrics(), "plot": str(plot)}
-    for name, reference in references.items():  # fig. 4.9: zero-shot on the plant
-        on_plant = rollout(policy, PlantBackend(build_plant(twin)), reference)
-        key = "plant" if name == "step" else f"plant_{name}"
-        plot = plot_rollout(on_plant, folder / f"rollout_{key}.png", f"{title} on the plant ({name})")
-        rollouts[key] = {**on_plant.metrics(), "plot": str(plot)}
+    on_model = protocol_rollouts(
+        lambda _b: policy, nominal_spec(spec), title, folder, lambda k: f"rollout_{k}"
+    )
+    plant_spec = RunSpec(
+        backend="plant", model_path=spec.model_path, twin_config=twin.to_dict(), task="global"
+    )
+    on_plant = protocol_rollouts(lambda _b: policy, plant_spec, title, folder, _plant_stem)  # fig. 4.9
+    rollouts = {**on_model, "plant": on_plant["step"], "plant_skew": on_plant["skew"]}
     prior = policy_transitions(policy, plain_model.env, PRIOR_EPISODES, seed)
     prior.to_parquet(folder / "rollouts.parquet", {"env_id": "tdcr/Reach-v0", "policy": str(policy_path)})
     plot_training(evaluations, folder / "training.png", f"{title}: evaluation over training (fig. 4.10)")
     payload = {
         "evaluations": evaluations,
         "rollouts": rollouts,
-        "lag_bound": {"lag_steps": PLANT_LAG_STEPS, **lag_bound(references["skew"])},
+        "lag_bound": {"lag_steps": lag_steps, **lag_bound(_plant_skew_reference(folder), lag_steps)},
         "learner": learner,
         "policy": str(policy_path),
         "best_evaluation": policy.metadata.get("best_evaluation", policy.metadata.get("best")),
@@ -178,6 +185,20 @@ def finish_sim_expert(
     }
     write_json_atomic(folder / "sim_expert.json", payload)
     return payload
+
+
+def _model_stem(reference: str) -> str:
+    return f"rollout_{reference}"
+
+
+def _plant_stem(reference: str) -> str:
+    return "rollout_plant" if reference == "step" else f"rollout_plant_{reference}"
+
+
+def _plant_skew_reference(folder: Path) -> np.ndarray:
+    """The skew-sine reference the zero-shot plant run followed (saved beside its plot)."""
+    with np.load(folder / f"{_plant_stem('skew')}.npz") as run:
+        return run["reference_mm"]
 
 
 def plot_training(evaluations: list[dict], path: Path, title: str) -> Path:

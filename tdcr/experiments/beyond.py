@@ -27,10 +27,18 @@ crossq                     from scratch, sb3-contrib CrossQ (UTD 1)
 mpc_residual               agent learns a correction of ±10 % of the range on top of MPC (the
                            ``mpc`` stage's controller file), pulled towards no correction in
                            every actor update, 1,000 critic-only plant steps
+mpc_alone                  mpc_residual whose actor is never updated (critic-only for the whole
+                           budget): its deterministic evaluations are MPC's own, on a plant that
+                           saw the same exploration, the baseline mpc_residual must beat
 ========================== =====================================================================
+
+The critic-only phases (critic_pretrained and the arms built on it, mpc_residual) last 1,000
+plant steps or half the trial's budget where that is shorter (:func:`critic_only_steps`).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 from tdcr.experiments.study import Arm
 from tdcr.sac.config import WarmStartConfig
@@ -43,11 +51,14 @@ PRIOR_STD = 0.1
 """Exploration std of a warm-started actor (±0.8 mm of tendon before tanh)."""
 HIGH_UTD = 4
 """Gradient steps per plant step of the RLPD arms (≈ 16 ms per plant step: inside 25 ms)."""
+CRITIC_ONLY_STEPS = 1000
+"""Plant steps of critic-only updates that follow critic pretraining or start a residual on
+MPC, at most half a trial's budget (:func:`critic_only_steps`)."""
 MPC_RESIDUAL_WARM = WarmStartConfig(
     guide="residual",
     residual_scale=0.1,
     initial_action_std=PRIOR_STD,
-    critic_only_steps=1000,
+    critic_only_steps=CRITIC_ONLY_STEPS,
     prior_regularisation=1.0,
     prior_pull="update",
 )
@@ -56,18 +67,28 @@ benchmarks/RESULTS.md: 0.40 mm final on the twin's local task)."""
 MPC_RESIDUAL_SAC = {"learner": "fused", "ent_coef": "auto_0.001", "learning_rate": 1e-4, "batch_size": 256}
 
 
+def critic_only_steps(budget_steps: int) -> int:
+    """The critic-only phase of a trial of ``budget_steps`` plant steps: :data:`CRITIC_ONLY_STEPS`,
+    or half the budget where that is shorter, so that the actor learns in every arm that says it
+    does (the quick profile's 1,000-step trials: 500)."""
+    return min(CRITIC_ONLY_STEPS, budget_steps // 2)
+
+
 def beyond_arms(
     students: list[str],
     prior_data: list[str],
     sim_expert: str,
     robust_sim_expert: str | None,
     mpc_controller: str | None = None,
+    budget_steps: int = 2 * CRITIC_ONLY_STEPS,
 ) -> dict[str, Arm]:
-    """The arms of :mod:`tdcr.experiments.beyond` (``robust_sim_expert`` and ``mpc_residual``
-    only if their files are given)."""
+    """The arms of :mod:`tdcr.experiments.beyond` for trials of ``budget_steps`` plant steps
+    (``robust_sim_expert`` only if its file is given, ``mpc_residual`` and ``mpc_alone`` if the
+    MPC controller file is)."""
     prior = tuple(prior_data)
     init = tuple(students)
-    critic = {"prior_data": prior, "critic_pretrain_steps": 2000, "critic_only_steps": 1000}
+    critic_only = critic_only_steps(budget_steps)
+    critic = {"prior_data": prior, "critic_pretrain_steps": 2000, "critic_only_steps": critic_only}
     rlpd = {"prior_data": prior, "critic_layer_norm": True}
     regularised = {"prior_regularisation": 1.0}
 
@@ -103,7 +124,11 @@ def beyond_arms(
     if robust_sim_expert:
         arms["robust_sim_expert"] = Arm(init=(robust_sim_expert,))
     if mpc_controller:
-        arms["mpc_residual"] = Arm(guide=(mpc_controller,), warm=MPC_RESIDUAL_WARM, sac=MPC_RESIDUAL_SAC)
+        guide, residual = (mpc_controller,), replace(MPC_RESIDUAL_WARM, critic_only_steps=critic_only)
+        arms["mpc_residual"] = Arm(guide=guide, warm=residual, sac=MPC_RESIDUAL_SAC)
+        # Never past the critic-only phase, the residual's mean stays 0: every evaluation is MPC's.
+        alone = replace(residual, critic_only_steps=budget_steps)
+        arms["mpc_alone"] = Arm(guide=guide, warm=alone, sac=MPC_RESIDUAL_SAC)
     return arms
 
 

@@ -51,15 +51,7 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
     result = run_pipeline(
         out, PROFILES[profile], twin, seed=twin.seed, executor=executor, workers=workers, log=log
     )
-    emit(
-        {
-            "report": str(out / "report.html"),
-            "summary": str(out / "summary.json"),
-            "seconds": result["seconds"],
-            "stages_run": [name for name in result["stages"]],
-        },
-        as_json,
-    )
+    emit({key: result[key] for key in ("report", "summary", "seconds", "stages_run")}, as_json)
 
 
 @click.command("study")

@@ -1,8 +1,9 @@
 """The main job: every stage from an empty folder to the report, each skipped when done.
 
-The stages up to the model-based controllers are defined here (identification, the twin's
-fidelity report, experts, students, sim experts, MPC beside them); the stages on the plant
-are :mod:`tdcr.experiments.plant_stages`; the budgets are :mod:`tdcr.experiments.profiles`;
+The stage table (:data:`STAGES`) and the stages of the model-based controllers are defined
+here (the twin's fidelity report, experts, students, sim experts, MPC beside them); the
+identification stages are :mod:`tdcr.experiments.sysid_stages`, the stages on the plant
+:mod:`tdcr.experiments.plant_stages`; the budgets are :mod:`tdcr.experiments.profiles`;
 the runner that fingerprints the stages and resumes a killed run is
 :mod:`tdcr.experiments.runner`.
 """
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tdcr.experiments import plant_stages
+from tdcr.experiments import plant_stages, sysid_stages
 from tdcr.experiments.profiles import PROFILES, Profile
 from tdcr.experiments.runner import Context, Stage, fingerprint, run_stages
 from tdcr.io import write_json_atomic
@@ -20,76 +21,10 @@ from tdcr.plant.factory import PlantConfig
 
 __all__ = ["PROFILES", "STAGES", "Profile", "fingerprint", "run_pipeline"]
 
-STEP_RUN_SAMPLES = 200
-"""Samples of the step run that compares model and plant (fig. 4.4): 5 s at 40 Hz."""
-MAX_INVALID_FRACTION = 0.5
-"""Repair refuses runs with more invalid samples than this (as ``tdcr sysid repair``)."""
-CORRELATION_MAX_LAG = 40
-"""Lags (samples) of the correlation analysis (fig. 3.8; as ``tdcr sysid analyze``)."""
 CHARACTERISATION_ON_A_BENCH = (
     "the fidelity report compares what the tracker reports with the twin's true tip position; "
     "a bench has no ground truth, so only the sweep ran"
 )
-"""Points per axis of the plant's steady-state sweep (fig. 3.10)."""
-
-
-def _collect(ctx: Context) -> dict:
-    from tdcr.sysid.workflow import run_collect
-
-    p = ctx.profile
-    return run_collect(
-        ctx.twin,
-        ctx.path("sysid"),
-        samples=p.identification_samples,
-        validation_samples=p.validation_samples,
-        step_samples=STEP_RUN_SAMPLES,
-        excitation="square",
-        seed=ctx.seed,
-        force=True,
-    )
-
-
-def _repair(ctx: Context) -> dict:
-    from tdcr.sysid.workflow import run_repair
-
-    return {
-        kind: run_repair(
-            ctx.path(f"sysid/{kind}.parquet"),
-            ctx.path(f"sysid/{kind}.repaired.parquet"),
-            max_invalid=MAX_INVALID_FRACTION,
-            force=True,
-        )
-        for kind in ("identification", "validation", "step")
-    }
-
-
-def _analyze(ctx: Context) -> dict:
-    from tdcr.sysid.workflow import run_analyze
-
-    return run_analyze(
-        ctx.path("sysid/identification.repaired.parquet"), ctx.path("sysid"), max_lag=CORRELATION_MAX_LAG
-    )
-
-
-def _identify(ctx: Context) -> dict:
-    from tdcr.sysid.train import TrainConfig
-    from tdcr.sysid.workflow import run_identify
-
-    config = TrainConfig(seed=ctx.seed, br_epochs=ctx.profile.br_epochs, lm_epochs=ctx.profile.lm_epochs)
-    return run_identify(
-        ctx.path("sysid/identification.repaired.parquet"), ctx.path("sysid/model.npz"), config
-    )
-
-
-def _validate(ctx: Context) -> dict:
-    from tdcr.sysid.workflow import run_validate
-
-    return run_validate(
-        ctx.path("sysid/model.npz"),
-        ctx.path("sysid/validation.repaired.parquet"),
-        ctx.path("sysid/step.repaired.parquet"),
-        ctx.path("sysid"),
-    )
 
 
 def _plant(ctx: Context) -> dict:
@@ -150,41 +85,8 @@ def _sim_expert(ctx: Context) -> dict:
         ctx.seed,
         ctx.twin,
         "Sim expert",
+        sysid_stages.measured_lag_steps(ctx),
     )
-
-
-def _ensemble(ctx: Context) -> dict:
-    """Two more NARX models for the robust sim expert: another initialisation on the same
-    square-wave data, and one identified from a multisine run (livelier damping)."""
-    from tdcr.sysid.train import TrainConfig
-    from tdcr.sysid.workflow import run_collect, run_identify, run_repair
-
-    p = ctx.profile
-    folder = ctx.path("ensemble")
-    collected = run_collect(
-        ctx.twin,
-        folder,
-        samples=p.identification_samples,
-        validation_samples=p.validation_samples,
-        step_samples=STEP_RUN_SAMPLES,
-        excitation="multisine",
-        seed=ctx.seed,
-        force=True,
-    )
-    repaired = run_repair(
-        folder / "identification.parquet",
-        folder / "identification.repaired.parquet",
-        max_invalid=MAX_INVALID_FRACTION,
-        force=True,
-    )
-    models = {}
-    for name, data, seed in (
-        ("model-seed1.npz", ctx.path("sysid/identification.repaired.parquet"), ctx.seed + 1),
-        ("model-multisine.npz", folder / "identification.repaired.parquet", ctx.seed),
-    ):
-        config = TrainConfig(seed=seed, br_epochs=p.br_epochs, lm_epochs=p.lm_epochs)
-        models[name] = run_identify(data, folder / name, config)
-    return {"multisine": collected["identification"], "repair": repaired, "models": models}
 
 
 def _robust_sim_expert(ctx: Context) -> dict:
@@ -212,6 +114,7 @@ def _robust_sim_expert(ctx: Context) -> dict:
         ctx.seed,
         ctx.twin,
         "Robust sim expert",
+        sysid_stages.measured_lag_steps(ctx),
     )
 
 
@@ -246,19 +149,21 @@ STAGES = [
         ("identification_samples", "validation_samples"),
         (),
         ("sysid/identification.parquet",),
-        _collect,
+        sysid_stages.collect_stage,
     ),
-    Stage("repair", (), ("collect",), ("sysid/identification.repaired.parquet",), _repair),
-    Stage("analyze", (), ("repair",), ("sysid/correlation.json",), _analyze),
-    Stage("identify", ("br_epochs", "lm_epochs"), ("repair",), ("sysid/model.npz",), _identify),
-    Stage("validate", (), ("identify",), ("sysid/validation.json",), _validate),
+    Stage("repair", (), ("collect",), ("sysid/identification.repaired.parquet",), sysid_stages.repair_stage),
+    Stage("analyze", (), ("repair",), ("sysid/correlation.json",), sysid_stages.analyze_stage),
+    Stage(
+        "identify", ("br_epochs", "lm_epochs"), ("repair",), ("sysid/model.npz",), sysid_stages.identify_stage
+    ),
+    Stage("validate", (), ("identify",), ("sysid/validation.json",), sysid_stages.validate_stage),
     Stage("plant", ("sweep_grid",), (), ("plant/characterisation.json", "plant/sweep.csv"), _plant),
     Stage("experts", ("expert_iterations",), ("identify", "plant"), ("experts/experts.npz",), _experts),
     Stage("clone", ("clone_epochs", "seeds"), ("experts",), ("clone/student-seed0.pt",), _clone),
     Stage(
         "sim_expert",
         ("sim_expert_steps", "sim_expert_evaluations"),
-        ("identify",),
+        ("identify", "analyze"),
         ("sim_expert/best_policy.pt", "sim_expert/sim_expert.json", "sim_expert/rollouts.parquet"),
         _sim_expert,
     ),
@@ -274,12 +179,12 @@ STAGES = [
         ("identification_samples", "validation_samples", "br_epochs", "lm_epochs"),
         ("repair",),
         ("ensemble/model-seed1.npz", "ensemble/model-multisine.npz"),
-        _ensemble,
+        sysid_stages.ensemble_stage,
     ),
     Stage(
         "robust_sim_expert",
         ("sim_expert_steps", "sim_expert_evaluations"),
-        ("identify", "ensemble"),
+        ("identify", "analyze", "ensemble"),
         ("robust_sim_expert/best_policy.pt", "robust_sim_expert/sim_expert.json"),
         _robust_sim_expert,
     ),
@@ -342,6 +247,15 @@ STAGES = [
 
 
 def run_pipeline(folder: Path, profile: Profile, twin: PlantConfig, **options) -> dict:
-    """Run every stage of :data:`STAGES` that is not already done; returns the state of all
-    stages (``options``: :func:`tdcr.experiments.runner.run_stages`'s seed, executor, workers, log)."""
-    return run_stages(STAGES, folder, profile, twin, **options)
+    """Run every stage of :data:`STAGES` that is not already done (``options``:
+    :func:`tdcr.experiments.runner.run_stages`'s seed, executor, workers, log). Returns what
+    ``tdcr pipeline`` prints: where the report and its summary are, the stages that ran now
+    (``stages_run``; a resumed run skips the rest), the seconds, and every stage's state."""
+    state = run_stages(STAGES, folder, profile, twin, **options)
+    return {
+        "report": str(Path(folder) / "report.html"),
+        "summary": str(Path(folder) / "summary.json"),
+        "seconds": state["seconds"],
+        "stages_run": state["ran"],
+        "stages": state["stages"],
+    }

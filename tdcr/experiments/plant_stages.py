@@ -11,6 +11,7 @@ from tdcr.experiments.runner import Context
 
 
 def beyond_stage(ctx: Context) -> dict:
+    from tdcr.envs.tasks import EPISODE_STEPS
     from tdcr.experiments.beyond import beyond_arms
     from tdcr.experiments.study import run_study
 
@@ -20,6 +21,7 @@ def beyond_stage(ctx: Context) -> dict:
         str(ctx.path("sim_expert/best_policy.pt")),
         str(ctx.path("robust_sim_expert/best_policy.pt")),
         str(ctx.path("mpc/mpc_controller.json")),
+        budget_steps=ctx.profile.beyond_episodes * EPISODE_STEPS,
     )
     config = study_config(
         ctx, arms, ctx.profile.beyond_episodes, ctx.profile.study_evaluations, ctx.profile.seeds

@@ -99,12 +99,13 @@ def run_stages(
     workers: int | None = None,
     log: Callable[[str], None] = print,
 ) -> dict:
-    """Run every one of ``stages`` (in order) that is not already done; returns the state of all stages."""
+    """Run every one of ``stages`` (in order) that is not already done; returns the state of all
+    stages (``stages``), the names of those that ran now (``ran``) and the seconds it took."""
     if not isinstance(twin, TwinConfig):
         if executor != "local":
             raise ConfigError(
                 f"a bench is one robot: its trials run one after another here, not on {executor!r}; "
-                "drop --executor (README: Running on the bench)"
+                "drop --executor (docs/bench.md)"
             )
         workers = 1
     folder = Path(folder)
@@ -115,7 +116,7 @@ def run_stages(
     write_json_atomic(
         folder / "pipeline_config.json", {"profile": asdict(profile), "twin": twin.to_dict(), "seed": seed}
     )
-    started = time.perf_counter()
+    started, ran = time.perf_counter(), []
     for number, stage in enumerate(stages, start=1):
         key = fingerprint(stage, profile, twin, seed, done)
         complete = all((folder / output).exists() for output in stage.outputs)
@@ -132,10 +133,12 @@ def run_stages(
             "finished": time.time(),
         }
         write_json_atomic(state_path, {"profile": profile.name, "stages": done})
+        ran.append(stage.name)
         log(f"[{number}/{len(stages)}] {stage.name} done in {done[stage.name]['seconds']:.0f} s")
     return {
         "folder": str(folder),
         "profile": profile.name,
         "stages": done,
+        "ran": ran,
         "seconds": time.perf_counter() - started,
     }

@@ -20,7 +20,7 @@ from typing import Any
 from tqdm import tqdm
 
 from tdcr.errors import TdcrError, is_finite_number, is_integer, refuse_unknown_keys
-from tdcr.io import file_digest, json_differences, load_json_object, write_json_atomic
+from tdcr.io import file_digest, json_differences, load_json_object, with_defaults, write_json_atomic
 from tdcr.sac.callbacks import valid_evaluations
 
 EXECUTORS = ("local", "ray")
@@ -89,12 +89,14 @@ def trial_record(trial: dict[str, Any]) -> dict[str, Any]:
     )
 
 
-def _shaped_like(recorded: Any, now: Any) -> Any:
-    """``now`` reduced to the keys ``recorded`` has: a config field added to tdcr after a
-    trial started is not a change of that trial."""
-    if isinstance(recorded, dict) and isinstance(now, dict):
-        return {key: _shaped_like(recorded[key], now[key]) for key in recorded if key in now}
-    return now
+def trial_defaults(trial: dict[str, Any]) -> dict[str, Any]:
+    """What a trial record's missing fields count as (:func:`tdcr.io.with_defaults`): the
+    defaults of SacConfig, WarmStartConfig and RunSpec (the same rule as ``tdcr train --resume``)."""
+    from tdcr.policies.setup import run_spec_defaults
+    from tdcr.sac.config import SacConfig, WarmStartConfig
+
+    spec = run_spec_defaults(trial.get("spec", {}).get("twin_config", {}))
+    return {"trial": {"sac": SacConfig().to_dict(), "warm": WarmStartConfig().to_dict(), "spec": spec}}
 
 
 def changed_trials(trials: Iterable[dict[str, Any]]) -> dict[Path, list[str]]:
@@ -111,7 +113,8 @@ def changed_trials(trials: Iterable[dict[str, Any]]) -> dict[Path, list[str]]:
                     f"{path}: not a trial record (an object of the objects 'trial' and 'files'); "
                     "delete its folder to run the trial again"
                 )
-            differences = json_differences(recorded, _shaped_like(recorded, trial_record(trial)), "trial")
+            recorded = with_defaults(recorded, trial_defaults(trial))
+            differences = json_differences(recorded, trial_record(trial), "trial")
             if differences:
                 changed[path] = differences
     return changed
@@ -122,12 +125,13 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
     import torch
 
-    from tdcr.envs.evaluation import STEPS_PER_GOAL, plot_rollout, rollout, skew_sine_reference
+    from tdcr.envs.evaluation import STEPS_PER_GOAL, plot_rollout, rollout
     from tdcr.policies.policy_file import PolicyFile
+    from tdcr.policies.protocol import protocol_reference
     from tdcr.policies.setup import RunSpec, assemble
     from tdcr.sac.callbacks import evaluation_schedule
     from tdcr.sac.checkpoint import complete_checkpoint
-    from tdcr.sac.config import SacConfig, WarmStartConfig
+    from tdcr.sac.config import SacConfig, SacRun, WarmStartConfig
     from tdcr.sac.learner import BEST_POLICY, train_sac
 
     torch.set_num_threads(1)
@@ -142,26 +146,28 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
     sac = SacConfig.from_dict({**trial["sac"], "seed": trial["seed"]})
     schedule = evaluation_schedule(trial["steps"], trial["evaluations"], early=trial["eval_early"])
     resume = complete_checkpoint(folder) is not None
-    result = train_sac(
-        assembled.env,
+    run = SacRun(
         sac,
         trial["steps"],
-        folder,
-        assembled.evaluator,
         schedule,
-        init_policy=Path(trial["init"]) if trial["init"] else None,
+        WarmStartConfig.from_dict(trial.get("warm", {})),
+        Path(trial["init"]) if trial["init"] else None,
+        Path(trial["guide"]) if trial.get("guide") else None,
+    )
+    result = train_sac(
+        assembled.env,
+        assembled.evaluator,
+        run,
+        folder,
         checkpoint_every=trial.get("checkpoint_every", 0),
         resume=resume,
         run_metadata={"arm": trial["arm"], "spec": trial["spec"]},
-        warm=WarmStartConfig.from_dict(trial.get("warm", {})),
-        guide_policy=Path(trial["guide"]) if trial.get("guide") else None,
     )
     goal = assembled.description.get("goal_mm")
     if goal is not None:  # the last rollout, for the thesis's fig. 4.14
         reference = np.tile(goal, (STEPS_PER_GOAL, 1))
     else:  # a global policy follows the skew-sine reference (fig. 4.17)
-        goals = np.array(assembled.description["evaluation_goals_mm"])
-        reference = skew_sine_reference(goals, assembled.backend.reset(None).position_mm)
+        reference = protocol_reference(assembled, "skew")
     final = rollout(result.policy, assembled.backend, reference, spec.reward_weights)
     np.savez(folder / "last_rollout.npz", reference_mm=final.reference_mm, positions_mm=final.positions_mm)
     plot_rollout(final, folder / "final_rollout.png", f"{trial['arm']} (seed {trial['seed']}), last rollout")

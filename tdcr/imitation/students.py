@@ -68,7 +68,7 @@ def clone_students(
         summaries[seed] = result.summary()
         if seed == seeds[0]:
             plot_clone_curve(result, curve)
-    evaluation = student_rollouts(students[seeds[0]], model_path, experts, folder, plant_config)
+    evaluation = student_rollouts(students[seeds[0]], model_path, folder, plant_config)
     return CloneRun(demos_path, len(demos.step), students, summaries, curve, evaluation)
 
 

@@ -11,23 +11,18 @@ policy files (the student, the sim experts) on the model and on the twin.
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from tdcr.control import MpcConfig, MpcController
 from tdcr.control.controller_file import save_mpc_controller
-from tdcr.envs import Backend, PlantBackend
-from tdcr.envs.evaluation import Policy, global_reference, plot_rollout, rollout
 from tdcr.io import write_bytes_atomic, write_json_atomic
 from tdcr.policies.policy_file import PolicyFile
-from tdcr.policies.setup import RunSpec, assemble, make_backend
+from tdcr.policies.protocol import REFERENCES, protocol_rollouts
+from tdcr.policies.setup import RunSpec, make_backend
 from tdcr.sysid.narx import NarxModel
 
-REFERENCES = ("step", "skew")
 BACKENDS = ("model", "plant")
 CONTROLLER_FILE = "mpc_controller.json"
 """The name ``tdcr mpc export`` and the pipeline's ``mpc`` stage give the controller file."""
@@ -50,74 +45,9 @@ def export_mpc(
     return save_mpc_controller(Path(path), Path(model_path), controller)
 
 
-class TimedPolicy:
-    """A policy that records its compute time per call (s)."""
-
-    def __init__(self, policy: Policy) -> None:
-        self.policy, self.seconds = policy, []
-
-    def __call__(self, observation):
-        started = time.perf_counter()
-        action = self.policy(observation)
-        self.seconds.append(time.perf_counter() - started)
-        return action
-
-    def summary(self) -> dict:
-        times = np.asarray(self.seconds) * 1e3
-        return {
-            "compute_median_ms": float(np.median(times)),
-            "compute_p99_ms": float(np.percentile(times, 99)),
-        }
-
-
-def protocol_rollouts(
-    make_policy: Callable[[Backend], Policy],
-    spec: RunSpec,
-    prefix: str,
-    title: str,
-    out: Path | None = None,
-    realtime: bool = False,
-    references: tuple[str, ...] = REFERENCES,
-) -> dict:
-    """Any policy (made per reference for the backend) on the evaluation protocol of ``spec``
-    (its global task's 12 goals): metrics, compute per step, and on the plant the deadline
-    misses (``realtime``: paced at 40 Hz) and the safety layer's interventions. Plots and
-    rollouts go to ``out/<prefix>_<backend>_<reference>.{png,npz}``."""
-    assembled = assemble(spec)
-    backend = assembled.backend
-    goals = np.array(assembled.description["evaluation_goals_mm"])
-    neutral = backend.reset(None).position_mm
-    results: dict = {}
-    for name in references:
-        reference = global_reference(name, goals, neutral)
-        policy = TimedPolicy(make_policy(backend))
-        if isinstance(backend, PlantBackend):
-            backend.realtime = realtime
-            backend.deadline_misses = 0
-            backend.plant.interventions.clear()
-        result = rollout(policy, backend, reference)
-        entry = {**result.metrics(), **policy.summary()}
-        if hasattr(policy.policy, "stats"):
-            entry.update(policy.policy.stats.summary())
-        entry["max_rate_mm"] = float(np.abs(np.diff(result.actions, axis=0)).max() * backend.tendon_limit_mm)
-        entry["max_command_mm"] = float(np.abs(result.actions).max() * backend.tendon_limit_mm)
-        if isinstance(backend, PlantBackend):
-            entry["deadline_misses"] = backend.deadline_misses if realtime else None
-            entry["safety_interventions"] = dict(backend.plant.interventions)
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            stem = f"{prefix}_{spec.backend}_{name}"
-            entry["plot"] = str(
-                plot_rollout(result, out / f"{stem}.png", f"{title} on the {spec.backend} ({name})")
-            )
-            np.savez(
-                out / f"{stem}.npz",
-                reference_mm=result.reference_mm,
-                positions_mm=result.positions_mm,
-                actions=result.actions,
-            )
-        results[name] = entry
-    return results
+def stem_of(prefix: str, backend: str) -> Callable[[str], str]:
+    """File names of a controller's protocol runs: ``<prefix>_<backend>_<reference>``."""
+    return lambda reference: f"{prefix}_{backend}_{reference}"
 
 
 def evaluate_mpc(
@@ -148,7 +78,15 @@ def evaluate_mpc(
     results: dict = {"config": config.to_dict(), "backend": backend, "run_spec": spec.to_dict()}
     make = lambda b: controller_for(model, b, config)  # noqa: E731
     results.update(
-        protocol_rollouts(make, spec, "mpc", f"MPC (H = {config.horizon})", out, realtime, references)
+        protocol_rollouts(
+            make,
+            spec,
+            f"MPC (H = {config.horizon})",
+            out,
+            stem_of("mpc", backend),
+            realtime,
+            references,
+        )
     )
     if out is not None and record:
         write_bytes_atomic(out / "mpc.json", json.dumps(results, indent=2).encode())
@@ -170,7 +108,9 @@ def policy_rollouts(
             backend=backend, model_path=str(model_path), twin_config=twin_config or {}, task="global"
         )
         for name, path in policies.items():
-            rollouts = protocol_rollouts(lambda _b, p=path: PolicyFile(p), spec, name, name, Path(folder))
+            rollouts = protocol_rollouts(
+                lambda _b, p=path: PolicyFile(p), spec, name, Path(folder), stem_of(name, backend)
+            )
             results.setdefault(name, {})[backend] = rollouts
     return results
 

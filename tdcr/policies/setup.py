@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+import json
+from dataclasses import MISSING, Field, asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -32,6 +33,7 @@ from tdcr.envs.evaluation import (
 from tdcr.envs.registration import DEFAULT_LOCAL_COMMAND_MM, grid_points, reward_weights, settled_position
 from tdcr.errors import TdcrError
 from tdcr.experts.points import GRID_EXTENT, GRID_POINTS
+from tdcr.plant.config import TwinConfig
 from tdcr.plant.factory import build_plant, plant_config_from_dict
 from tdcr.plant.safety import SafetyConfig, safe_plant
 from tdcr.sysid.narx import NarxModel
@@ -129,6 +131,19 @@ class RunSpec:
         return reward_weights(self.reward_axes)
 
 
+def _default(spec_field: Field) -> Any:
+    return spec_field.default_factory() if spec_field.default is MISSING else spec_field.default
+
+
+def run_spec_defaults(twin_config: dict) -> dict:
+    """RunSpec's defaults as a record holds them, ``twin_config`` a twin's defaults where the
+    recorded plant is a twin (what a field added to either after a run started counts as)."""
+    defaults = json.loads(json.dumps({f.name: _default(f) for f in fields(RunSpec)}))
+    if twin_config and twin_config.get("kind", "twin") == "twin":
+        defaults["twin_config"] = TwinConfig().to_dict()
+    return defaults
+
+
 def make_backend(spec: RunSpec, plant=None) -> Backend:
     """The dynamics for ``spec`` (a given ``plant`` is shared, as a bench would be)."""
     if spec.backend == "model":
@@ -190,6 +205,7 @@ def assemble(spec: RunSpec, plant=None) -> Assembled:
             points_commands_mm=commands.tolist(),
             points_mm=positions.tolist(),
             evaluation_goals_mm=goals.tolist(),
+            neutral_mm=neutral.tolist(),
         )
         if spec.task == "global":
             task = GlobalTask(commands, positions, reward_weights=weights)

@@ -130,7 +130,7 @@ def train(
     from dataclasses import replace
 
     from tdcr.sac.callbacks import checked_evaluation_schedule, evaluation_schedule
-    from tdcr.sac.config import SacConfig, WarmStartConfig
+    from tdcr.sac.config import SacConfig, SacRun, WarmStartConfig
     from tdcr.sac.training import TrainRun, train_run
 
     spec = make_spec(backend, model_path, config_path, task, goal, reward_axes, invalid_mode)
@@ -146,15 +146,10 @@ def train(
             if warm_start_path
             else WarmStartConfig()
         )
-    run = TrainRun(
-        spec=spec,
-        sac=config,
-        warm=warm,
-        total_steps=steps,
-        schedule=(checked_evaluation_schedule if given(context, "evaluations") else evaluation_schedule)(
-            steps, evaluations, early=eval_early
-        ),
-        init_policy=None if init == "random" else Path(init),
-        guide=guide,
+    schedule = (checked_evaluation_schedule if given(context, "evaluations") else evaluation_schedule)(
+        steps, evaluations, early=eval_early
     )
+    init_policy = None if init == "random" else Path(init)
+    sac_run = SacRun(config, steps, schedule, warm, init_policy, guide)
+    run = TrainRun(spec=spec, sac=sac_run)
     emit(train_run(run, out, resume, checkpoint_every), as_json)

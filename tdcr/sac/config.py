@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field, fields
-from typing import ClassVar, Literal
+from pathlib import Path
+from typing import Any, ClassVar, Literal
 
 from tdcr.errors import TdcrError, check_field_types, check_finite_fields, refuse_unknown_keys
 
@@ -279,3 +280,30 @@ class WarmStartConfig(JsonConfig):
     @property
     def regularised_critics(self) -> bool:
         return self.critic_layer_norm or self.critic_dropout > 0
+
+
+@dataclass(frozen=True)
+class SacRun:
+    """What defines a SAC run: ``run.json`` records it, a resume must repeat it."""
+
+    sac: SacConfig
+    total_steps: int
+    """Environment steps of the whole run."""
+    schedule: list[int]
+    """Environment steps of the deterministic evaluations."""
+    warm: WarmStartConfig = field(default_factory=WarmStartConfig)
+    init_policy: Path | None = None
+    """Policy file whose weights initialise the actor (None: random)."""
+    guide: Path | None = None
+    """Policy file, or MPC controller file, of the residual base or jump-start guide."""
+
+    def record(self) -> dict[str, Any]:
+        """The run-defining values as ``run.json`` records them."""
+        return {
+            "sac": self.sac.to_dict(),
+            "warm_start": self.warm.to_dict(),
+            "total_steps": self.total_steps,
+            "schedule": list(self.schedule),
+            "init": str(self.init_policy or "random"),
+            "guide": str(self.guide) if self.guide else None,
+        }

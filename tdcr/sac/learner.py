@@ -37,7 +37,7 @@ from tdcr.sac.callbacks import (
     best_evaluation,
 )
 from tdcr.sac.checkpoint import CheckpointCallback, complete_checkpoint
-from tdcr.sac.config import SacConfig, WarmStartConfig
+from tdcr.sac.config import SacConfig, SacRun, WarmStartConfig
 from tdcr.sac.critics import RegularisedCriticPolicy, critic_update
 from tdcr.sac.fused import NO_SMOOTHNESS, ActionSmoothness, ActorTerms, fused_train
 from tdcr.sac.replay import MixedReplayBuffer, load_prior
@@ -256,25 +256,20 @@ def start_model(
 
 def train_sac(
     env,
-    config: SacConfig,
-    total_steps: int,
-    folder: Path,
     evaluator: Evaluator,
-    schedule: list[int],
-    init_policy: Path | None = None,
+    run: SacRun,
+    folder: Path,
     checkpoint_every: int = 2000,
     resume: bool = False,
     progress: bool = False,
     run_metadata: dict[str, Any] | None = None,
-    warm: WarmStartConfig | None = None,
-    guide_policy: Path | None = None,
 ) -> TrainResult:
-    """Train (or resume) SAC on ``env`` for ``total_steps`` environment steps.
+    """Train (or resume) the SAC ``run`` on ``env``, evaluated by ``evaluator`` on its schedule.
 
-    ``warm`` (default: none) adds the warm-start techniques of :class:`WarmStartConfig`;
-    ``guide_policy`` is the policy file its residual or jump-start guide runs.
-    ``folder`` receives ``run.json`` (the resolved config), ``evaluations.csv``, TensorBoard
-    and CSV logs, ``checkpoint/``, ``best_policy.pt`` (rewritten atomically whenever an
+    ``run.warm`` adds the warm-start techniques of :class:`WarmStartConfig`; ``run.guide`` is
+    the policy file its residual or jump-start guide runs. ``folder`` receives ``run.json``
+    (the resolved config), ``evaluations.csv``, TensorBoard and CSV logs, ``checkpoint/``
+    (every ``checkpoint_every`` steps), ``best_policy.pt`` (rewritten atomically whenever an
     evaluation's return beats the run's best so far; its metadata's ``best_evaluation`` says
     which) and at the end ``model.zip`` and ``policy.pt`` (policy files: SAC only, a CrossQ
     actor has batch renormalisation, which policy files do not describe).
@@ -282,7 +277,7 @@ def train_sac(
     folder = Path(folder)
     checkpoint = folder / "checkpoint"
     state = TrainState()
-    warm = warm or WarmStartConfig()
+    config, warm, schedule, guide_policy = run.sac, run.warm, run.schedule, run.guide
     guide = load_controller(guide_policy) if guide_policy else None
     if guide is not None:  # before the run folder is made
         check_controller(guide, env, str(guide_policy))
@@ -290,17 +285,9 @@ def train_sac(
         load_prior(warm.prior_data, int(env.observation_space.shape[0]), int(env.action_space.shape[0]))
     env = wrap_with_guide(env, warm, guide)
     if resume:
-        model, state.evaluations = resume_model(checkpoint, env, config, warm, init_policy)
+        model, state.evaluations = resume_model(checkpoint, env, config, warm, run.init_policy)
     else:
-        record = {
-            "sac": config.to_dict(),
-            "warm_start": warm.to_dict(),
-            "total_steps": total_steps,
-            "schedule": schedule,
-            "init": str(init_policy or "random"),
-            "guide": str(guide_policy) if guide_policy else None,
-        }
-        model = start_model(folder, env, config, warm, init_policy, record, run_metadata or {})
+        model = start_model(folder, env, config, warm, run.init_policy, run.record(), run_metadata or {})
     model.set_logger(configure(str(folder / "logs"), ["csv", "tensorboard"]))
     # An MPC guide has a state (warm start, disturbance estimate): the evaluations get their own.
     policy = deployed_policy(model, warm, load_controller(guide_policy) if guide_policy else None)
@@ -321,7 +308,7 @@ def train_sac(
         [
             evaluation,
             CheckpointCallback(checkpoint, checkpoint_every, state),
-            ProgressCallback(total_steps, state, progress),
+            ProgressCallback(run.total_steps, state, progress),
         ]
     )
     started = time.perf_counter()
@@ -329,7 +316,7 @@ def train_sac(
         evaluation.init_callback(model)
         evaluation.pending.remove(0)
         evaluation.evaluate_now()
-    remaining = total_steps - model.num_timesteps
+    remaining = run.total_steps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False)
     state.wall_seconds = time.perf_counter() - started
