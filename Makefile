@@ -1,6 +1,7 @@
 # Two commands do all set-up on a fresh machine:
 #   make demo   create .venv, install, run the main job (writes runs/demo/)
-#   make test   create .venv, install, lint, run the test suite
+#   make test   create .venv, install, lint, build the docs (warnings are errors), run the test suite
+#   make docs   build the documentation site from docs/ into site/ (mkdocs build --strict)
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -9,14 +10,14 @@ ROS_STAMP := $(VENV)/.ros-installed
 DEMO_OUT ?= runs/demo
 PYTEST_ARGS ?=
 
-.PHONY: demo test lint install ros clean
+.PHONY: demo test lint docs install ros clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml constraints.txt
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test,ray,bench]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test,ray,bench,docs]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -36,8 +37,13 @@ lint: $(STAMP)
 	$(BIN)/ruff check tdcr tests benchmarks
 	$(BIN)/ruff format --check tdcr tests benchmarks
 
-test: lint $(ROS_STAMP)
+# The site from docs/ (mkdocs.yml): every warning is an error (broken links and anchors, README's
+# too; docstrings mkdocstrings cannot parse). Output in site/, ignored by git; no network needed.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
+
+test: lint docs $(ROS_STAMP)
 	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache .ruff_cache
+	rm -rf $(VENV) runs site .pytest_cache .ruff_cache

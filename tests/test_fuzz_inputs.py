@@ -1,7 +1,7 @@
 """Every file kind a command reads, damaged every way its container allows, through every
 command that reads it: exit 2, one line that names the file, nothing left behind, nothing run.
 
-The table (:data:`KINDS`) is the README's list of what is checked ("Bad input", README). A
+The table (:data:`KINDS`) is the docs' list of what is checked (``docs/bad-input.md``). A
 kind is a valid file made once per session, the mutations its container can carry
 (:mod:`fuzzing`) and the commands that read it. Each case copies the valid inputs into its own
 folder, damages one file, runs the command in-process and checks:
@@ -404,14 +404,15 @@ def test_a_damaged_input_is_refused_in_one_line_and_leaves_nothing(
     assert not marker.exists(), "a pickle in the file ran"
 
 
-def test_the_readme_lists_what_the_suite_checks():
-    """The README's table of checked inputs is :data:`KINDS`: every kind with its commands."""
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+def test_the_docs_list_what_the_suite_checks():
+    """The docs' table of checked inputs (``docs/bad-input.md``) is :data:`KINDS`: every kind
+    with its commands."""
+    page = (Path(__file__).resolve().parents[1] / "docs" / "bad-input.md").read_text()
     rows = {
         cells[0]: cells[2]
-        for line in readme.splitlines()
+        for line in page.splitlines()
         if line.startswith("| ") and len(cells := [c.strip() for c in line.strip("|").split("|")]) == 3
     }
     for name, kind in KINDS.items():
-        assert name in rows, f"README's input table lacks {name}"
+        assert name in rows, f"docs/bad-input.md's input table lacks {name}"
         assert rows[name] == ", ".join(f"`{reader}`" for reader in kind.readers), name

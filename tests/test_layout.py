@@ -1,4 +1,4 @@
-"""The package layout stays as the README describes it: a pipeline of stages, data flowing
+"""The package layout stays as docs/layout.md describes it: a pipeline of stages, data flowing
 forward, command-line modules as thin doors that nothing in the library goes through, and
 modules of one job each (a long one says why in its docstring).
 

@@ -53,12 +53,14 @@ class BatchReachEnv(VecEnv):
         n_envs: environments.
         history: frames stacked in the observation (10).
         action_delay_steps: fixed action delay when not randomising (the model backend's 0).
-        max_delay_steps, gain_spread: randomisation per episode (delay 0..max, gain in
-            [1 − spread, 1 + spread]).
+        max_delay_steps: randomisation per episode: the action delay is drawn from 0..max.
+        gain_spread: randomisation per episode: the tendon gain is drawn from
+            [1 − spread, 1 + spread].
         settle_s: how long a start command is held before the episode.
         seed: env ``i``'s task generator is seeded ``seed + i`` (SB3's convention).
         randomisation_seed: env ``i``'s randomisation generator is seeded ``randomisation_seed + i``.
-        motion_penalty, action_penalty: the optional reward shaping of ``ReachEnv``.
+        motion_penalty: the optional reward shaping of ``ReachEnv``: weight of the tip's motion.
+        action_penalty: the optional reward shaping of ``ReachEnv``: weight of the action's change.
         workspace: normalised coordinates (default: the first member's).
     """
 

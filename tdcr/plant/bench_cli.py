@@ -14,7 +14,7 @@ from tdcr.plant.factory import twin_config_from
 
 @click.group()
 def bench() -> None:
-    """The bench over ROS 1 (topics: README, "Running on the bench")."""
+    """The bench over ROS 1 (topics: docs/bench.md)."""
 
 
 @bench.command("serve-twin")

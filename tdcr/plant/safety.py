@@ -64,7 +64,7 @@ class SafetyConfig:
     experts' bang-bang inputs and turn SAC's action into a rate-limited one (another
     learning problem than the thesis's). What protects the robot by default is the
     clipping, the tension stop and the watchdog; a bench whose motors must not be stepped
-    sets this to its motor's speed limit × 25 ms (README, "Safety layer")."""
+    sets this to its motor's speed limit × 25 ms (docs/safety.md)."""
     tension_limit_n: float | None = None
     """Tension that triggers a safe stop (N); None: the plant's own limit."""
     min_tension_n: float = -1.0
