@@ -96,7 +96,7 @@ def test_pipeline_seed_overrides_the_twin_config_only_when_given(tmp_path, capsy
 
     def fake_pipeline(out, profile, twin, seed, **_):
         seen.append((twin.seed, seed))
-        return {"seconds": 0.0, "stages": {}}
+        return {"report": str(out / "report.html"), "summary": "", "seconds": 0.0, "stages_run": []}
 
     monkeypatch.setattr(pipeline, "run_pipeline", fake_pipeline)
     config = tmp_path / "twin.json"
