@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr.sysid.jacobians import free_run, free_run_normal_equations, free_run_sse, output_jacobian
+from tdcr.sysid import jacobians
+from tdcr.sysid.jacobians import (
+    ONE_STEP_CHUNK,
+    SeriesParallelNormalEquations,
+    TrainingError,
+    free_run,
+    free_run_normal_equations,
+    free_run_sse,
+    series_parallel_normal_equations,
+)
 from tdcr.sysid.narx import BatchNarxSimulator, ModelFileError, NarxModel, NarxSimulator
 from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser, regressor_matrix
 from tdcr.sysid.recording import Recording
@@ -69,27 +78,78 @@ def test_evidence_framework_estimates_noise_and_effective_parameters(fitted):
     assert errors[-1] < 0.01 * errors[0]
 
 
-def test_static_jacobian_matches_autodiff():
+@pytest.mark.parametrize(
+    "structure", [SMALL, NarxStructure((1, 3), (1, 2, 4), hidden=6, n_inputs=3, n_outputs=2)]
+)
+def test_one_step_normal_equations_match_the_autodiff_jacobian(structure):
+    """JᵀJ and Jᵀe assembled from per-sample sums (never J itself) equal those of the
+    one-step Jacobian from ``torch.func.jacfwd``, over more than one chunk of samples."""
     rng = np.random.default_rng(2)
+    weights = NarxWeights.initial(structure, rng)
+    z = rng.uniform(0, 1, (ONE_STEP_CHUNK + 7, structure.n_regressors))
+    target = rng.uniform(0, 1, (len(z), structure.n_outputs))
+
+    jacobian = torch.func.jacfwd(lambda theta: _torch_forward(theta, z, structure))(
+        torch.tensor(weights.flat)
+    )
+    jacobian = jacobian.numpy().reshape(-1, structure.n_parameters)
+    errors, jtj, jte = series_parallel_normal_equations(weights, z, target, structure)
+    np.testing.assert_allclose(errors, weights.forward(z) - target, atol=1e-12)
+    np.testing.assert_allclose(jtj, jacobian.T @ jacobian, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(jte, jacobian.T @ errors.ravel(), rtol=1e-12, atol=1e-10)
+
+
+def test_one_step_normal_equations_follow_the_masks_that_flip_epoch_after_epoch():
+    """Kept across epochs, the ReLU masks' Gram matrix is updated with the units that flipped
+    (small steps) or recomputed (a large one); every epoch equals a fresh computation."""
+    rng = np.random.default_rng(9)
     weights = NarxWeights.initial(SMALL, rng)
-    z = rng.uniform(0, 1, (7, SMALL.n_regressors))
+    z = rng.uniform(0, 1, (3000, SMALL.n_regressors))
+    target = rng.uniform(0, 1, (len(z), 3))
+    kept = SeriesParallelNormalEquations(z, target, SMALL)
+    theta, masks = weights.flat, None
+    for scale in (0.0, 0.01, 0.01, 1.0, 0.01):
+        theta = theta + rng.normal(0, scale, theta.shape)
+        weights = NarxWeights.from_flat(theta, SMALL)
+        new_masks = z @ weights.w1.T + weights.b1 > 0
+        if masks is not None and scale < 0.1:
+            assert 0 < np.count_nonzero(new_masks != masks) < masks.size / 4  # an update, not a recomputation
+        masks = new_masks
+        fresh = series_parallel_normal_equations(weights, z, target, SMALL)
+        for value, expected in zip(kept(weights), fresh, strict=True):
+            np.testing.assert_allclose(value, expected, rtol=1e-12, atol=1e-9)
 
-    expected = torch.func.jacfwd(lambda theta: _torch_forward(theta, z))(torch.tensor(weights.flat)).numpy()
-    np.testing.assert_allclose(output_jacobian(weights, z, SMALL), expected, atol=1e-12)
+
+def test_a_diverging_free_run_is_refused_not_returned():
+    """Feedback gain far above 1: the compiled free run overflows like the NumPy one did (to
+    inf, then NaN), and training is told instead of fitting to NaN."""
+    rng = np.random.default_rng(10)
+    weights = NarxWeights.initial(SMALL, rng)
+    weights.w1[:, 4:] = 5.0
+    weights.w2[:] = 1.0
+    u, y = rng.uniform(0, 1, (600, 2)), rng.uniform(0, 1, (600, 3))
+    assert not np.all(np.isfinite(free_run(weights, SMALL, u, y)))
+    assert free_run_sse(weights, SMALL, u, y) == float("inf")
+    with pytest.raises(TrainingError, match="diverged"):
+        free_run_normal_equations(weights, SMALL, u, y)
 
 
-def _torch_forward(theta, z):
-    w1, b1, w2, b2 = _torch_weights(theta, SMALL)
+def _torch_forward(theta, z, structure=SMALL):
+    w1, b1, w2, b2 = _torch_weights(theta, structure)
     return torch.relu(torch.as_tensor(z) @ w1.T + b1) @ w2.T + b2
 
 
+@pytest.mark.parametrize("dead_units", [(), (0, 3)])
 @pytest.mark.parametrize(
     "structure", [SMALL, NarxStructure(input_delays=(1, 4), feedback_delays=(1, 3, 5), hidden=6)]
 )
-def test_free_run_jacobian_matches_forward_mode_autodiff(structure):
+def test_free_run_jacobian_matches_forward_mode_autodiff(structure, dead_units):
+    """Also with hidden units that never activate (their columns of J are zero and the rest is
+    computed on the network without them)."""
     rng = np.random.default_rng(3)
     weights = NarxWeights.initial(structure, rng)
     weights.w1 *= 0.5
+    weights.b1[list(dead_units)] = -50.0
     length, depth = 40, structure.max_delay
     u, y = rng.uniform(0, 1, (length, 2)), rng.uniform(0, 1, (length, 3))
     errors, jtj, jte, jacobian = free_run_normal_equations(weights, structure, u, y, keep_jacobian=True)
@@ -107,19 +167,37 @@ def test_free_run_jacobian_matches_forward_mode_autodiff(structure):
         return torch.stack(predicted[depth:]).reshape(-1)
 
     expected = torch.func.jacfwd(run)(torch.tensor(weights.flat)).numpy()
-    np.testing.assert_allclose(jacobian, expected, atol=1e-10)
+    np.testing.assert_allclose(jacobian, expected, atol=1e-12)
     np.testing.assert_allclose(jtj, jacobian.T @ jacobian, atol=1e-9)
     np.testing.assert_allclose(jte, jacobian.T @ errors.ravel(), atol=1e-10)
     np.testing.assert_allclose(errors, free_run(weights, structure, u, y) - y[depth:], atol=1e-12)
 
 
+def test_free_run_normal_equations_do_not_depend_on_the_chunking(monkeypatch):
+    """The sensitivities of the last delays carry over from one chunk of samples to the next:
+    chunks of 7 samples give what one chunk gives (which matches autodiff, above)."""
+    structure = NarxStructure(input_delays=(1, 4), feedback_delays=(1, 3, 5), hidden=6)
+    rng = np.random.default_rng(11)
+    weights = NarxWeights.initial(structure, rng)
+    weights.w1 *= 0.5
+    u, y = rng.uniform(0, 1, (60, 2)), rng.uniform(0, 1, (60, 3))
+    whole = free_run_normal_equations(weights, structure, u, y, keep_jacobian=True)
+    monkeypatch.setattr(jacobians, "CHUNK", 7)
+    for keep in (True, False):
+        chunked = free_run_normal_equations(weights, structure, u, y, keep_jacobian=keep)
+        for value, expected in zip(chunked[:3], whole[:3], strict=True):
+            np.testing.assert_allclose(value, expected, rtol=1e-12, atol=1e-12)
+        if keep:
+            np.testing.assert_allclose(chunked[3], whole[3], rtol=1e-12, atol=1e-14)
+
+
 def _torch_weights(theta, structure):
-    n_in, hidden = structure.n_regressors, structure.hidden
+    n_in, hidden, n_out = structure.n_regressors, structure.hidden, structure.n_outputs
     return (
         theta[: hidden * n_in].reshape(hidden, n_in),
         theta[hidden * n_in : hidden * (n_in + 1)],
-        theta[hidden * (n_in + 1) : hidden * (n_in + 4)].reshape(3, hidden),
-        theta[-3:],
+        theta[hidden * (n_in + 1) : hidden * (n_in + 1 + n_out)].reshape(n_out, hidden),
+        theta[-n_out:],
     )
 
 

@@ -11,22 +11,28 @@ Stage 2, closed loop (parallel: the model's own predictions fed back, each block
 block, early stopping after ``max_fail`` epochs without validation improvement; the
 best-validation weights are kept. The Jacobians and normal equations both stages solve
 are in :mod:`tdcr.sysid.jacobians`.
+
+Long module: the two stages are one fit; they share the LM step, its solve, the BLAS thread
+limit and the stopping rules, and the fit's config and result.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy.linalg import lapack
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from tdcr.sysid.jacobians import (
+    SeriesParallelNormalEquations,
     TrainingError,
     free_run_normal_equations,
     free_run_sse,
-    series_parallel_normal_equations,
 )
 from tdcr.sysid.narx import NarxModel
 from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser, regressor_matrix
@@ -102,6 +108,25 @@ class StageResult:
         }
 
 
+FIT_BLAS_THREADS: int | None = 1
+"""BLAS threads while a stage runs (None: the library's default). One: a stage is many
+medium-sized BLAS and LAPACK calls, whose thread hand-offs cost more than they gain on two
+cores and collapse when the machine is shared (stage 1 at the thesis's scale, load 5 on 2
+cores: 215 s with OpenBLAS's 2 threads, 20 s with 1); the free run's JᵀJ gets a core of its
+own alongside the compiled recurrence instead (:func:`free_run_normal_equations`)."""
+
+
+def _blas_threads(stage):
+    """Run ``stage`` with at most :data:`FIT_BLAS_THREADS` BLAS threads."""
+
+    @functools.wraps(stage)
+    def limited(*args, **kwargs):
+        with threadpool_limits(limits=FIT_BLAS_THREADS, user_api="blas"):
+            return stage(*args, **kwargs)
+
+    return limited
+
+
 def lm_step(
     theta: np.ndarray,
     curvature: np.ndarray,
@@ -126,12 +151,31 @@ def lm_step(
 
 
 def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve the symmetric LM system: Cholesky (half LU's flops), LU where it is not
+    numerically positive definite, least squares where it is singular."""
+    factor, info = lapack.dpotrf(matrix, lower=0, clean=0)
+    if info == 0:
+        solution, info = lapack.dpotrs(factor, rhs, lower=0)
+        if info == 0:
+            return solution
     try:
         return np.linalg.solve(matrix, rhs)
     except np.linalg.LinAlgError:
         return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
 
 
+def _trace_of_inverse(matrix: np.ndarray) -> float:
+    """tr(A⁻¹) of a symmetric positive definite A as ‖U⁻¹‖²_F from its Cholesky factor
+    A = UᵀU (a third of an explicit inverse's flops); the inverse where that fails."""
+    factor, info = lapack.dpotrf(matrix, lower=0, clean=1)
+    if info == 0:
+        inverse, info = lapack.dtrtri(factor, lower=0)
+        if info == 0:
+            return float(np.sum(inverse**2))
+    return float(np.trace(np.linalg.inv(matrix)))
+
+
+@_blas_threads
 def train_bayesian_lm(
     weights: NarxWeights,
     z: np.ndarray,
@@ -147,10 +191,10 @@ def train_bayesian_lm(
     history: list[EpochRecord] = []
     stop = "epoch cap"
     identity = np.eye(p)
+    normal_equations = SeriesParallelNormalEquations(z, target, structure)
     for epoch in tqdm(range(config.br_epochs), desc="stage 1 (trainbr)", disable=not progress, unit="epoch"):
         started = time.perf_counter()
-        current = NarxWeights.from_flat(theta, structure)
-        errors, jtj, jte = series_parallel_normal_equations(current, z, target, structure)
+        errors, jtj, jte = normal_equations(NarxWeights.from_flat(theta, structure))
         e_d, e_w = float(np.sum(errors**2)), float(theta @ theta)
         objective = beta * e_d + alpha * e_w
         gradient = beta * jte + alpha * theta
@@ -172,11 +216,7 @@ def train_bayesian_lm(
         e_d = float(np.sum((NarxWeights.from_flat(theta, structure).forward(z) - target) ** 2))
         e_w = float(theta @ theta)
         # Evidence framework: effective number of parameters, then new α and β.
-        gamma = (
-            p - alpha * float(np.trace(np.linalg.inv(beta * jtj + alpha * identity)))
-            if alpha > 0
-            else float(p)
-        )
+        gamma = p - alpha * _trace_of_inverse(beta * jtj + alpha * identity) if alpha > 0 else float(p)
         gamma = min(max(gamma, 0.0), float(p))
         alpha = gamma / (2.0 * e_w) if e_w > 0 else 0.0
         beta = (n_errors - gamma) / (2.0 * e_d) if e_d > 0 else beta
@@ -185,6 +225,7 @@ def train_bayesian_lm(
 
 
 # --- stage 2: closed-loop LM with early stopping ---------------------------------------------------
+@_blas_threads
 def train_closed_loop_lm(
     weights: NarxWeights,
     structure: NarxStructure,
