@@ -12,6 +12,9 @@ Finished parts and trials are skipped on a rerun. Prints one JSON object.
 
     python benchmarks/beyond_study.py --pipeline runs/demo --out runs/beyond-full
         [--seeds 5] [--episodes 40] [--global-episodes 100] [--expert-steps 100000] [--workers 2]
+        [--clone-epochs 60] [--arms NAME,...] [--global-arms NAME,...]
+
+``--arms`` and ``--global-arms`` run a subset of the arms (default: all of them).
 """
 
 from __future__ import annotations
@@ -48,6 +51,16 @@ def sim_expert(pipeline: Path, folder: Path, steps: int, robust: bool) -> dict:
     return train_sim_expert(spec, steps, 11, folder, 0, TwinConfig(), title)
 
 
+def chosen(arms: dict, names: list[str] | None, option: str) -> dict:
+    """The arms named in ``names`` (all when None); an unknown name is refused, listing the known."""
+    if names is None:
+        return arms
+    unknown = sorted(set(names) - set(arms))
+    if unknown:
+        raise SystemExit(f"{option}: unknown arm(s) {', '.join(unknown)}; known: {', '.join(arms)}")
+    return {name: arms[name] for name in names}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pipeline", type=Path, default=Path("runs/demo"))
@@ -57,7 +70,15 @@ def main() -> None:
     parser.add_argument("--global-episodes", type=int, default=100)
     parser.add_argument("--expert-steps", type=int, default=100_000)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--clone-epochs", type=int, default=60, help="behaviour-cloning epochs at most")
+    names = lambda text: text.split(",")  # noqa: E731
+    parser.add_argument("--arms", type=names, default=None, help="local arms to run, comma-separated")
+    parser.add_argument("--global-arms", type=names, default=None, help="global arms to run, comma-separated")
     args = parser.parse_args()
+    # The arms' names do not depend on their files: refuse an unknown one before any work.
+    files = (["student.pt"], ["prior.parquet"])
+    chosen(beyond_arms(*files, "sim_expert.pt", "robust.pt"), args.arms, "--arms")
+    chosen(global_arms(*files), args.global_arms, "--global-arms")
     torch.set_num_threads(1)
     inputs = args.out / "inputs"
     seeds = list(range(args.seeds))
@@ -68,7 +89,7 @@ def main() -> None:
             args.pipeline / "experts/experts.npz",
             students_folder,
             seeds,
-            60,
+            args.clone_epochs,
             None,
         )
     students = [str(students_folder / f"student-seed{k}.pt") for k in seeds]
@@ -78,14 +99,18 @@ def main() -> None:
     prior = [str(students_folder / "demos.parquet"), str(pipeline_expert / "rollouts.parquet")]
     plant = RunSpec(backend="plant", task="local")
     local = StudyConfig(
-        arms=beyond_arms(students, prior, str(pipeline_expert / "best_policy.pt"), robust["policy"]),
+        arms=chosen(
+            beyond_arms(students, prior, str(pipeline_expert / "best_policy.pt"), robust["policy"]),
+            args.arms,
+            "--arms",
+        ),
         seeds=args.seeds,
         episodes=args.episodes,
         evaluations=12,
         spec=plant,
     )
     global_ = StudyConfig(
-        arms=global_arms(students, prior),
+        arms=chosen(global_arms(students, prior), args.global_arms, "--global-arms"),
         seeds=1,
         episodes=args.global_episodes,
         evaluations=11,

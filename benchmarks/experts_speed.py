@@ -6,6 +6,7 @@ cap; the baseline solves each pair on its own (B = 1). Prints the batch wall tim
 per-pair time and the cost difference.
 
     python benchmarks/experts_speed.py [--json] [--model runs/bench_narx/square/model.npz] [--sample 9]
+        [--per-pair 3] [--max-iterations 60]
 """
 
 from __future__ import annotations
@@ -27,9 +28,16 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--model", type=Path, default=Path("runs/bench_narx/square/model.npz"))
     parser.add_argument("--sample", type=int, default=9, help="pairs solved one by one")
+    parser.add_argument("--per-pair", type=int, default=ExpertConfig.per_pair, help="trajectories per pair")
+    parser.add_argument(
+        "--max-iterations",
+        type=int,
+        default=ExpertConfig.max_iterations,
+        help="L-BFGS-B iterations per round",
+    )
     args = parser.parse_args()
     model = NarxModel.load(args.model)
-    config = ExpertConfig()
+    config = ExpertConfig(per_pair=args.per_pair, max_iterations=args.max_iterations)
     started = time.perf_counter()
     batch = generate_experts(model, config)
     batch_seconds = time.perf_counter() - started

@@ -25,6 +25,7 @@ and load average are recorded: the goal (UTD 10 with [256, 256] in ≤ 10 ms per
 is judged against the floor on this CPU.
 
     python benchmarks/learner_speed.py [--json] [--updates 200] [--repeats 3] [--threads N] [--sbx]
+        [--nets 64x64,256x256] [--utds 1,10,20] [--learners sb3,fused,compiled,graph]
 
 On a shared machine use ``--threads 1``: two PyTorch threads on two busy cores wait for
 each other in every small op (with ``--sbx`` it also keeps XLA on one thread).
@@ -334,6 +335,11 @@ def measure(
     return {learner: statistics.median(values) for learner, values in times.items()}, warm_up
 
 
+def integers(text: str, separator: str = ",") -> tuple[int, ...]:
+    """``"1,10"`` → (1, 10)."""
+    return tuple(int(part) for part in text.split(separator))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
@@ -341,23 +347,40 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads(), help="PyTorch threads")
     parser.add_argument("--sbx", action="store_true", help="also SBX's SAC (JAX; see SBX_INSTALL)")
+    parser.add_argument(
+        "--nets",
+        type=lambda text: tuple(integers(net, "x") for net in text.split(",")),
+        default=NETS,
+        help="hidden layer widths per network, e.g. 64x64,256x256",
+    )
+    parser.add_argument(
+        "--utds", type=integers, default=UTDS, help="gradient steps per plant step, e.g. 1,10"
+    )
+    parser.add_argument(
+        "--learners",
+        type=lambda text: tuple(text.split(",")),
+        default=LEARNERS,
+        help=f"of {','.join(LEARNERS)}; sb3 (the reference of the ratios) is required",
+    )
     args = parser.parse_args()
+    if "sb3" not in args.learners or not set(args.learners) <= set(LEARNERS):
+        parser.error(f"--learners must include sb3 and name only {', '.join(LEARNERS)}. Got {args.learners}")
     torch.set_num_threads(args.threads)
     if args.sbx and args.threads == 1:  # read by XLA when SBX first imports JAX
         os.environ.setdefault("XLA_FLAGS", SINGLE_THREAD_XLA)
     if args.sbx:
         sbx_sac()  # before anything is measured
-    learners = (*LEARNERS, "sbx") if args.sbx else LEARNERS
+    learners = (*args.learners, "sbx") if args.sbx else args.learners
     env = make_env()
     observations, actions = env.observation_space.shape[0], env.action_space.shape[0]
     results: dict = {"before": cpu_description(), "batch": BATCH}
-    for net in NETS:
+    for net in args.nets:
         name = "x".join(map(str, net))
         gflops = matmul_gflops(net[0])
         flops = update_flops(observations, actions, net, BATCH)
         results[f"{name}_matmul_gflops"] = gflops
         results[f"{name}_update_mflop"] = flops["fused"] / 1e6
-        for utd in UTDS:
+        for utd in args.utds:
             timed, warm_up = measure(learners, net, utd, args.updates, args.repeats)
             key = f"{name}_utd{utd}"
             for learner in learners:

@@ -6,8 +6,8 @@ on one core (BLAS threads pinned to 1), and once more on the twin in the 40 Hz r
 mode with a solve budget, counting missed deadlines and over-budget solves. Prints one JSON
 object with the targets of the issue beside the figures, and the machine's load.
 
-    python benchmarks/mpc.py --model runs/sysid/model.npz [--horizon 20] [--budget-ms 15]
-        [--out runs/mpc-bench] [--no-realtime]
+    python benchmarks/mpc.py --model runs/sysid/model.npz [--horizon 20] [--iterations 6]
+        [--budget-ms 15] [--out runs/mpc-bench] [--no-realtime]
 
 ``--floor SWEEP_CSV`` prints instead what no controller can beat: for each of the protocol's
 12 goals, its distance to the set of settled positions (the steady-state error floor), on the
@@ -102,6 +102,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("runs/sysid/model.npz"))
     parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument(
+        "--iterations",
+        type=int,
+        default=MpcConfig.iterations,
+        help="Levenberg–Marquardt iterations per solve",
+    )
     parser.add_argument("--budget-ms", type=float, default=15.0)
     parser.add_argument("--out", type=Path, default=Path("runs/mpc-bench"))
     parser.add_argument("--no-realtime", action="store_true", help="Skip the 40 Hz real-time run.")
@@ -112,7 +118,7 @@ def main() -> None:
     if args.floor is not None:
         print(json.dumps(floors(args.model, args.floor), indent=1))
         return
-    config = MpcConfig(horizon=args.horizon)
+    config = MpcConfig(horizon=args.horizon, iterations=args.iterations)
     started = time.perf_counter()
     payload: dict = {"machine_before": machine(), "config": config.to_dict()}
     for backend in ("model", "plant"):

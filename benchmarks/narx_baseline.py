@@ -31,6 +31,8 @@ Run, from the repository root:
 
     PYTHONPATH=. .venv-baseline/bin/python benchmarks/narx_baseline.py [--json] [--data DIR]
         [--degrees 1,2] [--terms 20]
+
+``--degrees ''`` scores our model alone, which needs no SysIdentPy (any venv).
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ import argparse
 import json
 import time
 from pathlib import Path
+from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -46,15 +50,25 @@ from tdcr.sysid.narx import NarxModel
 from tdcr.sysid.recording import Recording, read_recording
 from tdcr.sysid.repair import repair_recording
 
-try:
-    from sysidentpy.basis_function import Polynomial
+if TYPE_CHECKING:
     from sysidentpy.model_structure_selection import FROLS
-    from sysidentpy.parameter_estimation import LeastSquares
-    from sysidentpy.utils.display_results import results as regressor_table
-except ImportError as error:  # the project's own venv has no SysIdentPy (numpy pin conflict)
-    raise SystemExit(f"{error}: run this with .venv-baseline (setup: this file's docstring)") from error
 
 AXES = ("x", "y", "z")
+
+
+def sysidentpy() -> SimpleNamespace:
+    """The SysIdentPy classes the baseline uses; without SysIdentPy the script stops, saying how
+    to set it up (the project's own venv has none: numpy pin conflict)."""
+    try:
+        from sysidentpy.basis_function import Polynomial
+        from sysidentpy.model_structure_selection import FROLS
+        from sysidentpy.parameter_estimation import LeastSquares
+        from sysidentpy.utils.display_results import results
+    except ImportError as error:
+        raise SystemExit(f"{error}: run this with .venv-baseline (setup: this file's docstring)") from error
+    return SimpleNamespace(
+        Polynomial=Polynomial, FROLS=FROLS, LeastSquares=LeastSquares, regressor_table=results
+    )
 
 
 def load(folder: Path) -> tuple[Recording, Recording, NarxModel]:
@@ -87,12 +101,13 @@ def fit_frols(
     ``[10, 10]`` builds only lag 10 into the data matrix yet names the terms as lags 1..10
     (checked on a synthetic system, SysIdentPy 0.9.0), so the lags are spelled out.
     """
+    api = sysidentpy()
     input_lags = list(model.structure.input_delays)
-    frols = FROLS(
+    frols = api.FROLS(
         xlag=[input_lags, input_lags],
         ylag=list(model.structure.feedback_delays),
-        basis_function=Polynomial(degree=degree),
-        estimator=LeastSquares(),
+        basis_function=api.Polynomial(degree=degree),
+        estimator=api.LeastSquares(),
         order_selection=False,
         n_terms=n_terms,
         model_type="NARMAX",  # with LeastSquares and no noise terms this is a NARX
@@ -133,7 +148,9 @@ def baseline(
             frols, validation.commands_mm, validation.positions_mm[:seeds, axis], len(validation)
         )
         run_s += time.perf_counter() - started
-        table = regressor_table(frols.final_model, frols.theta, frols.err, frols.n_terms, dtype="sci")
+        table = sysidentpy().regressor_table(
+            frols.final_model, frols.theta, frols.err, frols.n_terms, dtype="sci"
+        )
         terms[name] = [f"{theta} {regressor}" for regressor, theta, _ in table]
     return {
         "name": f"SysIdentPy FROLS, degree {degree}, {n_terms} terms/axis",
@@ -185,13 +202,18 @@ def main() -> None:
         default=Path("runs/bench_narx/square"),
         help="folder with identification.parquet, validation.parquet and model.npz",
     )
-    parser.add_argument("--degrees", default="1,2", help="baseline polynomial degrees, comma-separated")
+    parser.add_argument(
+        "--degrees", default="1,2", help="baseline polynomial degrees, comma-separated ('': no baseline)"
+    )
     parser.add_argument("--terms", type=int, default=20, help="FROLS terms per axis model")
     args = parser.parse_args()
+    degrees = [int(text) for text in args.degrees.split(",") if text.strip()]
+    if degrees:
+        sysidentpy()  # stop before any work when it is missing
 
     identification, validation, model = load(args.data)
     results = {"ours": ours(validation, model)}
-    for degree in (int(text) for text in args.degrees.split(",")):
+    for degree in degrees:
         results[f"frols_degree{degree}"] = baseline(identification, validation, model, degree, args.terms)
     if args.json:
         print(

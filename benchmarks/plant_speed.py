@@ -3,11 +3,12 @@
 Each variant is driven by the same random square wave (the thesis's excitation) and
 compared with the default 20-segment twin, measured in the same run:
   * speed: control steps per second (best of --repeats), real-time factor (× 40 Hz), ratio;
-  * static accuracy: max distance (mm) between settled tip positions on a 3×3 grid of commands;
+  * static accuracy: max distance (mm) between settled tip positions on a 3×3 grid of commands
+    (``--grid``: points per axis, from -8 to 8 mm);
   * dynamic accuracy: RMS and max distance (mm) between the tip trajectories;
 and the wall time of a one-hour ``hold`` on the default twin (creep advanced analytically).
 
-    python benchmarks/plant_speed.py [--json] [--steps 2000] [--repeats 3]
+    python benchmarks/plant_speed.py [--json] [--steps 2000] [--repeats 3] [--grid 3]
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.plant.characterise import ramp_and_settle_mm
+from tdcr.plant.safety import safe_twin
 from tdcr.plant.signals import random_square_wave
 
 VARIANTS = {
@@ -44,13 +46,17 @@ def drive(config: TwinConfig, commands: np.ndarray) -> tuple[float, np.ndarray]:
     return len(commands) / (time.perf_counter() - started), positions
 
 
-def static_positions(config: TwinConfig) -> np.ndarray:
+def static_positions(config: TwinConfig, grid: int = 3) -> np.ndarray:
+    """True settled tip positions (mm) on the ``grid`` × ``grid`` commands from -8 to 8 mm, each
+    ramped to from a reset through the safety layer (as the fidelity report settles,
+    ``tdcr.plant.characterise``)."""
     points = []
-    for a in (-8.0, 0.0, 8.0):
-        for b in (-8.0, 0.0, 8.0):
-            twin = MujocoTwin(config)
-            twin.reset()
-            points.append(ramp_and_settle_mm(twin, np.array([a, b])))
+    levels = np.linspace(-8.0, 8.0, grid)
+    for a in levels:
+        for b in levels:
+            plant = safe_twin(config)
+            plant.reset()
+            points.append(ramp_and_settle_mm(plant, np.array([a, b])))
     return np.array(points)
 
 
@@ -59,6 +65,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--steps", type=int, default=2000, help="control steps per timing run")
     parser.add_argument("--repeats", type=int, default=3, help="timing runs per variant (best is kept)")
+    parser.add_argument("--grid", type=int, default=3, help="static accuracy: commands per axis")
     args = parser.parse_args()
 
     commands = random_square_wave(np.random.default_rng(0), args.steps)
@@ -70,7 +77,7 @@ def main() -> None:
         runs = [drive(config, commands) for _ in range(args.repeats)]
         speed = max(rate for rate, _ in runs)
         path = runs[0][1]
-        static = static_positions(config)
+        static = static_positions(config, args.grid)
         if reference_path is None:
             reference_path, reference_static = path, static
         distance = np.linalg.norm(path - reference_path, axis=1)

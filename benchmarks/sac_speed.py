@@ -7,7 +7,7 @@ mixed replay, LayerNorm critics, UTD 4; prior regularisation; DroQ: dropout + La
 critics, UTD 5) and sb3-contrib's CrossQ. The budget on the bench is 25 ms per tracker
 period.
 
-    python benchmarks/sac_speed.py [--json] [--steps 600]
+    python benchmarks/sac_speed.py [--json] [--steps 600] [--learning-starts 100]
 """
 
 from __future__ import annotations
@@ -37,13 +37,15 @@ def make_env() -> gym.Env:
     return Monitor(gym.make(ENV_ID, backend=NarxBackend(linear_narx()), task=task))
 
 
-def recipes(folder: Path) -> dict[str, tuple[SacConfig, WarmStartConfig, Path | None]]:
+def recipes(
+    folder: Path, learning_starts: int = 100
+) -> dict[str, tuple[SacConfig, WarmStartConfig, Path | None]]:
     """Name → (SAC config, warm start, init policy); prior data and policy written to ``folder``."""
     env = make_env()
     prior = folder / "prior.parquet"
     policy_transitions(lambda o: env.action_space.sample(), env, 5, 0).to_parquet(prior, {})
     init = save_actor_of(build_model(env, SacConfig(), WarmStartConfig()), folder / "init.pt")
-    base = {"learning_starts": 100}
+    base = {"learning_starts": learning_starts}
     return {
         "sac_utd1": (SacConfig(**base), WarmStartConfig(), None),
         "sac_utd10": (SacConfig(gradient_steps=10, **base), WarmStartConfig(), None),
@@ -68,7 +70,7 @@ def ms_per_step(
     torch.set_num_threads(threads)
     model = build_model(make_env(), config, warm)
     initialise(model, warm, init)
-    model.learn(200)  # past learning_starts: every step now updates
+    model.learn(2 * config.learning_starts)  # past learning_starts: every step now updates
     started = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
     return 1000 * (time.perf_counter() - started) / steps
@@ -77,12 +79,15 @@ def ms_per_step(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--steps", type=int, default=600, help="timed plant steps per recipe")
+    parser.add_argument(
+        "--learning-starts", type=int, default=100, help="random steps first; twice this is the warm-up"
+    )
     args = parser.parse_args()
     default_threads = torch.get_num_threads()
     results = {}
     with tempfile.TemporaryDirectory() as folder:
-        for name, (config, warm, init) in recipes(Path(folder)).items():
+        for name, (config, warm, init) in recipes(Path(folder), args.learning_starts).items():
             for threads in sorted({default_threads, 1}, reverse=True):
                 results[f"{name}_threads{threads}_ms_per_step"] = ms_per_step(
                     config, warm, init, args.steps, threads

@@ -65,7 +65,10 @@ def train_batched_sac(spec: RunSpec, folder: Path, n_envs: int, vector_steps: in
     save_actor_of(model, folder / "policy.pt", {"learner": "sac-batched", "n_envs": n_envs})
     evaluation = {"step": vector_steps * n_envs, **plain.evaluator(PolicyFile(folder / "policy.pt"))}
     learner = {"learner": "sac-batched", "n_envs": n_envs, "vector_steps": vector_steps, "seconds": seconds}
-    return finish_sim_expert(spec, folder, seed, TwinConfig(), "SAC (batched)", [evaluation], learner)
+    # Evaluated once, at the end: the final policy is the best by validation too.
+    return finish_sim_expert(
+        spec, folder, seed, TwinConfig(), "SAC (batched)", [evaluation], learner, folder / "policy.pt"
+    )
 
 
 def main() -> None:

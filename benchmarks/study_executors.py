@@ -5,7 +5,7 @@ numbers show executor overhead rather than learning. On 2 cores both run 2 trial
 time; with more cores (or a Ray cluster via ``--address``) the study scales with the
 number of trials in flight, since trials are independent.
 
-    python benchmarks/study_executors.py [--json]
+    python benchmarks/study_executors.py [--json] [--seeds 2] [--episodes 2]
 """
 
 from __future__ import annotations
@@ -24,19 +24,20 @@ from tdcr.sysid.synthetic import linear_narx
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--seeds", type=int, default=2, help="seeds per arm (2 arms)")
+    parser.add_argument("--episodes", type=int, default=2, help="training episodes per trial (× 200 steps)")
     args = parser.parse_args()
     results = {}
     with tempfile.TemporaryDirectory() as scratch:
         model = Path(scratch) / "linear.npz"
         linear_narx().save(model)
         spec = RunSpec(backend="model", model_path=str(model), task="local", goal_mm=(35.0, -17.5, -180.0))
-        config = StudyConfig(
-            arms={"random": None, "again": None}, seeds=2, episodes=2, evaluations=2, spec=spec
-        )
+        arms = {"random": None, "again": None}
+        config = StudyConfig(arms=arms, seeds=args.seeds, episodes=args.episodes, evaluations=2, spec=spec)
         for executor in ("local", "ray"):
             started = time.perf_counter()
             run_study(config, Path(scratch) / executor, executor=executor, workers=2, progress=False)
-            results[f"{executor}_seconds_4_trials"] = time.perf_counter() - started
+            results[f"{executor}_seconds_{len(arms) * args.seeds}_trials"] = time.perf_counter() - started
     emit(results, args.json)
 
 
