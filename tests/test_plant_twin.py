@@ -268,3 +268,32 @@ def test_workspace_bounds_do_not_depend_on_the_order_of_the_points():
     workspace = measure_workspace(DEFAULT)
     for i, axis in enumerate("xyz"):
         assert workspace[axis] == (reversed_tips[:, i].min(), reversed_tips[:, i].max())
+
+
+PINNED_READINGS = {
+    # step: (time s, tip position mm, tensions A-D N, displacements A-D mm), measured at 5409f39
+    9: (4.25, [5.546649, 16.200595, -198.178839], [0.352631, 1.175503, 0.001584, -0.004925],
+        [1.42808, 4.534562, -4.534562, -1.42808]),
+    39: (5.0, [-37.714611, 33.946895, -189.22495], [-0.005327, 1.452851, -0.008186, 1.540381],
+         [-6.530279, 5.334172, -5.334172, 6.530279]),
+    79: (6.0, [-56.021296, 0.703959, -191.123099], [0.414946, 0.133372, 0.170952, -0.003198],
+         [-1.06782, 0.347318, -0.347318, 1.06782]),
+}  # fmt: skip
+
+
+def test_single_section_twin_readings_are_pinned():
+    """The default single-section twin's readings for a fixed seed and command sequence, to
+    1e-6 (mm, N): multi-section support must not move them. A deliberate physics change
+    updates these numbers and says why in its commit (MuJoCo's results are deterministic
+    for one build; the tolerance leaves room for another CPU's last bits, not for physics)."""
+    twin = MujocoTwin(TwinConfig(seed=3))
+    twin.reset()
+    commands = np.repeat(np.random.default_rng(7).uniform(-8, 8, (8, 2)), 10, axis=0)
+    readings = [twin.step(command) for command in commands]
+    assert sum(reading.valid for reading in readings) == 77
+    for step, (time_s, position, tension, displacement) in PINNED_READINGS.items():
+        reading = readings[step]
+        assert reading.time_s == pytest.approx(time_s, abs=1e-9)
+        np.testing.assert_allclose(reading.position_mm, position, atol=1e-6)
+        np.testing.assert_allclose(reading.tendon_tension_n, tension, atol=1e-6)
+        np.testing.assert_allclose(reading.tendon_displacement_mm, displacement, atol=1e-6)
