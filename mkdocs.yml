@@ -56,6 +56,7 @@ nav:
   - Usage: usage.md
   - Command reference: cli.md
   - The twin: twin.md
+  - The two-section twin: two-section.md
   - The plant interface: plant.md
   - Safety layer: safety.md
   - Running on the bench: bench.md

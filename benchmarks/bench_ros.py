@@ -68,7 +68,9 @@ def main() -> None:
         processes.append(start(serve, env, folder / "node.log"))
         bench = BenchPlant(BenchConfig(connect_timeout_s=120.0))
         plant = SafePlant(bench, SafetyConfig(max_step_mm=16.0))
-        commands = excitation_commands(ExcitationConfig(kind="square", seed=0), args.samples, 40.0)
+        commands = excitation_commands(
+            ExcitationConfig(kind="square", seed=0), args.samples, 40.0, n_commands=2
+        )
         plant.reset()
         waits, times = [], []
         for command in commands:

@@ -31,7 +31,7 @@ def thesis_sized(model: NarxModel) -> NarxModel:
     """The test model's behaviour does not matter for speed; use the thesis's structure."""
     from tdcr.sysid.network import NarxWeights
 
-    structure = NarxStructure()
+    structure = NarxStructure(n_inputs=model.structure.n_inputs, n_outputs=model.structure.n_outputs)
     weights = NarxWeights.initial(structure, np.random.default_rng(0))
     weights.w1[:, 20:] *= 0.2
     return NarxModel(structure, model.normaliser, weights, model.metadata)

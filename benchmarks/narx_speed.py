@@ -20,7 +20,7 @@ from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser
 
 
 def default_model() -> NarxModel:
-    structure = NarxStructure()
+    structure = NarxStructure(n_inputs=2, n_outputs=3)
     weights = NarxWeights.initial(structure, np.random.default_rng(0))
     weights.w1[:, 20:] *= 0.2
     norm = Normaliser(

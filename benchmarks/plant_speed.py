@@ -6,7 +6,10 @@ compared with the default 20-segment twin, measured in the same run:
   * static accuracy: max distance (mm) between settled tip positions on a 3×3 grid of commands
     (``--grid``: points per axis, from -8 to 8 mm);
   * dynamic accuracy: RMS and max distance (mm) between the tip trajectories;
-and the wall time of a one-hour ``hold`` on the default twin (creep advanced analytically).
+and the wall time of a one-hour ``hold`` on the default twin (creep advanced analytically),
+and the speed of the two-section example (``examples/two_section.json``: four motors, 8
+tendons through the proximal spacers, a joint sensor) driven by a four-wide square wave,
+as a ratio to the default measured in the same run.
 
     python benchmarks/plant_speed.py [--json] [--steps 2000] [--repeats 3] [--grid 3]
 """
@@ -17,13 +20,16 @@ import argparse
 import dataclasses
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 
-from tdcr.plant import MujocoTwin, TwinConfig
+from tdcr.plant import MujocoTwin, TwinConfig, twin_channels
 from tdcr.plant.characterise import ramp_and_settle_mm
 from tdcr.plant.safety import safe_twin
 from tdcr.plant.signals import random_square_wave
+
+TWO_SECTIONS = Path(__file__).resolve().parents[1] / "examples" / "two_section.json"
 
 VARIANTS = {
     "default (20 segments, 2.5 ms)": {},
@@ -38,7 +44,7 @@ def drive(config: TwinConfig, commands: np.ndarray) -> tuple[float, np.ndarray]:
     """Steps/s and true tip trajectory for ``commands`` from a reset."""
     twin = MujocoTwin(config)
     twin.reset()
-    positions = np.empty((len(commands), 3))
+    positions = np.empty((len(commands), twin.channels.goal_width))
     started = time.perf_counter()
     for k, command in enumerate(commands):
         twin.step(command)
@@ -96,8 +102,12 @@ def main() -> None:
     default_speed = next(iter(results.values()))["steps_per_s"]
     for entry in results.values():
         entry["speed_ratio_vs_default"] = entry["steps_per_s"] / default_speed
+    two = TwinConfig.load(TWO_SECTIONS)
+    wide = random_square_wave(np.random.default_rng(0), args.steps, width=twin_channels(two).n_commands)
+    two_speed = max(drive(two, wide)[0] for _ in range(args.repeats))
+    two_sections = {"steps_per_s": two_speed, "speed_ratio_vs_default": two_speed / default_speed}
     if args.json:
-        print(json.dumps({"variants": results, "hold_1h_wall_s": hold_seconds}))
+        print(json.dumps({"variants": results, "hold_1h_wall_s": hold_seconds, "two_sections": two_sections}))
         return
     header = [("steps/s", 9), ("RTF", 7), ("ratio", 7)]
     header += [("static mm", 11), ("dyn RMS mm", 12), ("dyn max mm", 12)]
@@ -110,6 +120,8 @@ def main() -> None:
         )
 
     print(f"one-hour hold on the default twin: {hold_seconds:.2f} s of wall time")
+    ratio = two_sections["speed_ratio_vs_default"]
+    print(f"two-section example: {two_speed:.0f} steps/s, {ratio:.2f} × the default")
 
 
 if __name__ == "__main__":

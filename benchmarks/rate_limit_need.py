@@ -38,8 +38,8 @@ def quantile_step_mm(commands_mm: np.ndarray, q: float) -> float:
 @click.option("--pairs", default=9, help="Ordered point pairs of the expert grid optimised (of 81).")
 @click.option("--max-iterations", default=30)
 def main(model_path: Path, pairs: int, max_iterations: int) -> None:
-    square = excitation_commands(ExcitationConfig(kind="square"), 36_000)
-    multisine = excitation_commands(ExcitationConfig(kind="multisine"), 36_000)
+    square = excitation_commands(ExcitationConfig(kind="square"), 36_000, n_commands=2)
+    multisine = excitation_commands(ExcitationConfig(kind="multisine"), 36_000, n_commands=2)
     model = NarxModel.load(model_path)
     rng = np.random.default_rng(0)
     chosen = [tuple(map(int, p)) for p in rng.choice(9, size=(pairs, 2))]

@@ -60,6 +60,10 @@ FIELD_TYPES: dict[str, tuple[Callable[[Any], bool], str]] = {
         lambda v: isinstance(v, tuple) and all(is_number(x) and math.isfinite(x) for x in v),
         "a list of finite numbers",
     ),
+    "tuple[float, ...]": (
+        lambda v: isinstance(v, tuple) and all(is_number(x) and math.isfinite(x) for x in v),
+        "a list of finite numbers",
+    ),
 }
 """Field annotation (as written, ``from __future__ import annotations``) → (check, what a value
 must be). Fields with other annotations are left to the class's own checks."""

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tdcr.plant import Plant, PlantLimits, Reading
+from tdcr.plant import Plant, PlantLimits, Reading, endoscope_channels
 from tdcr.sysid.narx import NarxModel
 from tdcr.sysid.recording import Recording, base_metadata
 from tdcr.sysid.synthetic import linear_narx
@@ -36,7 +36,13 @@ class ScriptedPlant(Plant):
 
     @property
     def limits(self) -> PlantLimits:
-        return PlantLimits(40.0, 8.0, 10.0, {"x": (-40.0, 40.0), "y": (-40.0, 40.0), "z": (-200.0, -190.0)})
+        return PlantLimits(
+            40.0,
+            8.0,
+            10.0,
+            {"x": (-40.0, 40.0), "y": (-40.0, 40.0), "z": (-200.0, -190.0)},
+            endoscope_channels(),
+        )
 
     def _reading(self, command: np.ndarray, valid: bool) -> Reading:
         position = np.array([5 * command[0], 5 * command[1], -195.0]) if valid else None
@@ -86,7 +92,7 @@ def write_recording(
         valid=~repaired,
         repaired=repaired,
         clipped=np.zeros(count, dtype=bool),
-        metadata=base_metadata("identification", complete=True),
+        metadata=base_metadata("identification", endoscope_channels(), complete=True),
     )
     if column is not None:
         columns = {"time": recording.time_s, "command": recording.commands_mm[:, 0]}

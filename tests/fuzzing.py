@@ -255,4 +255,38 @@ class ByteKind:
 BYTE_MUTATIONS = ("truncated", "empty", "wrong container", "pickle payload")
 
 
-Mutator = NpzKind | JsonKind | TorchKind | ParquetKind | ByteKind
+# --- CSV tables (another system's run, `tdcr sysid import`) ----------------------------------
+@dataclass(frozen=True)
+class CsvKind:
+    """A CSV table with a header row: ``column`` (a number column whose middle row the number
+    and dtype mutations change), ``required`` (a column to leave out); its ``shape`` mutation
+    gives the middle row one field too many."""
+
+    column: str
+    required: str
+
+    def mutate(self, valid: Path, mutation: str, marker: Path) -> bytes:
+        raw = byte_mutation(valid.read_bytes(), mutation, binary=False)
+        if raw is not None:
+            return raw
+        rows = [line.split(",") for line in valid.read_text().splitlines()]
+        header, middle = rows[0], len(rows) // 2
+        index = header.index(self.column)
+        if mutation in NUMBERS:
+            rows[middle][index] = str(NUMBERS[mutation])
+        elif mutation == "wrong dtype":
+            rows[middle][index] = "seven"
+        elif mutation == "wrong shape":
+            rows[middle].append("1.0")
+        elif mutation == "missing key":
+            drop = header.index(self.required)
+            rows = [[cell for i, cell in enumerate(row) if i != drop] for row in rows]
+        return ("\n".join(",".join(row) for row in rows) + "\n").encode()
+
+
+CSV_MUTATIONS = ("truncated", "empty", "wrong container", "NaN", "+inf", "-inf", "wrong shape", "wrong dtype",
+                 "missing key")  # fmt: skip
+"""What a CSV table can carry (no JSON inside, no pickle; an extra column is ignored by design)."""
+
+
+Mutator = NpzKind | JsonKind | TorchKind | ParquetKind | ByteKind | CsvKind

@@ -75,7 +75,7 @@ def test_model_rollout_equals_the_env_step_by_step(delay, motion, actuation):
         "delay": np.full(3, delay),
         "gain": np.ones(3),
     }
-    actor = make_actor(config)
+    actor = make_actor(config, rollout.layout)
     with torch.no_grad():
         ours = rollout.run(actor, bank, episodes).numpy()
     for i in range(3):
@@ -146,7 +146,7 @@ def test_a_moving_goal_episode_equals_the_env_on_its_reference():
         "gain": np.ones(1),
         "move": np.array([12]),
     }
-    actor = make_actor(config)
+    actor = make_actor(config, rollout.layout)
     with torch.no_grad():
         ours = rollout.run(actor, bank, episodes).numpy()[0]
     start = NarxBackend(model).reset(None).position_mm
@@ -167,7 +167,7 @@ def test_policy_gradient_matches_finite_differences():
     bank = Bank(np.array([[0.0, 0.0], [4.0, -2.0]]), np.array([[0.0, 0.0, -180.0], GOAL_MM]))
     rollout = ModelRollout([model, linear_narx(0.5)], model_workspace(model), np.ones(3), config)
     episodes = rollout.draw(bank, np.random.default_rng(1))
-    actor = make_actor(config).double()
+    actor = make_actor(config, rollout.layout).double()
 
     def loss() -> torch.Tensor:
         return -rollout.run(actor, bank, episodes).mean()

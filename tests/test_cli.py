@@ -110,7 +110,7 @@ def test_export_writes_loadable_mjcf(tmp_path, capsys):
 def test_characterise_writes_every_plot_and_figure(tmp_path, capsys):
     out = tmp_path / "fidelity"
     payload = run_json(capsys, "plant", "characterise", "--out", str(out))
-    assert abs(payload["cross_correlation"]["peak_lag_A_to_x_samples"] - 11) <= 2
+    assert abs(payload["cross_correlation"]["plant_lag_samples"] - 11) <= 2
     assert set(payload["plots"]) == {
         "static_map",
         "cross_correlation",

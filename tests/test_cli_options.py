@@ -196,7 +196,7 @@ def test_a_bad_policy_file_is_named_and_leaves_no_run_behind(
 
 
 @pytest.mark.parametrize(
-    ("column", "name"), [("time", "time_s"), ("command", "command_a_mm"), ("tension", "tension_b_n")]
+    ("column", "name"), [("time", "time_s"), ("command", "command_A_mm"), ("tension", "tension_B_n")]
 )
 def test_nan_in_a_recordings_signals_is_refused_by_repair_and_analyze(tmp_path, capsys, column, name):
     source = write_recording(tmp_path / "run.parquet", column, row=5)

@@ -13,9 +13,10 @@ from hypothesis import strategies as st
 
 from tdcr.cli import main
 from tdcr.control import MpcConfig, MpcController
-from tdcr.control.mpc import FRAME_SIZE, sequence_from_increments
+from tdcr.control.frames import FrameLayout
+from tdcr.control.mpc import sequence_from_increments
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
-from tdcr.envs.reach import FRAME
+from tdcr.plant import endoscope_channels
 from tdcr.sysid.narx import NarxModel, NarxStructure, NarxWeights
 from tdcr.sysid.synthetic import linear_narx
 
@@ -24,11 +25,15 @@ REACHABLE_COMMAND = np.array([3.0, -2.0])
 """The linear model settles at (70·3/8, 70·(−2)/8, −180) = (26.25, −17.5, −180) mm for it."""
 FLOAT32_MM = 140 * 2.0**-23
 """Resolution of a float32-normalised observation over the 140 mm workspace (1.7e-5 mm)."""
+FRAME_SIZE = FrameLayout.of(endoscope_channels()).size
+"""The endoscope's frame: position 3, previous action 2, direction 3, distance 1."""
 
 
 def random_relu_narx(seed: int) -> NarxModel:
     """A nonlinear NARX (3 delays, 8 ReLU units) with the linear model's normalisation."""
-    structure = NarxStructure(input_delays=(1, 2, 3), feedback_delays=(1, 2, 3), hidden=8)
+    structure = NarxStructure(
+        input_delays=(1, 2, 3), feedback_delays=(1, 2, 3), hidden=8, n_inputs=2, n_outputs=3
+    )
     base = linear_narx()
     weights = NarxWeights.initial(structure, np.random.default_rng(seed))
     weights.w1 *= 0.3  # keep the feedback loop stable
@@ -56,7 +61,8 @@ def run_episode(controller, plant_model: NarxModel, goal_mm: np.ndarray, steps: 
 
 
 def test_frame_layout_matches_the_env():
-    assert FRAME_SIZE == FRAME
+    env = ReachEnv(NarxBackend(linear_narx()), LocalTask(np.array([0.0, 0.0, -180.0])))
+    assert MpcController(linear_narx()).layout == env.layout and FRAME_SIZE == 9
 
 
 def test_reaches_a_reachable_goal_to_near_zero_error():

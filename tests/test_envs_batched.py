@@ -11,16 +11,19 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from tdcr.envs import GlobalTask, LocalTask, NarxBackend, RandomisedNarxBackend, ReachEnv
 from tdcr.envs.batched import BatchReachEnv
+from tdcr.envs.registration import grid_points
 from tdcr.sysid.narx import NarxModel, NarxStructure, NarxWeights, settled_histories, settled_history
 from tdcr.sysid.synthetic import linear_narx
+
+ENDOSCOPE_STRUCTURE = NarxStructure(n_inputs=2, n_outputs=3)
 
 
 def deep_model() -> NarxModel:
     """A thesis-sized NARX (delays 1..10, 20 ReLU units) with random, damped weights."""
     base = linear_narx()
-    weights = NarxWeights.initial(NarxStructure(), np.random.default_rng(3))
+    weights = NarxWeights.initial(ENDOSCOPE_STRUCTURE, np.random.default_rng(3))
     weights.w1[:, 20:] *= 0.2
-    return NarxModel(NarxStructure(), base.normaliser, weights, base.metadata)
+    return NarxModel(ENDOSCOPE_STRUCTURE, base.normaliser, weights, base.metadata)
 
 
 def global_task() -> GlobalTask:
@@ -78,6 +81,32 @@ def test_batched_env_equals_reach_env_step_by_step(n, case):
             if truncated:
                 np.testing.assert_allclose(infos[i]["terminal_observation"], single_obs, atol=1e-6)
                 assert infos[i]["TimeLimit.truncated"]
+                single_obs, _ = env.reset()
+            np.testing.assert_allclose(observation[i], single_obs, atol=1e-6)
+            assert reward[i] == pytest.approx(single_reward, abs=1e-6)
+
+
+def test_batched_env_with_four_actions_equals_four_reach_envs():
+    """A 4-motor model (its 2⁴ grid as the global task, randomised delay and gain): the same
+    observations (110 values) and rewards as 4 ReachEnvs built and seeded alike."""
+    four = linear_narx(gain=np.array([[1.0, 0.0, 0.5, 0.0], [0.0, 1.0, 0.0, 0.5], [0.2, 0.2, 0.2, 0.2]]))
+    commands, positions = grid_points(NarxBackend(four), 2, 0.5)
+    task = GlobalTask(commands, positions, episode_steps=40)
+    batched = BatchReachEnv([four], task, 4, max_delay_steps=1, gain_spread=0.1, randomisation_seed=2)
+    assert batched.action_space.shape == (4,) and batched.observation_space.shape == (110,)
+    batched.seed(5)
+    singles = reference_envs([four], task, 4, 5, 2, 1, 0.1)
+    observation = batched.reset()
+    expected = np.array([env.reset(seed=5 + i)[0] for i, env in enumerate(singles)])
+    np.testing.assert_allclose(observation, expected, atol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        actions = rng.uniform(-1.2, 1.2, (4, 4))
+        observation, reward, done, _ = batched.step(actions)
+        for i, env in enumerate(singles):
+            single_obs, single_reward, _, truncated, _ = env.step(actions[i])
+            assert done[i] == truncated
+            if truncated:
                 single_obs, _ = env.reset()
             np.testing.assert_allclose(observation[i], single_obs, atol=1e-6)
             assert reward[i] == pytest.approx(single_reward, abs=1e-6)

@@ -296,7 +296,11 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     assert summary["sim_expert"]["best_evaluation"]["step"] == best["step"]
     # its lag bound is for the plant's measured lag, and its zero-shot score is the mpc stage's
     correlation = json.loads((tmp_path / "sysid" / "correlation.json").read_text())
-    assert expert["lag_bound"]["lag_steps"] == correlation["peak_lag_samples"]["A_to_x"]
+    assert (
+        expert["lag_bound"]["lag_steps"]
+        == correlation["plant_lag_samples"]
+        == correlation["peak_lag_samples"]["A_to_x"]
+    )
     study_arms = json.loads((tmp_path / "study" / "study_config.json").read_text())["arms"]
     assert study_arms["sim_expert"]["init"] == [expert["policy"]]
     global_trial = json.loads((tmp_path / "global/trials/random-seed0/trial.json").read_text())

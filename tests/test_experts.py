@@ -9,6 +9,7 @@ import pytest
 
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.envs.evaluation import goal_evaluator
+from tdcr.experts.points import command_grid, points_per_motor
 from tdcr.experts.trajectories import ExpertConfig, ExpertSet, generate_experts
 from tdcr.imitation.clone import CloneConfig, clone
 from tdcr.imitation.expert_replay import replay_experts
@@ -111,3 +112,13 @@ def test_cloned_student_fits_held_out_demos_and_beats_a_random_policy():
     rng = np.random.default_rng(0)
     random_policy = evaluate(lambda o: rng.uniform(-1, 1, 2))["score_mm"]
     assert student < 0.5 * random_policy
+
+
+@pytest.mark.parametrize(
+    ("points_for_two", "n_commands", "expected"),
+    [(3, 2, 3), (5, 2, 5), (9, 2, 9), (3, 4, 2), (5, 4, 3), (9, 4, 3), (1, 4, 1), (3, 1, 9)],
+)
+def test_a_grid_for_more_motors_keeps_about_as_many_points(points_for_two, n_commands, expected):
+    """⌈k^(2/n)⌉ per motor: 5² = 25 points for two motors, 3⁴ = 81 for four; 3² = 9 → 2⁴ = 16."""
+    assert points_per_motor(points_for_two, n_commands) == expected
+    assert len(command_grid(points_for_two, 0.5, 8.0, n_commands)) == expected**n_commands

@@ -24,7 +24,18 @@ import numpy as np
 import pyarrow as pa
 import pytest
 from conftest import CHECKPOINTED_RUN, LOCAL_GOAL, write_recording
-from fuzzing import BYTE_MUTATIONS, MUTATIONS, ByteKind, JsonKind, Mutator, NpzKind, ParquetKind, TorchKind
+from fuzzing import (
+    BYTE_MUTATIONS,
+    CSV_MUTATIONS,
+    MUTATIONS,
+    ByteKind,
+    CsvKind,
+    JsonKind,
+    Mutator,
+    NpzKind,
+    ParquetKind,
+    TorchKind,
+)
 
 from tdcr.cli import main
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
@@ -76,6 +87,9 @@ def make_valid_files(folder: Path) -> None:
         np.zeros(count, dtype=bool),
         np.tile([35.0, -17.5, -180.0], (count, 1)),
     ).to_parquet(folder / "demos.parquet", {})
+    samples = np.random.default_rng(1).uniform(-1, 1, (21, 2))
+    rows = "".join(f"{k * 0.025:.3f},{u:.6f},{y:.6f}\n" for k, (u, y) in enumerate(samples))
+    (folder / "table.csv").write_text("t,u,y\n" + rows)
     twin = {"youngs_modulus_pa": 2.0e6, "tip_load_n": [0.0, 0.0, 0.0], "tracker": {"position_noise_mm": 0.1}}
     write_json(folder / "twin.json", twin)
     write_json(
@@ -253,7 +267,7 @@ TRIAL = "study/trials/random-seed0"
 KINDS: dict[str, Kind] = {
     "recording (Parquet)": Kind(
         "run.parquet",
-        ParquetKind("tension_b_n", "command_a_mm", b"tdcr", lambda t: with_rows(t, 0)),
+        ParquetKind("tension_B_n", "command_A_mm", b"tdcr", lambda t: with_rows(t, 0)),
         recording_readers(raw=True),
         MUTATIONS,
     ),
@@ -262,6 +276,17 @@ KINDS: dict[str, Kind] = {
         ParquetKind("x_mm", "repaired", b"tdcr", lambda t: with_rows(t, 0)),
         recording_readers(raw=False),
         MUTATIONS,
+    ),
+    "CSV table (sysid import)": Kind(
+        "table.csv",
+        CsvKind("u", "y"),
+        {
+            "sysid import": lambda v, bad, out: [
+                *("sysid", "import", bad, "--out", out / "run.parquet", "--time", "t"),
+                *("--command", "u:V", "--output", "y:rad"),
+            ]
+        },
+        CSV_MUTATIONS,
     ),
     "model.npz": Kind(
         "model.npz",

@@ -80,7 +80,9 @@ def test_a_controller_exported_for_another_backend_is_refused(tmp_path, model_pa
     with pytest.raises(TdcrError, match=r"exported for another backend \(action delay 0 ≠ 1 steps\)"):
         check_controller(load_controller(path), delayed, "mpc.json")
     base = linear_narx()
-    structure = NarxStructure(input_delays=(1, 2, 3), feedback_delays=(1, 2, 3), hidden=8)
+    structure = NarxStructure(
+        input_delays=(1, 2, 3), feedback_delays=(1, 2, 3), hidden=8, n_inputs=2, n_outputs=3
+    )
     deeper = NarxModel(structure, base.normaliser, NarxWeights.initial(structure, np.random.default_rng(0)))
     deeper.save(tmp_path / "deeper.npz")
     path = export_mpc(tmp_path / "deeper.npz", SETTINGS, tmp_path / "deeper.json", backend="model")

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+from pathlib import Path
 
 import mujoco
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tdcr.plant import ConfigError, TwinConfig
+from tdcr.plant import ConfigError, TrackerConfig, TwinConfig
+from tdcr.plant.config import SectionConfig
 from tdcr.plant.mjcf import build_mjcf
 
 
@@ -85,3 +89,97 @@ def test_exported_mjcf_compiles_with_the_configured_structure():
     assert model.ntendon == 4
     assert model.nu == 8  # 4 drives + 4 force-free encoder replicas
     assert model.opt.timestep == pytest.approx(config.physics_timestep_s)
+
+
+# --- sections -------------------------------------------------------------------------------------
+TWO_SECTIONS = (SectionConfig(0.1, 10), SectionConfig(0.1, 10, tendon_angle_deg=45.0))
+
+
+def test_a_file_without_sections_means_what_it_meant(tmp_path):
+    """Files written before sections existed: any subset of the old fields, no ``sections``
+    key. They load as the single-section twin, and the default's JSON form is the old one."""
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps({"seed": 4, "youngs_modulus_pa": 25e6, "tracker": {"position_noise_mm": 0.2}}))
+    config = TwinConfig.load(path)
+    assert config == TwinConfig(seed=4, youngs_modulus_pa=25e6, tracker=TrackerConfig(position_noise_mm=0.2))
+    assert config.sections == () and config.joint_sensor is False
+    assert "sections" not in config.to_dict() and "joint_sensor" not in config.to_dict()
+    old_fields = {f.name for f in dataclasses.fields(TwinConfig)} - {"sections", "joint_sensor"}
+    assert set(TwinConfig().to_dict()) == old_fields
+
+
+def test_a_two_section_config_round_trips_through_json(tmp_path):
+    config = TwinConfig(sections=TWO_SECTIONS, joint_sensor=True, seed=2)
+    path = tmp_path / "two.json"
+    config.save(path)
+    assert json.loads(path.read_text())["sections"][1] == {
+        "length_m": 0.1,
+        "n_segments": 10,
+        "tendon_angle_deg": 45.0,
+        "outer_diameter_m": None,
+        "inner_diameter_m": None,
+        "youngs_modulus_pa": None,
+    }
+    assert TwinConfig.load(path) == config
+    assert TwinConfig(sections=list(TWO_SECTIONS)) == TwinConfig(sections=TWO_SECTIONS)  # a list will do
+    example = TwinConfig.load(Path(__file__).parents[1] / "examples" / "two_section.json")
+    assert example.sections == TWO_SECTIONS and example.joint_sensor
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"sections": (SectionConfig(0.1, 10), SectionConfig(0.05, 10, 45.0))}, "add up to 0.15 m"),
+        ({"sections": (SectionConfig(0.1, 10), SectionConfig(0.1, 8, 45.0))}, "n_segments add up to 18"),
+        (
+            {"sections": (SectionConfig(0.1, 10), SectionConfig(0.1, 10, 90.0))},
+            r"same angle \(0.0° and 90.0°",
+        ),
+        ({"sections": (SectionConfig(-0.1, 10), SectionConfig(0.3, 10, 45.0))}, r"sections\[0\]\.length_m"),
+        ({"sections": (SectionConfig(0.1, 10, outer_diameter_m=0.003), TWO_SECTIONS[1])}, "inner diameter"),
+        ({"sections": (), "joint_sensor": True}, "joint_sensor needs two or more sections"),
+    ],
+)
+def test_sections_that_do_not_fit_are_refused(changes, message):
+    with pytest.raises(ConfigError, match=message):
+        TwinConfig(**{"sections": TWO_SECTIONS, **changes})
+
+
+@pytest.mark.parametrize(
+    ("sections", "message"),
+    [
+        ([{"length_m": 0.2, "n_segments": 20, "angle": 3}], r"sections\[0\]: unknown key\(s\) \['angle'\]"),
+        ([0.2], r"sections\[0\] must be an object"),
+        ({"length_m": 0.2}, "sections must be a list"),
+        ([{"length_m": 0.2}], r"sections\[0\]: .*n_segments"),
+        ([{"length_m": "long", "n_segments": 20}], r"sections\[0\]\.length_m must be a number"),
+    ],
+)
+def test_malformed_sections_in_a_file_are_config_errors(sections, message):
+    with pytest.raises(ConfigError, match=message):
+        TwinConfig.from_dict({"sections": sections})
+
+
+def test_perturbed_scales_a_sections_own_modulus_too():
+    own = (SectionConfig(0.1, 10, youngs_modulus_pa=60e6), TWO_SECTIONS[1])
+    stiff = TwinConfig(sections=own).perturbed(stiffness=0.5)
+    assert stiff.sections[0].youngs_modulus_pa == pytest.approx(90e6)
+    assert stiff.sections[1].youngs_modulus_pa is None
+    assert stiff.youngs_modulus_pa == pytest.approx(45e6)
+
+
+def test_two_section_mjcf_routes_the_distal_tendons_through_the_proximal_spacers():
+    config = TwinConfig(sections=TWO_SECTIONS, joint_sensor=True)
+    model = mujoco.MjModel.from_xml_string(build_mjcf(config))
+    assert model.njnt == 2 * 20
+    assert model.ntendon == 8
+    assert model.nu == 16  # 8 drives + 8 encoder replicas
+    sites = [model.site(i).name for i in range(model.nsite)]
+    assert sum(name.startswith("hole10_") for name in sites) == 8  # the proximal section's last spacer
+    assert sum(name.startswith("hole11_") for name in sites) == 4
+    assert "section1_end" in sites
+    # A spatial tendon's sites: the holder and every hole up to its section's end.
+    assert model.tendon_num[model.tendon("A1").id] == 1 + 10
+    assert model.tendon_num[model.tendon("A2").id] == 1 + 20
+    # Both sections keep the tube's EI/l (here the same tube and segment length as the default).
+    np.testing.assert_allclose(model.jnt_stiffness, config.joint_stiffness_nm_rad * 1.15, rtol=1e-5)

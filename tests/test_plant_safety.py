@@ -206,7 +206,7 @@ def test_safe_plant_wraps_once():
 @pytest.fixture
 def twin_commands_only_through_the_layer(monkeypatch):
     """Fail any step of a MujocoTwin that does not come through the safety layer. The one
-    exception is the twin measuring its own workspace (``settled_tip_mm``), which the layer
+    exception is the twin measuring its own workspace (``settled_positions_mm``), which the layer
     reads as the plant's limits when it is built."""
     from tdcr.plant import twin as twin_module
 
@@ -224,7 +224,9 @@ def twin_commands_only_through_the_layer(monkeypatch):
 
     monkeypatch.setattr(SafePlant, "_send", tracked(SafePlant._send, "layer"))
     monkeypatch.setattr(SafePlant, "reset", tracked(SafePlant.reset, "layer"))
-    monkeypatch.setattr(twin_module, "settled_tip_mm", tracked(twin_module.settled_tip_mm, "workspace"))
+    monkeypatch.setattr(
+        twin_module, "settled_positions_mm", tracked(twin_module.settled_positions_mm, "workspace")
+    )
     steps = {"layer": 0}
     raw_step = MujocoTwin.step
 
@@ -292,7 +294,7 @@ def test_a_safe_stop_ends_a_recording_and_keeps_its_rows(tmp_path):
     from tdcr.sysid.recording import read_recording
 
     excitation = ExcitationConfig(seed=3)
-    commands = excitation_commands(excitation, 400)
+    commands = excitation_commands(excitation, 400, n_commands=2)
     first = int(np.argmax(np.abs(commands).max(axis=1) > 6.75))  # 0.15 + 0.2·|u| > 1.5 N
     assert first > 0
     plant = SafePlant(TensionPlant(), SafetyConfig(tension_limit_n=1.5))

@@ -42,3 +42,24 @@ def test_valid_sample_is_true_position_plus_noise():
     )
     np.testing.assert_array_equal(position, [1.0, 2.0, 3.0])
     assert tension.shape == (4,)
+
+
+def test_a_joint_sensor_is_read_with_the_tip_in_one_sample():
+    """Tip and joint are one sample of the field generator: one validity draw for both (from
+    the tip's motion), the configured noise on every coordinate, and for a single sensor the
+    draws a tip-only tracker makes, bit for bit."""
+    config = TrackerConfig(position_noise_mm=0.3)
+    true = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    tracker = Tracker(config, np.random.default_rng(0))
+    samples = [tracker.sample(true, 30.0, np.zeros(8)) for _ in range(4000)]
+    valid = np.array([s[0] for s in samples if s[0] is not None])
+    assert valid.shape[1] == 6
+    np.testing.assert_allclose(valid.std(axis=0), 0.3, rtol=0.05)
+    p = dropout_probability(config, 30.0, float(np.hypot(1.0, 2.0)))
+    assert 1 - len(valid) / len(samples) == pytest.approx(p, abs=5 * np.sqrt(p * (1 - p) / len(samples)))
+    assert samples[0][1].shape == (8,)
+    # The tip alone: validity, then three normals, as the tracker drew before sensors were a list.
+    reference = np.random.default_rng(5)
+    reference.random()
+    position, _ = Tracker(config, np.random.default_rng(5)).sample(true[:3], 1.0, np.zeros(4))
+    np.testing.assert_array_equal(position, true[:3] + reference.normal(0.0, 0.3, 3))

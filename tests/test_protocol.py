@@ -71,7 +71,7 @@ def test_arms_from_scratch_see_only_valid_readings_and_warm_starts_extrapolated_
 def test_the_global_task_uses_the_experts_grid(model_spec):
     assembled = assemble(model_spec)
     commands = np.array(assembled.description["points_commands_mm"])
-    np.testing.assert_allclose(commands, grid_commands(ExpertConfig(), 8.0))
+    np.testing.assert_allclose(commands, grid_commands(ExpertConfig(), 8.0, 2))
     assert np.abs(commands).max() == pytest.approx(4.0)  # ±50 % of the 8 mm limit
 
 

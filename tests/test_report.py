@@ -109,7 +109,7 @@ def pipeline(tmp_path):
         tmp_path,
         "plant/characterisation.json",
         {
-            "cross_correlation": {"peak_lag_A_to_x_samples": 11},
+            "cross_correlation": {"plant_lag_samples": 11},
             "step_response": {"overshoot_percent": 42.3},
             "hysteresis": {"loop_area_with_friction_mm2": 123.4},
             "creep": {"rest_shift_creep_only_mm": 6.21},
@@ -124,10 +124,12 @@ def pipeline(tmp_path):
             "free_run_max_error_percent_of_range": {"x": 5.4, "y": 11.0, "z": 29.1},
             "free_run_mean_error_mm": {"x": 0.1, "y": -0.2, "z": 0.3},
             "one_step_rmse_mm": {"x": 0.2, "y": 0.2, "z": 0.1},
+            "units": {"x": "mm", "y": "mm", "z": "mm"},
             "step_response": {"plant": {"overshoot_percent": 42.0}, "model": {"overshoot_percent": 34.0}},
         },
     )
-    write(tmp_path, "sysid/correlation.json", {"peak_lag_samples": {"A_to_x": 12}})
+    correlation = {"peak_lag_samples": {"A_to_x": 12}, "plant_lag_samples": 12, "plant_lag_pair": "A_to_x"}
+    write(tmp_path, "sysid/correlation.json", correlation)
     write(tmp_path, "experts/experts.json", {"trajectories": 243, "seconds": 12.0, "tracking_cost": 1.5})
     last = {"final_rollout": metrics(30.0, 25.5, 2.0, 44.4)}
     write(
@@ -205,7 +207,7 @@ def test_every_figure_is_in_the_report_with_the_thesis_statement_and_our_numbers
     shown_study = summary["sample_complexity"]["shown_rollouts"]
     local = summary["local"]["shown_rollouts"]["random"]
     expected = {
-        "3.8": [f"peak at {summary['analysis']['peak_lag_samples']['A_to_x']} samples"],
+        "3.8": [f"peak at {summary['analysis']['plant_lag_samples']} samples (A→x)"],
         "4.1": [f"shift {summary['plant']['creep_rest_shift_mm']:.2f} mm"],
         "4.3": [f"{axis} {narx['free_run_max_error_percent_of_range'][axis]:.1f} %" for axis in "xyz"],
         "4.4": [f"overshoot plant {narx['step_overshoot_percent']['plant']:.1f} %"],

@@ -31,6 +31,7 @@ import pytest
 import torch
 
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
+from tdcr.plant import endoscope_channels
 from tdcr.policies.policy_file import PolicyFile, save_policy
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sac.replay import policy_transitions
@@ -355,7 +356,7 @@ def linear_recording(model: NarxModel, kind: str, seed: int, count: int = 400) -
         valid=np.ones(count, dtype=bool),
         repaired=np.zeros(count, dtype=bool),
         clipped=np.zeros(count, dtype=bool),
-        metadata=base_metadata(kind, complete=True),
+        metadata=base_metadata(kind, endoscope_channels(), complete=True),
     )
 
 
@@ -442,6 +443,8 @@ def test_plant_speed():
         assert entry["real_time_factor"] == pytest.approx(entry["steps_per_s"] * 0.025)
         assert entry["steps_per_s"] > 0 and math.isfinite(entry["static_max_diff_mm"])
     assert result["hold_1h_wall_s"] > 0
+    two = result["two_sections"]
+    assert two["speed_ratio_vs_default"] == pytest.approx(two["steps_per_s"] / default["steps_per_s"])
 
 
 def test_rate_limit_need(linear_model_path):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from tdcr.plant import endoscope_channels
 from tdcr.sysid import jacobians
 from tdcr.sysid.jacobians import (
     ONE_STEP_CHUNK,
@@ -23,8 +24,8 @@ from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser, regressor
 from tdcr.sysid.recording import Recording
 from tdcr.sysid.train import TrainConfig, contiguous_blocks, identify, train_bayesian_lm, train_closed_loop_lm
 
-SMALL = NarxStructure(input_delays=(1, 2), feedback_delays=(1, 2), hidden=10)
-TEACHER = NarxStructure(input_delays=(1, 2), feedback_delays=(1, 2), hidden=5)
+SMALL = NarxStructure(input_delays=(1, 2), feedback_delays=(1, 2), hidden=10, n_inputs=2, n_outputs=3)
+TEACHER = NarxStructure(input_delays=(1, 2), feedback_delays=(1, 2), hidden=5, n_inputs=2, n_outputs=3)
 SIGMA = 0.005
 
 
@@ -141,7 +142,8 @@ def _torch_forward(theta, z, structure=SMALL):
 
 @pytest.mark.parametrize("dead_units", [(), (0, 3)])
 @pytest.mark.parametrize(
-    "structure", [SMALL, NarxStructure(input_delays=(1, 4), feedback_delays=(1, 3, 5), hidden=6)]
+    "structure",
+    [SMALL, NarxStructure(input_delays=(1, 4), feedback_delays=(1, 3, 5), hidden=6, n_inputs=2, n_outputs=3)],
 )
 def test_free_run_jacobian_matches_forward_mode_autodiff(structure, dead_units):
     """Also with hidden units that never activate (their columns of J are zero and the rest is
@@ -176,7 +178,9 @@ def test_free_run_jacobian_matches_forward_mode_autodiff(structure, dead_units):
 def test_free_run_normal_equations_do_not_depend_on_the_chunking(monkeypatch):
     """The sensitivities of the last delays carry over from one chunk of samples to the next:
     chunks of 7 samples give what one chunk gives (which matches autodiff, above)."""
-    structure = NarxStructure(input_delays=(1, 4), feedback_delays=(1, 3, 5), hidden=6)
+    structure = NarxStructure(
+        input_delays=(1, 4), feedback_delays=(1, 3, 5), hidden=6, n_inputs=2, n_outputs=3
+    )
     rng = np.random.default_rng(11)
     weights = NarxWeights.initial(structure, rng)
     weights.w1 *= 0.5
@@ -245,8 +249,10 @@ def test_identify_recovers_the_synthetic_system_to_the_noise_floor():
         valid=np.ones(count, dtype=bool),
         repaired=np.zeros(count, dtype=bool),
         clipped=np.zeros(count, dtype=bool),
+        metadata={"channels": endoscope_channels().to_dict()},
     )
     model = identify(recording, TrainConfig(structure=SMALL, br_epochs=60, lm_epochs=10, seed=1))
+    assert model.channels == endoscope_channels()
     sigma_mm = SIGMA * span_y
     assert np.all(np.array(model.metadata["free_run_rmse_mm"]["test"]) < 1.1 * sigma_mm)
     test = contiguous_blocks(count, (0.7, 0.15, 0.15))["test"]
@@ -273,7 +279,7 @@ def test_normaliser_round_trips_and_maps_extrema_to_0_and_1():
 
 
 def test_regressors_follow_the_delay_convention():
-    structure = NarxStructure((1, 3), (2,), 4)
+    structure = NarxStructure((1, 3), (2,), 4, 2, 3)
     u = np.arange(10.0)[:, None].repeat(2, axis=1)
     y = 100 + np.arange(10.0)[:, None].repeat(3, axis=1)
     z = regressor_matrix(structure, u, y)
@@ -309,7 +315,7 @@ def test_simulators_agree_with_the_free_run():
         )
 
 
-@pytest.mark.parametrize("structure", [SMALL, NarxStructure((1, 3), (1, 2, 4), 6)])
+@pytest.mark.parametrize("structure", [SMALL, NarxStructure((1, 3), (1, 2, 4), 6, 2, 3)])
 def test_simulator_matches_the_regressor_free_run_used_in_training(structure):
     model = _random_model(structure)
     rng = np.random.default_rng(8)

@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from tdcr.cli import main
-from tdcr.plant import MujocoTwin
+from tdcr.plant import Channel, Channels, MujocoTwin, Reading, SensorFaultError, endoscope_channels
 from tdcr.sysid.collect import collect_run
 from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
 from tdcr.sysid.recording import (
@@ -69,11 +69,12 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     script = textwrap.dedent(f"""
         import os, signal
         import numpy as np
-        from tdcr.plant import MujocoTwin
+        from tdcr.plant import MujocoTwin, endoscope_channels
         from tdcr.sysid.recording import RecordingWriter, base_metadata
         twin = MujocoTwin()
         reading = twin.reset()
-        writer = RecordingWriter({str(path)!r}, base_metadata("identification"), flush_every=40)
+        metadata = base_metadata("identification", endoscope_channels())
+        writer = RecordingWriter({str(path)!r}, metadata, flush_every=40)
         for k in range(130):
             sent = twin.step((4.0, -4.0))
             writer.append(reading, sent.command_mm, sent.clipped)
@@ -97,7 +98,10 @@ def test_exception_inside_a_run_closes_the_file_as_incomplete(tmp_path):
     path = tmp_path / "aborted.parquet"
     twin = MujocoTwin()
     reading = twin.reset()
-    with pytest.raises(KeyboardInterrupt), RecordingWriter(path, base_metadata("identification")) as writer:
+    with (
+        pytest.raises(KeyboardInterrupt),
+        RecordingWriter(path, base_metadata("identification", endoscope_channels())) as writer,
+    ):
         for _ in range(50):
             writer.append(reading, np.zeros(2))
         raise KeyboardInterrupt
@@ -121,9 +125,73 @@ def test_truncated_file_gets_a_clear_error(tmp_path, small_run):
 
 def test_wrong_schema_names_the_missing_columns(tmp_path):
     path = tmp_path / "other.parquet"
-    pq.write_table(pa.table({"time_s": [0.0], "x_mm": [1.0]}), path)
-    with pytest.raises(RecordingError, match=r"missing column\(s\) \['command_a_mm'"):
+    metadata = json.dumps(base_metadata("identification", endoscope_channels()))
+    pq.write_table(
+        pa.table({"time_s": [0.0], "x_mm": [1.0]}).replace_schema_metadata({"tdcr": metadata}), path
+    )
+    with pytest.raises(RecordingError, match=r"missing column\(s\) \['command_A_mm', 'command_B_mm'"):
         read_recording(path)
+
+
+def test_a_version_1_recording_reads_as_the_endoscopes(tmp_path, small_run):
+    """Files written before the widths were stored had fixed columns: lower-case tendons a-d,
+    commands of all four tendons (C = -B, D = -A) and no channels in the metadata."""
+    current = read_recording(small_run)
+    table = pq.read_table(small_run)
+    old_names = {f"command_{t}_mm": f"command_{t.lower()}_mm" for t in "AB"}
+    for t in "ABCD":
+        old_names[f"displacement_{t}_mm"] = f"displacement_{t.lower()}_mm"
+        old_names[f"tension_{t}_n"] = f"tension_{t.lower()}_n"
+    table = table.rename_columns([old_names.get(c, c) for c in table.column_names])
+    table = table.append_column("command_c_mm", pa.array(-current.commands_mm[:, 1]))
+    table = table.append_column("command_d_mm", pa.array(-current.commands_mm[:, 0]))
+    meta = {k: v for k, v in current.metadata.items() if k != "channels"} | {"format_version": 1}
+    pq.write_table(table.replace_schema_metadata({"tdcr": json.dumps(meta)}), tmp_path / "v1.parquet")
+    old = read_recording(tmp_path / "v1.parquet")
+    assert old.channels == endoscope_channels()
+    for name in ("commands_mm", "displacement_mm", "tension_n", "positions_mm", "valid"):
+        np.testing.assert_array_equal(getattr(old, name), getattr(current, name))
+
+
+@pytest.mark.parametrize(("n_commands", "n_tendons", "n_outputs"), [(1, 0, 1), (4, 8, 6)])
+def test_recordings_take_the_widths_and_names_of_their_channels(tmp_path, n_commands, n_tendons, n_outputs):
+    channels = Channels(
+        commands=tuple(Channel(f"m{i}", "V") for i in range(n_commands)),
+        tendons=tuple(f"t{i}" for i in range(n_tendons)),
+        outputs=tuple(Channel(f"q{i}", "rad" if i else "", "s") for i in range(n_outputs)),
+    )
+    rng = np.random.default_rng(0)
+    count = 90
+    valid = rng.random(count) > 0.1
+    positions = rng.normal(size=(count, n_outputs))
+    positions[~valid] = np.nan
+    path = tmp_path / "other.parquet"
+    with RecordingWriter(path, base_metadata("identification", channels), flush_every=7) as writer:
+        for t in range(count):
+            reading = Reading(
+                t * 0.01,
+                None if not valid[t] else positions[t],
+                rng.normal(size=n_tendons),
+                rng.normal(size=n_tendons),
+                np.full(n_commands, float(t)),
+            )
+            writer.append(reading, np.full(n_commands, float(t)))
+    recording = read_recording(path)
+    assert recording.channels == channels
+    assert recording.commands_mm.shape == (count, n_commands) and recording.tension_n.shape == (
+        count,
+        n_tendons,
+    )
+    np.testing.assert_array_equal(recording.positions_mm, positions)
+    np.testing.assert_array_equal(recording.commands_mm[:, -1], np.arange(count))
+    names = pq.read_table(path).column_names
+    assert names[1] == "command_m0_V" and "q0" in names and (n_outputs < 2 or "q1_rad" in names)
+    with RecordingWriter(tmp_path / "wrong.parquet", base_metadata("identification", channels)) as writer:
+        wide = Reading(
+            0.0, np.zeros(n_outputs + 1), np.zeros(n_tendons), np.zeros(n_tendons), np.zeros(n_commands)
+        )
+        with pytest.raises(SensorFaultError, match=f"position_mm has shape \\({n_outputs + 1},\\), expected"):
+            writer.append(wide, np.zeros(n_commands))
 
 
 def test_other_format_version_is_refused(tmp_path, small_run):
@@ -184,7 +252,9 @@ def test_collect_resume_after_kill_9_continues_the_excitation_and_marks_the_seam
     # The first 120 rows are the survivors, bit for bit; every row has its excitation sample.
     np.testing.assert_array_equal(after.positions_mm[:120], before.positions_mm)
     np.testing.assert_array_equal(after.tension_n[:120], before.tension_n)
-    np.testing.assert_array_equal(after.commands_mm, excitation_commands(ExcitationConfig(seed=0), 300))
+    np.testing.assert_array_equal(
+        after.commands_mm, excitation_commands(ExcitationConfig(seed=0), 300, n_commands=2)
+    )
     # The resumed part starts from a tension reset of a fresh twin: row 120 is the reading
     # row 0 was (same reset, same seed), and the plant clock starts again at the seam.
     np.testing.assert_array_equal(after.positions_mm[120], after.positions_mm[0])

@@ -10,9 +10,14 @@ import json
 
 import numpy as np
 import pytest
+from scipy.signal import lfilter
 
-from tdcr.sysid.narx import BatchNarxSimulator, NarxModel, NarxSimulator
+from tdcr.cli import main
+from tdcr.plant.correlation import CrossCorrelation, correlations
+from tdcr.sysid.analysis import choose_delays
+from tdcr.sysid.narx import BatchNarxSimulator, ModelFileError, NarxModel, NarxSimulator
 from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser
+from tdcr.sysid.recording import read_recording
 from tdcr.sysid.train import TrainConfig, TrainingError, identify_arrays
 
 SIGMA = 0.005
@@ -75,8 +80,8 @@ def test_simulators_and_model_file_take_the_widths_of_the_model(tmp_path):
         np.testing.assert_allclose(batch.step(np.stack([command] * 2)), [reference[t + 2]] * 2, atol=1e-12)
 
 
-def test_model_files_without_widths_are_the_endoscopes(tmp_path):
-    """Files written before the widths were stored load as 2 inputs and 3 outputs."""
+def test_model_files_without_widths_are_refused(tmp_path):
+    """A file that does not say its widths is refused (no width is assumed)."""
     u, y, _ = teacher_run(2, 3, length=600, seed=3, noise=SIGMA)
     model = identify_arrays(u, y, TrainConfig(structure=NarxStructure(DELAYS, DELAYS, 4), br_epochs=2))
     model.save(tmp_path / "model.npz")
@@ -86,8 +91,8 @@ def test_model_files_without_widths_are_the_endoscopes(tmp_path):
     del meta["structure"]["n_inputs"], meta["structure"]["n_outputs"]
     arrays["meta"] = np.array(json.dumps(meta))
     np.savez(tmp_path / "old.npz", **arrays)
-    old = NarxModel.load(tmp_path / "old.npz")
-    assert (old.structure.n_inputs, old.structure.n_outputs) == (2, 3)
+    with pytest.raises(ModelFileError, match=r"misses or has a bad field \('n_inputs'\)"):
+        NarxModel.load(tmp_path / "old.npz")
 
 
 def test_plain_arrays_are_checked_before_fitting():
@@ -135,3 +140,114 @@ def test_every_narx_forward_pass_agrees_with_the_regressor_reference(n_inputs, n
     lines = narx.initial_lines([(u[: depth - 1], y[:depth])])
     torch_run = narx.run(lines, torch.as_tensor(u[depth - 1 : -1])[None]).numpy()[0]
     np.testing.assert_allclose(torch_run, reference[depth:], atol=1e-12)
+
+
+def other_system_recording(path, u: np.ndarray, y: np.ndarray, kind: str) -> None:
+    """A run of a system that is not a tendon robot, written as a CSV table (times in s,
+    commands in V, outputs in rad) and imported by `tdcr sysid import`: no tendons, its own
+    names and units."""
+    table = path.with_suffix(".csv")
+    header = ["t", *(f"voltage{i}" for i in range(u.shape[1])), *(f"angle{j}" for j in range(y.shape[1]))]
+    rows = np.column_stack([np.arange(len(u)) * 0.01, u, y])
+    np.savetxt(table, rows, delimiter=",", header=",".join(header), comments="", fmt="%.17g")
+    options = [f"--command=voltage{i}:V" for i in range(u.shape[1])]
+    options += [f"--output=angle{j}:rad" for j in range(y.shape[1])]
+    argv = ["sysid", "import", str(table), "--out", str(path), "--time", "t", "--kind", kind, *options]
+    assert main(argv) == 0
+
+
+@pytest.mark.parametrize(("n_inputs", "n_outputs"), [(1, 1), (3, 2)])
+def test_sysid_commands_identify_other_systems_from_files(tmp_path, capsys, n_inputs, n_outputs):
+    """`tdcr sysid analyze / identify --delays auto / validate` on recordings of a known NARX
+    system of other widths, names and units. The teacher's delays are 1 and 2, so the rule
+    must reach at least 2 input delays; the identified model's free run over a separate
+    noise-free run is within the equation noise σ of it (as ``identify_arrays`` reaches)."""
+    u, y, _ = teacher_run(n_inputs, n_outputs, length=4000, seed=0, noise=SIGMA)
+    u_val, _, clean_val = teacher_run(n_inputs, n_outputs, length=1500, seed=1, noise=0.0)
+    other_system_recording(tmp_path / "ident.parquet", u, y, "identification")
+    other_system_recording(tmp_path / "val.parquet", u_val, clean_val, "validation")
+    capsys.readouterr()
+
+    def run(*args: str) -> dict:
+        assert main([*args, "--json"]) == 0
+        return json.loads(capsys.readouterr().out)
+
+    analysis = run("sysid", "analyze", str(tmp_path / "ident.parquet"), "--out", str(tmp_path))
+    assert set(analysis["peak_lag_samples"]) == {
+        f"voltage{i}_to_angle{j}" for i in range(n_inputs) for j in range(n_outputs)
+    }
+    model_path = tmp_path / "model.npz"
+    options = ["--hidden", "10", "--br-epochs", "150", "--lm-epochs", "10"]
+    ident = str(tmp_path / "ident.parquet")
+    identified = run("sysid", "identify", ident, "--out", str(model_path), "--delays", "auto", *options)
+    suggested = analysis["suggested_delays"]
+    assert identified["delay_choice"] == suggested
+    assert identified["delays"]["input"] == list(range(1, suggested["input_delays"][1] + 1))
+    assert len(identified["delays"]["input"]) >= 2
+    assert set(identified["free_run_rmse_mm"]["test"]) == {f"angle{j}" for j in range(n_outputs)}
+    validation = run(
+        "sysid", "validate", str(model_path), str(tmp_path / "val.parquet"), "--out", str(tmp_path)
+    )
+    assert validation["units"] == {f"angle{j}": "rad" for j in range(n_outputs)}
+    assert max(validation["free_run_rmse_mm"].values()) < SIGMA
+    assert NarxModel.load(model_path).channels.command_names == tuple(f"voltage{i}" for i in range(n_inputs))
+
+
+def test_a_run_of_another_system_is_refused_by_the_model(tmp_path, capsys):
+    u, y, _ = teacher_run(1, 1, length=800, seed=0, noise=SIGMA)
+    other_system_recording(tmp_path / "ident.parquet", u, y, "identification")
+    u3, y2, _ = teacher_run(3, 2, length=400, seed=1, noise=SIGMA)
+    other_system_recording(tmp_path / "other.parquet", u3, y2, "validation")
+    model = tmp_path / "model.npz"
+    argv = ["sysid", "identify", str(tmp_path / "ident.parquet"), "--out", str(model), "--delays", "2"]
+    assert main([*argv, "--br-epochs", "2", "--lm-epochs", "0"]) == 0
+    capsys.readouterr()
+    assert (
+        main(["sysid", "validate", str(model), str(tmp_path / "other.parquet"), "--out", str(tmp_path)]) == 2
+    )
+    error = capsys.readouterr().err.strip()
+    assert "commands are ['voltage0', 'voltage1', 'voltage2'] but the model's are ['voltage0']" in error
+    assert len(error.splitlines()) == 1
+
+
+def lagged_first_order(delay: int, pole: float, length: int, seed: int) -> CrossCorrelation:
+    """y[t] = pole·y[t−1] + (1 − pole)·u[t − delay] driven by white u: corr(u[k], y[k+lag]) is
+    0 below ``delay`` and ∝ pole^(lag − delay) above (peak at ``delay``); y's autocorrelation
+    is pole^lag (an AR(1) process)."""
+    u = np.random.default_rng(seed).normal(size=length)
+    y = np.concatenate([np.zeros(delay), lfilter([1 - pole], [1, -pole], u[:-delay])])
+    return correlations(u[:, None], y[:, None], 40, ("u",), ("y",))
+
+
+def test_delays_auto_reaches_the_input_peak_and_the_output_memory():
+    """Delay 12, pole 0.9: the input peak is at lag 12, so inputs 1..12; the autocorrelation
+    0.9^lag is above 1/e up to lag 9 (0.9^9 = 0.387, 0.9^10 = 0.349), so feedback 1..9. The
+    sampling error of an AR(1) autocorrelation over N samples is about
+    √((1 + 0.81)/(1 − 0.81)/N) = 0.0049 at N = 400,000: a quarter of the 0.019 margin on
+    either side of 1/e. A white output (pole 0) has no memory: feedback 1..1."""
+    choice = choose_delays(lagged_first_order(12, 0.9, 400_000, seed=0))
+    assert choice.input_delays == tuple(range(1, 13))
+    assert choice.feedback_delays == tuple(range(1, 10))
+    assert choice.reasons["autocorrelation_memory_samples"] == {"y": 9}
+    white = choose_delays(lagged_first_order(5, 0.0, 400_000, seed=1))
+    assert (white.input_delays, white.feedback_delays) == (tuple(range(1, 6)), (1,))
+    # Feedback never reaches past the inputs: a slow output (pole 0.99) with a short delay.
+    slow = choose_delays(lagged_first_order(3, 0.99, 400_000, seed=2))
+    assert (slow.input_reach, slow.feedback_reach) == (3, 3)
+
+
+def test_import_marks_empty_outputs_invalid_and_refuses_unknown_columns(tmp_path, capsys):
+    table = tmp_path / "run.csv"
+    table.write_text("u,y\n0.5,1.0\n0.25,\n0.0,nan\n-0.5,2.0\n")
+    out = tmp_path / "run.parquet"
+    assert main(["sysid", "import", str(table), "--out", str(out), "--rate", "50", "--command", "u",
+                 "--output", "y:mm", "--json"]) == 0  # fmt: skip
+    assert json.loads(capsys.readouterr().out)["invalid_fraction"] == 0.5
+    recording = read_recording(out)
+    np.testing.assert_array_equal(recording.valid, [True, False, False, True])
+    np.testing.assert_array_equal(recording.time_s, np.arange(4) / 50)
+    assert recording.channels.output_names == ("y",) and recording.metadata["rate_hz"] == 50
+    again = ["sysid", "import", str(table), "--out", str(tmp_path / "x.parquet"), "--rate", "50"]
+    assert main([*again, "--command", "volts", "--output", "y"]) == 2
+    assert "no column 'volts' (it has ['u', 'y'])" in capsys.readouterr().err
+    assert not (tmp_path / "x.parquet").exists()

@@ -10,7 +10,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.sac.policies import Actor
 
-from tdcr.envs.reach import FRAME_HIGH, FRAME_LOW
+from tdcr.control.frames import FrameLayout
 from tdcr.errors import TdcrError
 
 
@@ -120,13 +120,14 @@ class ApgConfig:
         return data
 
 
-def make_actor(config: ApgConfig) -> Actor:
-    """The SB3 SAC actor (its layers and names, so its ``state_dict`` is a SAC actor's)."""
-    low, high = np.tile(FRAME_LOW, config.history), np.tile(FRAME_HIGH, config.history)
+def make_actor(config: ApgConfig, layout: FrameLayout) -> Actor:
+    """The SB3 SAC actor (its layers and names, so its ``state_dict`` is a SAC actor's) for the
+    observations of ``layout``'s frames (the model's widths), ``config.history`` of them."""
+    low, high = np.tile(layout.low, config.history), np.tile(layout.high, config.history)
     observation_space = spaces.Box(low, high, dtype=np.float32)
     return Actor(
         observation_space,
-        spaces.Box(-1.0, 1.0, (2,), dtype=np.float32),
+        spaces.Box(-1.0, 1.0, (layout.n_commands,), dtype=np.float32),
         net_arch=list(config.net_arch),
         features_extractor=FlattenExtractor(observation_space),
         features_dim=int(low.size),

@@ -94,12 +94,15 @@ def train_apg(
     evaluator: Evaluator,
     metadata: dict | None = None,
     progress: bool = True,
+    joint_motion_penalty: float = 0.0,
 ) -> ApgResult:
     """Train a policy by analytic policy gradients on ``members`` (the first: nominal, whose
-    workspace normalises observations) from starts at ``commands_mm`` to goals at
-    ``positions_mm`` (the global task's points; plus the random bank); validate with
-    ``evaluator``; write the final policy to ``folder/policy.pt`` and the best by validation
-    to ``folder/best_policy.pt`` (as SAC runs do), with the config in ``folder/run.json``."""
+    workspace normalises observations and whose channels are the policy's widths) from starts
+    at ``commands_mm`` to goals at the tip of ``positions_mm`` (the global task's settled
+    points; plus the random bank); validate with ``evaluator``; write the final policy to
+    ``folder/policy.pt`` and the best by validation to ``folder/best_policy.pt`` (as SAC runs
+    do), with the config in ``folder/run.json``. ``weights`` (one per goal coordinate) and
+    ``joint_motion_penalty`` are the env's reward's."""
     folder = Path(folder)
     with torch_threads(config.threads):
         folder.mkdir(parents=True, exist_ok=True)
@@ -112,8 +115,8 @@ def train_apg(
         bank = goal_bank(
             members[0], np.asarray(commands_mm, float), np.asarray(positions_mm, float), config, rng
         )
-        rollout = ModelRollout(members, workspace, weights, config)
-        actor = make_actor(config)
+        rollout = ModelRollout(members, workspace, weights, config, joint_motion_penalty)
+        actor = make_actor(config, rollout.layout)
         optimiser = torch.optim.Adam(actor.parameters(), lr=config.learning_rate)
         schedule = torch.optim.lr_scheduler.CosineAnnealingLR(
             optimiser, config.iterations, config.learning_rate * config.final_lr_fraction
@@ -160,9 +163,11 @@ def train_apg(
                 validate(iteration + 1)
             bar.set_postfix(loss=f"{loss.item():.4f}", best=f"{best[config.select_by]:.2f} mm")
         file_metadata = {"learner": "apg", "config": config.to_dict(), **(metadata or {})}
-        shape = (int(actor.observation_space.shape[0]), 2, list(config.net_arch))
-        save_policy(folder / "policy.pt", actor, *shape, file_metadata)
+        shape = (int(actor.observation_space.shape[0]), rollout.layout.n_commands, list(config.net_arch))
+        channels = members[0].channels
+        save_policy(folder / "policy.pt", actor, *shape, file_metadata, channels=channels)
         actor.load_state_dict(best_state)
-        path = save_policy(folder / BEST_POLICY, actor, *shape, {**file_metadata, "best_evaluation": best})
+        best_metadata = {**file_metadata, "best_evaluation": best}
+        path = save_policy(folder / BEST_POLICY, actor, *shape, best_metadata, channels=channels)
         seconds = time.perf_counter() - started
         return ApgResult(path, evaluations, best, seconds, loss.item())

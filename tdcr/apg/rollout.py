@@ -17,9 +17,9 @@ import torch
 from stable_baselines3.sac.policies import Actor
 
 from tdcr.apg.config import ApgConfig
+from tdcr.control.frames import FrameLayout, check_ensemble, layout
 from tdcr.envs.batched import tendon_limit_mm
 from tdcr.envs.evaluation import skew_sine
-from tdcr.envs.reach import FRAME_HIGH, FRAME_LOW
 from tdcr.experts.trajectories import TorchNarx, smooth_norm
 from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plant.coordinates import Workspace
@@ -34,14 +34,16 @@ def torch_frames(
     action: torch.Tensor,
     goal_n: torch.Tensor,
 ) -> torch.Tensor:
-    """:func:`tdcr.envs.reach.observation_frames` in PyTorch (differentiable; tested equal)."""
+    """:func:`tdcr.envs.reach.observation_frames` in PyTorch (differentiable; tested equal):
+    positions (..., n_outputs) mm, actions (..., n_commands), normalised goals (..., goal_width)."""
     position = (position_mm - low) / span
-    offset = goal_n - position
+    offset = goal_n - position[..., : goal_n.shape[-1]]
     distance = torch.sqrt((offset * offset).sum(-1, keepdim=True))
     direction = offset / distance.clamp_min(1e-12)
     frame = torch.cat([position, action, direction, distance], dim=-1)
+    shape = layout(position.shape[-1], action.shape[-1], goal_n.shape[-1])
     return torch.clamp(
-        frame, torch.as_tensor(FRAME_LOW, dtype=frame.dtype), torch.as_tensor(FRAME_HIGH, dtype=frame.dtype)
+        frame, torch.tensor(shape.low, dtype=frame.dtype), torch.tensor(shape.high, dtype=frame.dtype)
     )
 
 
@@ -53,17 +55,19 @@ def torch_rewards(
     weights: torch.Tensor,
     smoothing: float = 1e-6,
 ) -> torch.Tensor:
-    """:func:`tdcr.envs.reach.rewards` (unshaped) in PyTorch: −‖w ∘ (x − x_d)‖ normalised,
-    smoothed as −(√(‖·‖² + δ²) − δ) with δ = ``smoothing``: within δ of the reward, and
-    quadratic near the goal, so the gradient shrinks as the tip settles instead of keeping
-    its size (with the plain norm's constant-size gradient the policy chatters around the goal)."""
-    difference = (position_mm - low) / span - goal_n
+    """:func:`tdcr.envs.reach.rewards` (unshaped) in PyTorch: −‖w ∘ (x − x_d)‖ normalised over
+    the goal's coordinates, smoothed as −(√(‖·‖² + δ²) − δ) with δ = ``smoothing``: within δ
+    of the reward, and quadratic near the goal, so the gradient shrinks as the tip settles
+    instead of keeping its size (with the plain norm's constant-size gradient the policy
+    chatters around the goal)."""
+    difference = ((position_mm - low) / span)[..., : goal_n.shape[-1]] - goal_n
     return smoothing - torch.sqrt(((weights * difference) ** 2).sum(-1) + smoothing**2)
 
 
 @dataclass
 class Bank:
-    """Start commands and goal positions to draw episodes from (mm)."""
+    """Start commands (n, n_commands) and the goals where the tip settles at them (n,
+    goal_width) to draw episodes from (mm)."""
 
     commands_mm: np.ndarray
     positions_mm: np.ndarray
@@ -72,21 +76,35 @@ class Bank:
 def goal_bank(
     model: NarxModel, commands_mm: np.ndarray, positions_mm: np.ndarray, config: ApgConfig, rng
 ) -> Bank:
-    """The task's points plus ``goal_bank`` random commands over their range, settled on ``model``."""
+    """The task's points (commands and the tip's goals) plus ``goal_bank`` random commands over
+    their range, settled on ``model``."""
     extent = np.max(np.abs(commands_mm), axis=0)
-    extra = rng.uniform(-extent, extent, (config.goal_bank, 2))
+    extra = rng.uniform(-extent, extent, (config.goal_bank, commands_mm.shape[1]))
     settle = round(config.settle_s * TRACKER_RATE_HZ)
-    settled = settled_histories(model, extra, settle)[1][:, -1] if len(extra) else np.zeros((0, 3))
+    width = model.channels.goal_width
+    settled = (
+        settled_histories(model, extra, settle)[1][:, -1, :width] if len(extra) else np.zeros((0, width))
+    )
     return Bank(np.vstack([commands_mm, extra]), np.vstack([positions_mm, settled]))
 
 
 class ModelRollout:
-    """Differentiable closed-loop episodes of a policy on one or more NARX models."""
+    """Differentiable closed-loop episodes of a policy on one or more NARX models (of one set
+    of widths, the first's: :attr:`layout`), rewarded as the env rewards them, with the
+    optional ``joint_motion_penalty`` of the env's."""
 
     def __init__(
-        self, members: list[NarxModel], workspace: Workspace, weights: np.ndarray, config: ApgConfig
+        self,
+        members: list[NarxModel],
+        workspace: Workspace,
+        weights: np.ndarray,
+        config: ApgConfig,
+        joint_motion_penalty: float = 0.0,
     ) -> None:
         self.members, self.config = members, config
+        check_ensemble([model.channels for model in members])
+        self.layout = FrameLayout.of(members[0].channels)
+        self.joint_motion_penalty = joint_motion_penalty
         self.narx = [TorchNarx(model) for model in members]
         self.limit = tendon_limit_mm(members[0])
         self.member_limits = [tendon_limit_mm(model) for model in members]
@@ -107,7 +125,9 @@ class ModelRollout:
         return {
             "start": rng.integers(len(bank.commands_mm), size=n),
             "goal": goal,
-            "start_offset_mm": np.where(near[:, None], rng.uniform(-radius, radius, (n, 2)), 0.0),
+            "start_offset_mm": np.where(
+                near[:, None], rng.uniform(-radius, radius, (n, bank.commands_mm.shape[1])), 0.0
+            ),
             "near": near,
             "other_goal": rng.integers(len(bank.positions_mm), size=n),
             "blend": np.where(blended, rng.uniform(0.0, 0.5, n), 0.0),
@@ -128,12 +148,12 @@ class ModelRollout:
     def run(self, actor: Actor, bank: Bank, episodes: dict) -> torch.Tensor:
         """Rewards (B, H) of the policy's mean actions on the drawn episodes, differentiable."""
         config = self.config
-        n = config.batch
+        n, width = config.batch, self.layout.goal_width
         start = start_commands(bank, episodes)
         gain = torch.as_tensor(episodes["gain"])[:, None]
-        goal_n = (torch.as_tensor(episode_goals(bank, episodes)) - self.low) / self.span
+        goal_n = (torch.as_tensor(episode_goals(bank, episodes)) - self.low[:width]) / self.span[:width]
         groups = [np.flatnonzero(episodes["member"] == m) for m in range(len(self.members))]
-        lines, position = [], torch.zeros(n, 3, dtype=torch.float64)
+        lines, position = [], torch.zeros(n, self.layout.n_outputs, dtype=torch.float64)
         for m, (model, narx) in enumerate(zip(self.members, self.narx, strict=True)):
             commands, positions = settled_histories(
                 model, start[groups[m]] * episodes["gain"][groups[m], None], self.settle_steps
@@ -149,9 +169,9 @@ class ModelRollout:
         delay = torch.as_tensor(episodes["delay"])
         rows = torch.arange(n)
         limits = torch.as_tensor(self.member_limits)[torch.as_tensor(episodes["member"])][:, None]
-        start_n = (position - self.low) / self.span
+        start_n = ((position - self.low) / self.span)[:, :width]
         profile = torch.as_tensor(goal_profile(episodes.get("move", np.zeros(n)), config.horizon))
-        path = start_n[:, None] + profile[..., None] * (goal_n - start_n)[:, None]  # (B, H + 1, 3)
+        path = start_n[:, None] + profile[..., None] * (goal_n - start_n)[:, None]  # (B, H + 1, width)
         frame = torch_frames(self.low, self.span, position, action, path[:, 0])
         frames = frame[:, None, :].repeat(1, config.history, 1)
         rewards, previous_position, previous_action = [], position, action
@@ -160,15 +180,18 @@ class ModelRollout:
             action = mean_action(actor, frames.reshape(n, -1)).double()
             pending = torch.cat([(action * self.limit * gain)[None], pending[:-1]])
             sent = torch.clamp(pending[delay, rows], -limits, limits)
-            position = torch.empty(n, 3, dtype=torch.float64)
+            position = torch.empty(n, self.layout.n_outputs, dtype=torch.float64)
             for m, narx in enumerate(self.narx):
                 lines[m], position_m = narx.step(lines[m], sent[groups[m]])
                 position = position.index_put((torch.as_tensor(groups[m]),), position_m)
             reward = torch_rewards(self.low, self.span, position, goal_n, self.weights, config.smoothing)
             if config.motion_penalty or config.action_penalty:
-                motion = smooth_norm((position - previous_position) / self.span)
+                motion = smooth_norm(((position - previous_position) / self.span)[:, :width])
                 reward = reward - config.motion_penalty * motion
                 reward = reward - config.action_penalty * smooth_norm(action - previous_action)
+            if self.joint_motion_penalty:
+                joint = smooth_norm(((position - previous_position) / self.span)[:, width:])
+                reward = reward - self.joint_motion_penalty * joint
             rewards.append(reward)
             previous_position, previous_action = position, action
             frame = torch_frames(self.low, self.span, position, action, goal_n)

@@ -115,11 +115,12 @@ def train_apg_sim_expert(
         members,
         np.array(plain.description["points_commands_mm"]),
         np.array(plain.description["points_mm"]),
-        spec.reward_weights,
+        plain.reward_weights,
         config,
         folder,
         plain.evaluator,
         metadata={"spec": spec.to_dict(), "role": title},
+        joint_motion_penalty=spec.joint_motion_penalty,
     )
     learner = {"learner": "apg", "config": config.to_dict(), "seconds": result.seconds}
     return finish_sim_expert(
@@ -141,7 +142,8 @@ def lag_bound(reference_mm: np.ndarray, lag_steps: int) -> dict:
         [np.repeat(reference[:1], lag_steps, axis=0), reference[: len(reference) - lag_steps]]
     )
     zeros = np.zeros(len(reference))
-    return Rollout(reference, delayed, np.zeros((len(reference), 2)), zeros, STEPS_PER_GOAL).metrics()
+    no_actions = np.zeros((len(reference), 0))  # a tip that follows by itself: no controller
+    return Rollout(reference, delayed, no_actions, zeros, STEPS_PER_GOAL).metrics()
 
 
 def finish_sim_expert(

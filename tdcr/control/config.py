@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from tdcr.errors import TdcrError, check_field_types, check_finite_fields
+from tdcr.errors import TdcrError, check_field_types, check_finite_fields, is_finite_number
 
 
 class ConfigValueError(TdcrError):
@@ -27,11 +27,12 @@ class MpcConfig:
     move_weight: float = 0.05
     """Weight of the squared command change (normalised by the tendon limit) against the
     squared tracking error (normalised coordinates): damps ringing."""
-    tracking_weights: tuple[float, float, float] = (1.0, 1.0, 0.2)
-    """Per-axis weights of the tracking error. Two tendon pairs cannot place three coordinates:
-    on the plant z follows from x and y, so x and y lead (z at 0.2). With equal weights the
-    model's z gain, wrong on the plant, sets the x–y trade-off (twin: steady-state error 5.3
-    instead of 2.7 mm on the step reference)."""
+    tracking_weights: tuple[float, ...] = (1.0, 1.0, 0.2)
+    """Per-axis weights of the tracking error, one per goal coordinate (the controller refuses
+    another number; the default is the endoscope's x, y, z). Two tendon pairs cannot place
+    three coordinates: on the plant z follows from x and y, so x and y lead (z at 0.2). With
+    equal weights the model's z gain, wrong on the plant, sets the x–y trade-off (twin:
+    steady-state error 5.3 instead of 2.7 mm on the step reference)."""
     iterations: int = 6
     """Levenberg–Marquardt iterations per solve at most."""
     tolerance: float = 1e-9
@@ -63,8 +64,11 @@ class MpcConfig:
             )
         if self.budget_s is not None and not self.budget_s > 0:
             raise ValueError(f"budget_s must be > 0 or None. Got {self.budget_s}")
-        if len(self.tracking_weights) != 3 or min(self.tracking_weights) < 0:
-            raise ValueError(f"tracking_weights must be 3 numbers >= 0. Got {self.tracking_weights}")
+        weights = self.tracking_weights
+        if not (
+            isinstance(weights, tuple) and weights and all(is_finite_number(w) and w >= 0 for w in weights)
+        ):
+            raise ConfigValueError(f"tracking_weights must be a list of finite numbers >= 0. Got {weights!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -3,10 +3,13 @@ residual guide of a SAC run or a study arm (SAC then learns a correction on top 
 ``tdcr evaluate``, a residual agent's deployed policy.
 
 The file is JSON: the NARX model's path and SHA-256 (a model retrained under the same name is
-refused, not silently used), the :class:`~tdcr.control.MpcConfig` (with the action delay of
-the backend it was made for) and the workspace and tendon limit that the observations are
-normalised in. Everything a controller needs is in the file; nothing is taken from the run
-that loads it, which instead checks that the two agree (:func:`check_controller_fits`).
+refused, not silently used), the model's channels (the widths of the observations it reads),
+the :class:`~tdcr.control.MpcConfig` (with the action delay of the backend it was made for)
+and the workspace (per output name) and tendon limit that the observations are normalised
+in. Everything a controller needs is in the file; nothing is taken from the run that loads
+it, which instead checks that the two agree (:func:`check_controller_fits`). A file written
+before the channels were recorded is read as the endoscope's (2 commands, x, y, z) if its
+model has those widths, and refused otherwise.
 """
 
 from __future__ import annotations
@@ -16,15 +19,18 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.control.config import MpcConfig
+from tdcr.control.frames import FrameLayout, WidthError, check_widths
 from tdcr.control.mpc import MpcController
 from tdcr.errors import TdcrError, is_finite_number, refuse_unknown_keys
 from tdcr.io import file_digest, load_json_object, write_json_atomic
 from tdcr.plant.coordinates import Workspace
+from tdcr.plant.interface import Channels, endoscope_channels
 from tdcr.sysid.narx import NarxModel
 
 CONTROLLER_FORMAT = "tdcr-mpc-controller"
-CONTROLLER_KEYS = ("format", "model", "model_sha256", "config", "workspace_mm", "tendon_limit_mm")
-"""The entries of a controller file."""
+CONTROLLER_KEYS = ("format", "model", "model_sha256", "config", "workspace_mm", "tendon_limit_mm", "channels")
+"""The entries of a controller file (``channels`` missing from files written before it)."""
+EXPORT_AGAIN = "export it again (`tdcr mpc export`)"
 CONTROLLER_SUFFIX = ".json"
 """Controller files are ``.json``; policy files (networks) are ``.pt``."""
 
@@ -43,8 +49,17 @@ def save_mpc_controller(path: Path, model_path: Path, controller: MpcController)
         "model": str(Path(model_path).resolve()),
         "model_sha256": file_digest(model_path),
         "config": controller.config.to_dict(),
-        "workspace_mm": controller.workspace.to_dict(),
+        "workspace_mm": {
+            name: [float(low), float(high)]
+            for name, low, high in zip(
+                controller.channels.output_names,
+                controller.workspace.low_mm,
+                controller.workspace.high_mm,
+                strict=True,
+            )
+        },
         "tendon_limit_mm": controller.limit_mm,
+        "channels": controller.channels.to_dict(),
     }
     write_json_atomic(Path(path), payload)
     return Path(path)
@@ -60,35 +75,60 @@ def load_mpc_controller(path: Path) -> MpcController:
             "write one with `tdcr mpc export`"
         )
     refuse_unknown_keys(payload, CONTROLLER_KEYS, f"{path}: unknown entries")
-    missing = [key for key in CONTROLLER_KEYS if key not in payload]
+    missing = [key for key in CONTROLLER_KEYS if key not in payload and key != "channels"]
     if missing:
-        raise TdcrError(f"{path}: controller file misses {missing}; export it again (`tdcr mpc export`)")
+        raise TdcrError(f"{path}: controller file misses {missing}; {EXPORT_AGAIN}")
     model_path = Path(str(payload["model"]))
     if file_digest(model_path) != payload["model_sha256"]:
         raise TdcrError(
             f"controller file {path}: its model {model_path} is missing or has changed since "
-            "the controller was exported; export it again (`tdcr mpc export`)"
+            f"the controller was exported; {EXPORT_AGAIN}"
         )
+    model = NarxModel.load(model_path)
     try:
+        channels = recorded_channels(payload, model, path)
         config = dict(payload["config"])
         refuse_unknown_keys(config, MpcConfig.__dataclass_fields__, f"{path}: unknown MPC setting(s)")
         config["tracking_weights"] = tuple(config.get("tracking_weights", MpcConfig.tracking_weights))
         mpc = MpcConfig(**config)
-        workspace = Workspace.from_dict(payload["workspace_mm"])
-    except (TypeError, ValueError, AttributeError, KeyError) as error:
-        raise TdcrError(
-            f"{path}: bad controller setting ({error}); export it again (`tdcr mpc export`)"
-        ) from None
+        bounds = np.array([payload["workspace_mm"][name] for name in channels.output_names], dtype=float)
+        workspace = Workspace(bounds[:, 0], bounds[:, 1])
+    except WidthError:
+        raise
+    except (TypeError, ValueError, AttributeError, KeyError, IndexError) as error:
+        raise TdcrError(f"{path}: bad controller setting ({error}); {EXPORT_AGAIN}") from None
     limit = payload["tendon_limit_mm"]
     if not (is_finite_number(limit) and limit > 0):
         raise TdcrError(f"{path}: tendon_limit_mm must be a finite number > 0. Got {limit!r}")
-    return MpcController(NarxModel.load(model_path), mpc, workspace=workspace, tendon_limit_mm=float(limit))
+    try:
+        return MpcController(model, mpc, workspace=workspace, tendon_limit_mm=float(limit))
+    except WidthError as error:  # settings of other widths than the model's
+        raise WidthError(f"{path}: {error}; {EXPORT_AGAIN}") from None
+
+
+def recorded_channels(payload: dict, model: NarxModel, path: Path) -> Channels:
+    """The channels a controller file records, checked against its model's widths; for a file
+    written before they were recorded, the endoscope's if the model has its widths."""
+    if "channels" in payload:
+        channels = Channels.from_dict(payload["channels"])
+    elif FrameLayout.of(model.channels) == FrameLayout.of(endoscope_channels()):
+        channels = endoscope_channels()
+    else:
+        raise WidthError(
+            f"{path}: written before controller files recorded their widths, and its model is not the "
+            f"endoscope's (2 commands, 3 outputs); {EXPORT_AGAIN}"
+        )
+    check_widths(channels, model.channels, f"controller file {path}", EXPORT_AGAIN)
+    return channels
 
 
 def check_controller_fits(controller: MpcController, backend, source: str) -> None:
     """Refuse a controller made for another backend than ``backend`` (an env backend: its
-    ``workspace``, ``tendon_limit_mm`` and ``action_delay_steps``), whose observations it would
-    decode in the wrong coordinates or one frame off."""
+    ``channels``, ``workspace``, ``tendon_limit_mm`` and ``action_delay_steps``), whose
+    observations it would decode in the wrong widths or coordinates or one frame off."""
+    check_widths(
+        controller.channels, backend.channels, f"controller {source}", "export one for this backend's model"
+    )
     problems = []
     delay = controller.config.action_delay_steps
     if delay != backend.action_delay_steps:

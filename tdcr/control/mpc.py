@@ -1,8 +1,9 @@
 """Offset-free model-predictive control on the identified NARX model.
 
 At every tracker period (25 ms) the controller reads the reach environment's observation
-(10 stacked frames of tip position, previous action, goal direction and distance; the
-plant backend has already replaced invalid readings by eq. 3.7's extrapolation), and
+(10 stacked frames of tracked positions, previous action, goal direction and distance,
+:mod:`tdcr.control.frames`, of the model's widths; the plant backend has already replaced
+invalid readings by eq. 3.7's extrapolation), and
 
 1. rebuilds the model's delay line from it: the last 10 positions and the commands sent
    between them (with ``action_delay_steps`` = 1, the plant backend's synchronisation, the
@@ -12,7 +13,8 @@ plant backend has already replaced invalid readings by eq. 3.7's extrapolation),
    (standard offset-free MPC: at a steady state the predictions equal the measurement,
    so a static model bias on the plant does not become a steady-state error);
 3. solves, for the next ``horizon`` commands ``u``, the box- and rate-constrained least
-   squares (normalised coordinates, like the reward)
+   squares (normalised coordinates, like the reward; x̂ the predicted goal coordinates, the
+   tip's, of the prediction of every output)
 
        min Σ_t ‖w ∘ (x̂_t + d − x_goal)/span‖² + move_weight · Σ_t ‖(u_t − u_{t−1})/limit‖²,
        |u_t| ≤ limit,  |u_t − u_{t−1}| ≤ max_step_mm,
@@ -27,8 +29,8 @@ The predictions are the NARX free run of :class:`tdcr.sysid.narx.BatchNarxSimula
 project's one NumPy forward pass). Its Jacobian in the inputs comes from the same batched
 run: the free run is piecewise affine in its inputs (ReLU hidden layer, linear output,
 linear feedback), so a forward difference is exact wherever no hidden unit changes its
-activity within the step (``difference_mm`` = 1e-4 mm), and all 2·H columns plus the base
-run are one batched simulation (0.5 ms for H = 20 on one core).
+activity within the step (``difference_mm`` = 1e-4 mm), and all n_u·H columns plus the
+base run are one batched simulation (0.5 ms for n_u = 2, H = 20 on one core).
 
 A solve is given ``budget_s`` of wall-clock time (``None``: unlimited, deterministic). The
 result of an iteration that ends after the budget is not used; if not even the first
@@ -49,12 +51,10 @@ from collections.abc import Callable
 import numpy as np
 
 from tdcr.control.config import MpcConfig, MpcStats
+from tdcr.control.frames import FrameLayout, WidthError, check_workspace, goal_to_mm
 from tdcr.plant.coordinates import Workspace
-from tdcr.sysid.narx import N_INPUTS, N_OUTPUTS, BatchNarxSimulator, NarxModel, model_workspace
+from tdcr.sysid.narx import BatchNarxSimulator, NarxModel, model_workspace
 
-FRAME_SIZE = 9
-"""Values per observation frame of the reach env: position 3, previous action 2, direction 3,
-distance 1 (``tdcr.envs.reach.FRAME``; checked equal by the tests)."""
 RATE_MARGIN = 1e-6
 """Relative margin kept below the rate limit, so that float32 actions never exceed it."""
 
@@ -62,7 +62,7 @@ RATE_MARGIN = 1e-6
 def sequence_from_increments(
     previous_mm: np.ndarray, increments_mm: np.ndarray, limit_mm: float, rate_mm: float
 ):
-    """Commands ``u_t = clip(u_{t−1} + clip(δ_t, ±rate), ±limit)`` (B, H, 2) from ``u_{−1}`` (B, 2).
+    """Commands ``u_t = clip(u_{t−1} + clip(δ_t, ±rate), ±limit)`` (B, H, n_u) from ``u_{−1}`` (B, n_u).
 
     Each command stays within ±limit and moves by at most ``rate`` from the one before
     (clipping towards an interval that holds ``u_{t−1}`` never lengthens the step).
@@ -80,8 +80,9 @@ class MpcController:
     """Receding-horizon control of reach-env observations; see the module docstring.
 
     Args:
-        model: the identified NARX model (the prediction model).
-        config: :class:`MpcConfig`.
+        model: the identified NARX model (the prediction model); its widths are the
+            controller's (:attr:`channels`, :attr:`layout`).
+        config: :class:`MpcConfig` (its ``tracking_weights`` one per goal coordinate).
         workspace: the coordinates the observations are normalised in (default: the model's,
             which is the plant's workspace recorded with the identification run).
         tendon_limit_mm: command bound (default: the model's input range, as the model env).
@@ -98,14 +99,26 @@ class MpcController:
     ) -> None:
         self.model = model
         self.config = config or MpcConfig()
+        self.channels = model.channels
+        """The model's commands and outputs: the widths of the observations it reads."""
+        self.layout = FrameLayout.of(self.channels)
         self.workspace = workspace or model_workspace(model)
+        check_workspace(self.channels, self.workspace, "MPC")
+        goal = self.channels.output_names[: self.layout.goal_width]
+        if len(self.config.tracking_weights) != len(goal):
+            raise WidthError(
+                f"MPC tracking_weights has {len(self.config.tracking_weights)} weights; the model's goal has "
+                f"{len(goal)} coordinates ({', '.join(goal)}): give one weight each"
+            )
         norm = model.normaliser
         self.limit_mm = float(tendon_limit_mm or np.max(np.abs(np.concatenate([norm.u_min, norm.u_max]))))
         self.rate_mm = min(self.config.max_step_mm, 2 * self.limit_mm) * (1 - RATE_MARGIN)
         self.depth = model.structure.max_delay
         self.clock = clock
         self.stats = MpcStats()
-        self._weights = np.asarray(self.config.tracking_weights, dtype=float) / self.workspace.span_mm
+        self._weights = (
+            np.asarray(self.config.tracking_weights, dtype=float) / self.workspace.span_mm[: len(goal)]
+        )
         self._y_span = norm.y_max - norm.y_min
         self._simulators: dict[int, BatchNarxSimulator] = {}
         self._state: dict[str, np.ndarray] | None = None
@@ -117,27 +130,31 @@ class MpcController:
         return max(self.depth, self.depth - 1 + self.config.action_delay_steps)
 
     def parse(self, observations: np.ndarray) -> dict[str, np.ndarray]:
-        """Seed commands (B, D−1, 2), positions (B, D, 3), oldest first, pending commands
-        (B, delay, 2), the last decided command (B, 2) (mm) and the goal (B, 3) mm."""
+        """Seed commands (B, D−1, n_u), positions (B, D, n_y), oldest first, pending commands
+        (B, delay, n_u), the last decided command (B, n_u) (mm) and the goal (B, goal_width) mm."""
         observations = np.asarray(observations, dtype=float)
-        if observations.ndim != 2 or observations.shape[1] % FRAME_SIZE:
+        layout = self.layout
+        if observations.ndim != 2 or observations.shape[1] % layout.size:
             raise ValueError(
-                f"observations must be (B, frames × {FRAME_SIZE}) reach-env observations. "
+                f"observations must be (B, frames × {layout.size}) reach-env observations. "
                 f"Got shape {observations.shape}"
             )
-        frames = observations.reshape(len(observations), -1, FRAME_SIZE)  # newest first
+        frames = observations.reshape(len(observations), -1, layout.size)  # newest first
         delay = self.config.action_delay_steps
         if frames.shape[1] < self.frames_needed():
             raise ValueError(
                 f"the observation stacks {frames.shape[1]} frames; MPC on this model needs "
                 f"{self.frames_needed()} (delays {self.depth}, action delay {delay})"
             )
-        positions = self.workspace.to_mm(frames[:, : self.depth, 0:3])[:, ::-1]
-        decided = frames[:, :, 3:5] * self.limit_mm  # decided[:, i] = a_{k−1−i}
+        positions = self.workspace.to_mm(frames[:, : self.depth, layout.positions])[:, ::-1]
+        decided = frames[:, :, layout.action] * self.limit_mm  # decided[:, i] = a_{k−1−i}
         # The command sent after reading k−j is a_{k−j−delay}; seeds: j = 1..D−1, oldest first.
         commands = decided[:, delay : delay + self.depth - 1][:, ::-1]
         pending = decided[:, :delay][:, ::-1]
-        goal = self.workspace.to_mm(frames[:, 0, 0:3] + frames[:, 0, 5:8] * frames[:, 0, 8:9])
+        now = frames[:, 0]
+        goal = goal_to_mm(
+            self.workspace, now[:, : layout.goal_width] + now[:, layout.direction] * now[:, layout.distance]
+        )
         return {
             "commands": commands,
             "positions": positions,
@@ -154,23 +171,26 @@ class MpcController:
         return self._simulators[n]
 
     def predict(self, parsed: dict, disturbance_mm: np.ndarray, commands_mm: np.ndarray) -> np.ndarray:
-        """Predicted positions (B, K, delay + H, 3) mm for K sequences of commands (B, K, H, 2) mm."""
+        """Predicted positions (B, K, delay + H, n_y) mm for K sequences of commands (B, K, H, n_u) mm."""
         batch, k = commands_mm.shape[:2]
+        n_u, n_y = self.layout.n_commands, self.layout.n_outputs
         pending = np.broadcast_to(parsed["pending"][:, None], (batch, k, *parsed["pending"].shape[1:]))
-        inputs = np.concatenate([pending, commands_mm], axis=2).reshape(batch * k, -1, N_INPUTS)
+        inputs = np.concatenate([pending, commands_mm], axis=2).reshape(batch * k, -1, n_u)
         simulator = self._simulator(batch * k)
         simulator.reset(np.repeat(parsed["commands"], k, axis=0), np.repeat(parsed["positions"], k, axis=0))
         offset = np.repeat(disturbance_mm / self._y_span, k, axis=0)
-        positions = np.empty((batch * k, inputs.shape[1], N_OUTPUTS))
+        positions = np.empty((batch * k, inputs.shape[1], n_y))
         for t in range(inputs.shape[1]):
             positions[:, t] = simulator.step(inputs[:, t], offset)
-        return positions.reshape(batch, k, -1, N_OUTPUTS)
+        return positions.reshape(batch, k, -1, n_y)
 
     def _residuals(self, positions_mm: np.ndarray, goal_mm: np.ndarray) -> np.ndarray:
-        """Weighted tracking residuals (..., 3·(delay + H)), normalised coordinates."""
-        shape = positions_mm.shape
-        goal = goal_mm.reshape(goal_mm.shape[0], *([1] * (len(shape) - 2)), N_OUTPUTS)
-        return ((positions_mm - goal) * self._weights).reshape(*shape[:-2], -1)
+        """Weighted tracking residuals (..., goal_width·(delay + H)) of the predicted goal
+        coordinates, normalised coordinates."""
+        width = self.layout.goal_width
+        shape = positions_mm[..., :width].shape
+        goal = goal_mm.reshape(goal_mm.shape[0], *([1] * (len(shape) - 2)), width)
+        return ((positions_mm[..., :width] - goal) * self._weights).reshape(*shape[:-2], -1)
 
     def _costs(self, residuals: np.ndarray, increments_mm: np.ndarray) -> np.ndarray:
         moves = (increments_mm / self.limit_mm).reshape(*increments_mm.shape[:-2], -1)
@@ -178,30 +198,31 @@ class MpcController:
 
     # --- one solve ------------------------------------------------------------------------------
     def _jacobian(self, parsed, disturbance_mm, commands_mm) -> tuple[np.ndarray, np.ndarray]:
-        """Base predictions (B, T, 3) and ∂(tracking residuals)/∂u (B, 3T, 2H) by forward differences."""
+        """Base predictions (B, T, n_y) and ∂(tracking residuals)/∂u (B, goal_width·T, n_u·H) by
+        forward differences."""
         batch, horizon = commands_mm.shape[:2]
-        n = N_INPUTS * horizon
+        n = self.layout.n_commands * horizon
         h = self.config.difference_mm
-        perturbed = np.repeat(commands_mm[:, None], n + 1, axis=1)  # (B, 1 + 2H, H, 2)
+        perturbed = np.repeat(commands_mm[:, None], n + 1, axis=1)  # (B, 1 + n_u·H, H, n_u)
         flat = perturbed.reshape(batch, n + 1, n)
         flat[:, 1:] += h * np.eye(n)
         positions = self.predict(parsed, disturbance_mm, perturbed)
-        residuals = self._residuals(positions, parsed["goal"])  # (B, 1 + 2H, 3T)
+        residuals = self._residuals(positions, parsed["goal"])  # (B, 1 + n_u·H, goal_width·T)
         jacobian = (residuals[:, 1:] - residuals[:, :1]).transpose(0, 2, 1) / h
         return positions[:, 0], jacobian
 
     def _solve(self, parsed, disturbance_mm, warm_mm, started: float):
         """Projected LM from the (feasible) warm start.
 
-        Returns commands (B, H, 2), their predictions (B, delay + H, 3), accepted iterations
+        Returns commands (B, H, n_u), their predictions (B, delay + H, n_y), accepted iterations
         (B,) and whether the first iteration missed the budget (then the commands are the warm start).
         """
         config, batch = self.config, len(warm_mm)
-        horizon = warm_mm.shape[1]
+        horizon, n_u = warm_mm.shape[1], self.layout.n_commands
         previous = parsed["previous"]
         # Cumulative-sum map δ → u (per channel) of the linearised sequence.
         lower = np.tril(np.ones((horizon, horizon)))
-        cumulative = np.kron(lower, np.eye(N_INPUTS))
+        cumulative = np.kron(lower, np.eye(n_u))
         commands = warm_mm
         best, iterations = None, np.zeros(batch, dtype=int)
         damping = np.full(batch, config.initial_damping)
@@ -221,8 +242,8 @@ class MpcController:
                     best = (commands.copy(), base.copy(), self._costs(residuals, increments))
                     if self._late(started):
                         return best[0], best[1], iterations, True
-                j_delta = jacobian @ cumulative  # (B, 3T, 2H)
-                normal = j_delta.transpose(0, 2, 1) @ j_delta + move * np.eye(N_INPUTS * horizon)
+                j_delta = jacobian @ cumulative  # (B, goal_width·T, n_u·H)
+                normal = j_delta.transpose(0, 2, 1) @ j_delta + move * np.eye(n_u * horizon)
                 gradient = j_delta.transpose(0, 2, 1) @ residuals[..., None] + move * increments.reshape(
                     batch, -1, 1
                 )
@@ -231,14 +252,14 @@ class MpcController:
             trials = []
             for factor in candidates:
                 shifted = normal + (damping * factor * scale)[:, None, None] * np.eye(normal.shape[1])
-                step = np.linalg.solve(shifted, gradient)[..., 0].reshape(batch, horizon, N_INPUTS)
+                step = np.linalg.solve(shifted, gradient)[..., 0].reshape(batch, horizon, n_u)
                 trials.append(
                     sequence_from_increments(previous, increments - step, self.limit_mm, self.rate_mm)
                 )
-            trial_commands = np.stack(trials, axis=1)  # (B, 3, H, 2)
+            trial_commands = np.stack(trials, axis=1)  # (B, candidates, H, n_u)
             trial_positions = self.predict(parsed, disturbance_mm, trial_commands)
             trial_increments = np.diff(
-                trial_commands, axis=2, prepend=np.repeat(previous[:, None, None], 3, axis=1)
+                trial_commands, axis=2, prepend=np.repeat(previous[:, None, None], len(candidates), axis=1)
             )
             trial_costs = self._costs(self._residuals(trial_positions, parsed["goal"]), trial_increments)
             if self._late(started):
@@ -283,7 +304,7 @@ class MpcController:
     # --- the policy -----------------------------------------------------------------------------
     @property
     def plan_mm(self) -> np.ndarray | None:
-        """The last solve's commands (B, H, 2) mm, the first of which was applied (None before)."""
+        """The last solve's commands (B, H, n_u) mm, the first of which was applied (None before)."""
         return None if self._state is None else self._state["commands"].copy()
 
     def reset(self) -> None:
@@ -295,12 +316,12 @@ class MpcController:
         state = self._state
         if state is None or state["observation"].shape != observations.shape:
             return np.zeros(len(observations), dtype=bool)
-        frames = observations.reshape(len(observations), -1, FRAME_SIZE)
-        before = state["observation"].reshape(len(observations), -1, FRAME_SIZE)
+        frames = observations.reshape(len(observations), -1, self.layout.size)
+        before = state["observation"].reshape(len(observations), -1, self.layout.size)
         return np.all(frames[:, 1:] == before[:, :-1], axis=(1, 2))
 
     def _one_step(self, state: dict, parsed: dict) -> np.ndarray:
-        """The last solve's prediction of the position now measured (B, 3) mm, for the command
+        """The last solve's prediction of the positions now measured (B, n_y) mm, for the command
         that really produced it (the pending one, or the action applied, whoever chose it)."""
         before = state["parsed"]
         first = before["pending"][:, 0] if self.config.action_delay_steps else parsed["previous"]
@@ -309,14 +330,14 @@ class MpcController:
         return simulator.step(first, state["disturbance"] / self._y_span)
 
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
-        """Actions (B, 2) in [−1, 1] for observations (B, frames × 9) of B environments."""
+        """Actions (B, n_u) in [−1, 1] for observations (B, frames × frame size) of B environments."""
         started, cpu_started = self.clock(), time.thread_time()
         observations = np.asarray(observations, dtype=np.float32)
         parsed = self.parse(observations)
         batch, horizon = len(observations), self.config.horizon
         continuing = self._continuing(observations)
         hold = np.repeat(parsed["previous"][:, None], horizon, axis=1)
-        disturbance = np.zeros((batch, N_OUTPUTS))
+        disturbance = np.zeros((batch, self.layout.n_outputs))
         warm = hold
         if np.any(continuing):
             state = self._state
@@ -340,7 +361,7 @@ class MpcController:
                 failed = True
         if failed:
             commands, iterations, overrun = warm, np.zeros(batch, dtype=int), False
-            disturbance = np.zeros((batch, N_OUTPUTS))
+            disturbance = np.zeros((batch, self.layout.n_outputs))
         self.stats.failures += int(failed)
         self.stats.overruns += int(overrun)
         self._state = {
@@ -355,5 +376,5 @@ class MpcController:
         return (commands[:, 0] / self.limit_mm).astype(np.float32)
 
     def __call__(self, observation: np.ndarray) -> np.ndarray:
-        """The action (2,) in [−1, 1] for one observation: a policy for the evaluation protocol."""
+        """The action (n_u,) in [−1, 1] for one observation: a policy for the evaluation protocol."""
         return self.act_batch(np.asarray(observation)[None])[0]

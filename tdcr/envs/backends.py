@@ -1,6 +1,6 @@
 """Dynamics behind the environment: the NARX model or any :class:`Plant`.
 
-A backend turns tendon commands (mm) into tip positions (mm), one tracker period at a
+A backend turns motor commands (mm) into tracked positions (mm), one tracker period at a
 time, and always returns a usable position: on the plant an invalid reading is either
 extrapolated online (thesis eq. 3.7, clipped to the workspace) or skipped until a valid
 one arrives ("valid only", a varying rate), as the thesis did for its two kinds of policy.
@@ -16,7 +16,8 @@ from typing import Literal
 
 import numpy as np
 
-from tdcr.plant import Plant, PlantError
+from tdcr.control.frames import check_ensemble, check_workspace
+from tdcr.plant import Channels, Plant, PlantError
 from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plant.coordinates import Workspace
 from tdcr.plant.safety import SafeStop, safe_plant
@@ -50,11 +51,23 @@ class BackendStep:
     the reset's: the transition ends where the action led."""
 
 
+def neutral_or(command_mm: np.ndarray | None, channels: Channels) -> np.ndarray:
+    """``command_mm`` as a float array, or the neutral command (0 mm on every motor)."""
+    return np.zeros(channels.n_commands) if command_mm is None else np.asarray(command_mm, dtype=float)
+
+
 class Backend(abc.ABC):
-    """Commands in, positions out, one tracker period at a time."""
+    """Commands in, positions out, one tracker period at a time.
+
+    Its :attr:`channels` say how many commands it takes and outputs it gives (the plant's or
+    the model's); the environment takes every width from them.
+    """
 
     workspace: Workspace
+    """Normalised coordinates of every output (one axis per output)."""
     tendon_limit_mm: float
+    channels: Channels
+    """Commands, tendons and outputs of the dynamics."""
     rate_hz: float = TRACKER_RATE_HZ
 
     def __init__(self, action_delay_steps: int) -> None:
@@ -90,7 +103,7 @@ class Backend(abc.ABC):
 
     @abc.abstractmethod
     def step(self, command_mm: np.ndarray) -> BackendStep:
-        """Apply a command (tendons A, B in mm), return the next position."""
+        """Apply a command (one per motor of :attr:`channels`, mm), return the next position."""
 
 
 class NarxBackend(Backend):
@@ -109,23 +122,25 @@ class NarxBackend(Backend):
     ) -> None:
         super().__init__(action_delay_steps)
         self.model = model
+        self.channels = model.channels
         self.simulator = NarxSimulator(model)
         self.tendon_limit_mm = float(
             np.max(np.abs(np.column_stack([model.normaliser.u_min, model.normaliser.u_max])))
         )
         self.workspace = workspace or model_workspace(model)
+        check_workspace(self.channels, self.workspace, "the NARX model backend")
         self.settle_steps = round(settle_s * self.rate_hz)
-        self._settled: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+        self._settled: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
 
     def settled_state(self, command_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Delay-line contents after holding ``command_mm`` from rest (cached per command)."""
-        key = (float(command_mm[0]), float(command_mm[1]))
+        key = tuple(float(c) for c in command_mm)
         if key not in self._settled:
             self._settled[key] = settled_history(self.model, np.array(key), self.settle_steps)
         return self._settled[key]
 
     def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
-        start = np.zeros(2) if start_command_mm is None else np.asarray(start_command_mm, dtype=float)
+        start = neutral_or(start_command_mm, self.channels)
         commands, positions = self.settled_state(start)
         self.simulator.reset(commands, positions)
         self._reset_delay(start)
@@ -170,8 +185,10 @@ class RandomisedNarxBackend(Backend):
             gain_spread,
             rng,
         )
+        check_ensemble([member.channels for member in members])
         self.workspace = members[0].workspace
         self.tendon_limit_mm = members[0].tendon_limit_mm
+        self.channels = members[0].channels
         self.member, self.gain = members[0], 1.0
         self._nominal = NarxBackend(
             members[0].model, settle_s=members[0].settle_steps / members[0].rate_hz, workspace=self.workspace
@@ -224,7 +241,9 @@ class PlantBackend(Backend):
             raise ValueError(f"invalid_mode must be 'extrapolate' or 'valid_only'. Got {invalid_mode!r}")
         self.plant = safe_plant(plant)
         limits = plant.limits
+        self.channels = limits.channels
         self.workspace = Workspace.from_dict(limits.workspace_mm)
+        check_workspace(self.channels, self.workspace, "the plant backend")
         self.tendon_limit_mm = limits.tendon_limit_mm
         self.rate_hz = limits.rate_hz
         self.invalid_mode = invalid_mode
@@ -246,7 +265,7 @@ class PlantBackend(Backend):
 
     def reset(self, start_command_mm: np.ndarray | None) -> BackendStep:
         reading = self.plant.reset()
-        start = np.zeros(2) if start_command_mm is None else np.asarray(start_command_mm, dtype=float)
+        start = neutral_or(start_command_mm, self.channels)
         if start_command_mm is not None:
             reading = self.plant.hold(start, self.settle_s)
         self.extrapolator.reset()

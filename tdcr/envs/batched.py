@@ -27,7 +27,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from tdcr.envs.reach import FRAME, FRAME_HIGH, FRAME_LOW, observation_frames, rewards
+from tdcr.control.frames import FrameLayout, check_ensemble, check_workspace
+from tdcr.envs.reach import check_goal_width, check_joint_penalty, observation_frames, rewards
 from tdcr.envs.tasks import GlobalTask, LocalTask
 from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.plant.coordinates import Workspace
@@ -61,7 +62,11 @@ class BatchReachEnv(VecEnv):
         randomisation_seed: env ``i``'s randomisation generator is seeded ``randomisation_seed + i``.
         motion_penalty: the optional reward shaping of ``ReachEnv``: weight of the tip's motion.
         action_penalty: the optional reward shaping of ``ReachEnv``: weight of the action's change.
+        joint_motion_penalty: ``ReachEnv``'s: weight of the joint sensor's motion.
         workspace: normalised coordinates (default: the first member's).
+
+    Its widths (:attr:`channels`, :attr:`layout`) are the first member's; every member must
+    have the same.
     """
 
     def __init__(
@@ -79,6 +84,7 @@ class BatchReachEnv(VecEnv):
         motion_penalty: float = 0.0,
         action_penalty: float = 0.0,
         workspace: Workspace | None = None,
+        joint_motion_penalty: float = 0.0,
     ) -> None:
         if not members:
             raise ValueError("a batched env needs at least one NARX model")
@@ -91,15 +97,24 @@ class BatchReachEnv(VecEnv):
                 "delays must be >= 0 and gain_spread in [0, 1). "
                 f"Got {action_delay_steps}, {max_delay_steps}, {gain_spread}"
             )
+        self.channels = members[0].channels
+        """The first member's commands, tendons and outputs (every width of the env)."""
+        check_ensemble([member.channels for member in members])
+        self.layout = layout = FrameLayout.of(self.channels)
+        check_joint_penalty(layout, self.channels.output_names, joint_motion_penalty)
+        check_goal_width(task, layout, self.channels.output_names)
         observation_space = spaces.Box(
-            np.tile(FRAME_LOW, history), np.tile(FRAME_HIGH, history), dtype=np.float32
+            np.tile(layout.low, history), np.tile(layout.high, history), dtype=np.float32
         )
-        super().__init__(n_envs, observation_space, spaces.Box(-1.0, 1.0, (2,), dtype=np.float32))
+        action_space = spaces.Box(-1.0, 1.0, (layout.n_commands,), dtype=np.float32)
+        super().__init__(n_envs, observation_space, action_space)
         self.members = list(members)
         self.randomised = len(self.members) > 1 or max_delay_steps > 0 or gain_spread > 0
         self.max_delay_steps, self.gain_spread = max_delay_steps, gain_spread
         self.history, self.motion_penalty, self.action_penalty = history, motion_penalty, action_penalty
+        self.joint_motion_penalty = joint_motion_penalty
         self.workspace = workspace or model_workspace(self.members[0])
+        check_workspace(self.channels, self.workspace, "the batched env")
         self.tendon_limit_mm = tendon_limit_mm(self.members[0])
         self.settle_steps = round(settle_s * TRACKER_RATE_HZ)
         self.episode_steps = task.episode_steps
@@ -110,15 +125,15 @@ class BatchReachEnv(VecEnv):
         self._task_rngs = [np.random.default_rng(seed + i) for i in range(n_envs)]
         self._draw_rngs = [np.random.default_rng(randomisation_seed + i) for i in range(n_envs)]
         depth = max(action_delay_steps, max_delay_steps) + 1
-        self._pending = np.zeros((depth, n_envs, 2))
+        self._pending = np.zeros((depth, n_envs, layout.n_commands))
         """Commands decided 0, 1, ... steps ago (gain applied), per env."""
         self.member = np.zeros(n_envs, dtype=int)
         self.delay = np.full(n_envs, action_delay_steps)
         self.gain = np.ones(n_envs)
-        self._frames = np.zeros((n_envs, history, FRAME), dtype=np.float32)
-        self._goals = np.zeros((n_envs, 3))
-        self._positions = np.zeros((n_envs, 3))
-        self._actions = np.zeros((n_envs, 2))
+        self._frames = np.zeros((n_envs, history, layout.size), dtype=np.float32)
+        self._goals = np.zeros((n_envs, layout.goal_width))
+        self._positions = np.zeros((n_envs, layout.n_outputs))
+        self._actions = np.zeros((n_envs, layout.n_commands))
         self._steps = np.zeros(n_envs, dtype=int)
         self._returns = np.zeros(n_envs)
         self._requested: np.ndarray | None = None
@@ -127,7 +142,7 @@ class BatchReachEnv(VecEnv):
     # --- episodes ------------------------------------------------------------------------------
     def _reset_envs(self, index: np.ndarray) -> None:
         """Start new episodes in envs ``index``: task draw, randomisation draw, settled start."""
-        starts = np.zeros((len(index), 2))
+        starts = np.zeros((len(index), self.layout.n_commands))
         for k, i in enumerate(index):
             start = self._tasks[i].reset(self._task_rngs[i])
             if self.randomised:
@@ -136,7 +151,7 @@ class BatchReachEnv(VecEnv):
                 self.delay[i] = int(rng.integers(self.max_delay_steps + 1))
                 self.gain[i] = float(rng.uniform(1 - self.gain_spread, 1 + self.gain_spread))
             self._goals[i] = self._tasks[i].goal_mm(0)
-            starts[k] = np.zeros(2) if start is None else start
+            starts[k] = 0.0 if start is None else start
         self._actions[index] = starts / self.tendon_limit_mm
         sent = starts * self.gain[index, None]
         self._pending[:, index] = sent
@@ -165,8 +180,9 @@ class BatchReachEnv(VecEnv):
     # --- stepping ------------------------------------------------------------------------------
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions, dtype=float)
-        if actions.shape != (self.num_envs, 2):
-            raise ValueError(f"actions must have shape ({self.num_envs}, 2). Got {actions.shape}")
+        expected = (self.num_envs, self.layout.n_commands)
+        if actions.shape != expected:
+            raise ValueError(f"actions must have shape {expected}. Got {actions.shape}")
         if not np.all(np.isfinite(actions)):
             raise ValueError("actions must be finite; nothing was sent")
         self._requested = np.clip(actions, -1.0, 1.0)
@@ -182,7 +198,7 @@ class BatchReachEnv(VecEnv):
         if len(self.members) == 1:
             positions = self._simulators[0].step(sent)
         else:
-            positions = np.empty((self.num_envs, 3))
+            positions = np.empty((self.num_envs, self.layout.n_outputs))
             for m, simulator in enumerate(self._simulators):
                 stepped = simulator.step(sent)
                 positions[self.member == m] = stepped[self.member == m]
@@ -196,6 +212,7 @@ class BatchReachEnv(VecEnv):
             self._actions,
             self.motion_penalty,
             self.action_penalty,
+            self.joint_motion_penalty,
         ).astype(np.float32)
         self._frames[:, 1:] = self._frames[:, :-1]
         self._frames[:, 0] = observation_frames(self.workspace, positions, action, self._goals)

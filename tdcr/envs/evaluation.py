@@ -81,7 +81,9 @@ class Rollout:
     """One evaluation rollout."""
 
     reference_mm: np.ndarray
+    """Goals (T, goal_width): the tip's coordinates."""
     positions_mm: np.ndarray
+    """Every tracked coordinate (T, n_outputs), the tip's first."""
     actions: np.ndarray
     rewards: np.ndarray
     steps_per_goal: int
@@ -90,10 +92,17 @@ class Rollout:
     safe_stops: int = 0
     """Safe stops of the plant's safety layer during the rollout: each reset the plant to
     neutral, and the rollout went on from there (what the tip really did)."""
+    goal_names: tuple[str, ...] = ()
+    """Names of the goal's coordinates (the backend's outputs), for plots; () for none."""
+
+    @property
+    def tip_mm(self) -> np.ndarray:
+        """The tip's path (T, goal_width): the positions' goal coordinates."""
+        return self.positions_mm[:, : self.reference_mm.shape[1]]
 
     @property
     def errors_mm(self) -> np.ndarray:
-        return np.linalg.norm(self.positions_mm - self.reference_mm, axis=1)
+        return np.linalg.norm(self.tip_mm - self.reference_mm, axis=1)
 
     def metrics(self) -> dict:
         """Tracking metrics (mm), each defined once here.
@@ -111,18 +120,19 @@ class Rollout:
         n_goals = len(errors) // self.steps_per_goal
         slots = [slice(g * self.steps_per_goal, (g + 1) * self.steps_per_goal) for g in range(n_goals)]
         steady = [errors[s][-SETTLE_WINDOW:].mean() for s in slots]
-        speeds = np.linalg.norm(np.diff(self.positions_mm, axis=0), axis=1) * self.rate_hz
+        tip = self.tip_mm
+        speeds = np.linalg.norm(np.diff(tip, axis=0), axis=1) * self.rate_hz
         oscillation = [np.sqrt(np.mean(speeds[s.stop - OSCILLATION_WINDOW : s.stop - 1] ** 2)) for s in slots]
         overshoot = []
         for g, s in enumerate(slots):
             goal = self.reference_mm[s.stop - 1]
-            start = self.positions_mm[s.start - 1] if g > 0 else self.positions_mm[0]
+            start = tip[s.start - 1] if g > 0 else tip[0]
             direction = goal - start
             length = np.linalg.norm(direction)
             if length < 1e-9:
                 overshoot.append(0.0)
                 continue
-            past = (self.positions_mm[s] - goal) @ (direction / length)
+            past = (tip[s] - goal) @ (direction / length)
             overshoot.append(float(max(0.0, past.max())))
         return {
             "mean_error_mm": float(errors.mean()),
@@ -136,19 +146,21 @@ class Rollout:
 
 
 Policy = Callable[[np.ndarray], np.ndarray]
-"""Observation → action in [-1, 1]² (deterministic)."""
+"""Observation → action in [-1, 1] per motor (deterministic)."""
 
 
 def rollout(
     policy: Policy,
     backend: Backend,
     reference_mm: np.ndarray,
-    reward_weights=(1.0, 1.0, 1.0),
+    reward_weights=None,
     steps_per_goal: int = STEPS_PER_GOAL,
     **env_kwargs,
 ) -> Rollout:
-    """Follow ``reference_mm`` from the neutral pose with ``policy``."""
-    env = ReachEnv(backend, TrackTask(reference_mm, reward_weights=np.asarray(reward_weights)), **env_kwargs)
+    """Follow ``reference_mm`` (T, goal_width) from the neutral pose with ``policy``
+    (``reward_weights``: one per goal coordinate; None: all 1)."""
+    weights = None if reward_weights is None else np.asarray(reward_weights)
+    env = ReachEnv(backend, TrackTask(reference_mm, reward_weights=weights), **env_kwargs)
     # Unseeded: a seeded reset would return the twin to its initial state, and an evaluator
     # shares the training plant, whose memory it must keep (the track task draws nothing).
     observation, _ = env.reset()
@@ -168,24 +180,28 @@ def rollout(
         steps_per_goal,
         backend.rate_hz,
         safe_stops,
+        backend.channels.output_names[: backend.channels.goal_width],
     )
 
 
 def plot_rollout(result: Rollout, path: Path, title: str) -> Path:
-    """x, y, z against the reference and the error norm (figs. 4.11, 4.12)."""
+    """Each goal coordinate (the endoscope's x, y, z) against the reference and the error
+    norm (figs. 4.11, 4.12)."""
     from tdcr.plotting import new_figure, save_figure
 
-    figure, axes = new_figure(4, 1, width_in=9, height_in=8)
+    width = result.reference_mm.shape[1]
+    names = result.goal_names or tuple(f"goal {i + 1}" for i in range(width))
+    figure, axes = new_figure(width + 1, 1, width_in=9, height_in=2 * (width + 1))
     t = np.arange(len(result.positions_mm)) / result.rate_hz
-    for i, axis in enumerate("xyz"):
+    for i, axis in enumerate(names):
         axes[i].plot(t, result.reference_mm[:, i], "k--", lw=0.8, label="reference")
-        axes[i].plot(t, result.positions_mm[:, i], lw=0.9, label="tip")
+        axes[i].plot(t, result.tip_mm[:, i], lw=0.9, label="tip")
         axes[i].set_ylabel(f"{axis} (mm)")
         axes[i].grid(alpha=0.3)
     metrics = result.metrics()
-    axes[3].plot(t, result.errors_mm, color="C3", lw=0.8)
-    axes[3].set(ylabel="error (mm)", xlabel="time (s)")
-    axes[3].grid(alpha=0.3)
+    axes[width].plot(t, result.errors_mm, color="C3", lw=0.8)
+    axes[width].set(ylabel="error (mm)", xlabel="time (s)")
+    axes[width].grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     axes[0].set_title(
         f"{title}: RMS {metrics['rms_error_mm']:.1f} mm, steady state "
@@ -197,7 +213,7 @@ def plot_rollout(result: Rollout, path: Path, title: str) -> Path:
 
 
 def goal_evaluator(
-    backend: Backend, goal_mm: np.ndarray, reward_weights=(1.0, 1.0, 1.0), steps: int = STEPS_PER_GOAL
+    backend: Backend, goal_mm: np.ndarray, reward_weights=None, steps: int = STEPS_PER_GOAL
 ) -> Callable[[Policy], dict]:
     """Evaluator of a local policy: one deterministic episode from neutral to ``goal_mm``.
 
@@ -218,7 +234,8 @@ class ReferenceEvaluator:
 
     backend: Backend
     reference_mm: np.ndarray
-    reward_weights: tuple[float, float, float] | np.ndarray = (1.0, 1.0, 1.0)
+    reward_weights: np.ndarray | None = None
+    """One per goal coordinate; None: all 1."""
     steps_per_goal: int = STEPS_PER_GOAL
 
     def __call__(self, policy: Policy) -> dict:
@@ -230,7 +247,7 @@ class ReferenceEvaluator:
 def reference_evaluator(
     backend: Backend,
     reference_mm: np.ndarray,
-    reward_weights=(1.0, 1.0, 1.0),
+    reward_weights=None,
     steps_per_goal: int = STEPS_PER_GOAL,
 ) -> ReferenceEvaluator:
     """Evaluator that follows a reference; ``score_mm`` is the RMS tracking error."""

@@ -1,7 +1,8 @@
 """Tasks: where each episode starts and which goal it pursues (the plant knows none of this).
 
 A task says, per episode, which tendon command the robot starts from (``None``: neutral)
-and the goal at every step, plus the reward's per-axis weights.
+and the goal at every step, plus the reward's per-axis weights. A goal is a point of the tip
+(the first sensor: the plant's ``goal_width`` leading outputs); the env checks that it fits.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ class Task(abc.ABC):
     """Start and goals of an episode."""
 
     reward_weights: np.ndarray
-    """Per-axis weights of the distance in the reward (1, 1, 1: plain −‖x − x_d‖)."""
+    """Per-axis weights of the distance in the reward, one per goal coordinate (all 1:
+    plain −‖x − x_d‖)."""
     episode_steps: int = EPISODE_STEPS
     """Steps per episode (200 = 5 s at 40 Hz); the env truncates there (never terminates)."""
 
@@ -34,10 +36,15 @@ class Task(abc.ABC):
         """Goal tip position (mm) at ``step`` of the current episode."""
 
 
-def _weights(values) -> np.ndarray:
-    weights = np.asarray(values, dtype=float)
-    if weights.shape != (3,) or np.any(weights < 0) or not np.any(weights > 0):
-        raise TdcrError(f"reward weights must be 3 non-negative numbers, not all 0. Got {values!r}")
+def _weights(values, goal: np.ndarray) -> np.ndarray:
+    """The reward weights ``values`` (None: all 1), one per coordinate of the goal ``goal``."""
+    width = np.shape(goal)[-1]
+    weights = np.ones(width) if values is None else np.asarray(values, dtype=float)
+    if weights.shape != (width,) or np.any(weights < 0) or not np.any(weights > 0):
+        raise TdcrError(
+            f"reward weights must be {width} non-negative numbers (one per goal coordinate), not all 0. "
+            f"Got {values!r}"
+        )
     return weights
 
 
@@ -46,14 +53,15 @@ class LocalTask(Task):
     """From the neutral pose (or a given start command) to one fixed goal (thesis: local policy)."""
 
     goal: np.ndarray
-    reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
+    reward_weights: np.ndarray | None = None
+    """One per goal coordinate; None: all 1."""
     episode_steps: int = EPISODE_STEPS
     start_command: np.ndarray | None = None
     """Tendon command to start from (``None``: neutral), e.g. to replay a demonstration."""
 
     def __post_init__(self) -> None:
         self.goal = np.asarray(self.goal, dtype=float)
-        self.reward_weights = _weights(self.reward_weights)
+        self.reward_weights = _weights(self.reward_weights, self.goal)
 
     def reset(self, rng: np.random.Generator) -> np.ndarray | None:
         return None if self.start_command is None else np.asarray(self.start_command, dtype=float)
@@ -71,7 +79,9 @@ class GlobalTask(Task):
 
     commands_mm: np.ndarray
     positions_mm: np.ndarray
-    reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
+    """Goals (n, goal_width): where the tip settles at each command."""
+    reward_weights: np.ndarray | None = None
+    """One per goal coordinate; None: all 1."""
     episode_steps: int = EPISODE_STEPS
     _goal: np.ndarray = field(init=False, repr=False)
 
@@ -80,7 +90,7 @@ class GlobalTask(Task):
         self.positions_mm = np.asarray(self.positions_mm, dtype=float)
         if len(self.commands_mm) != len(self.positions_mm) or len(self.commands_mm) == 0:
             raise TdcrError("a global task needs as many commands as positions, at least one")
-        self.reward_weights = _weights(self.reward_weights)
+        self.reward_weights = _weights(self.reward_weights, self.positions_mm)
         self._goal = self.positions_mm[0]
 
     def reset(self, rng: np.random.Generator) -> np.ndarray | None:
@@ -97,14 +107,18 @@ class TrackTask(Task):
     """Follow a reference trajectory (one goal per step) from the neutral pose."""
 
     reference_mm: np.ndarray
-    reward_weights: np.ndarray = field(default_factory=lambda: np.ones(3))
+    """Goals (T, goal_width) mm, one per step."""
+    reward_weights: np.ndarray | None = None
+    """One per goal coordinate; None: all 1."""
     episode_steps: int = 0
 
     def __post_init__(self) -> None:
         self.reference_mm = np.asarray(self.reference_mm, dtype=float)
-        if self.reference_mm.ndim != 2 or self.reference_mm.shape[1] != 3 or len(self.reference_mm) == 0:
-            raise TdcrError(f"reference must be (T, 3) mm. Got shape {self.reference_mm.shape}")
-        self.reward_weights = _weights(self.reward_weights)
+        if self.reference_mm.ndim != 2 or len(self.reference_mm) == 0:
+            raise TdcrError(
+                f"reference must be (T, goal coordinates) mm. Got shape {self.reference_mm.shape}"
+            )
+        self.reward_weights = _weights(self.reward_weights, self.reference_mm)
         self.episode_steps = len(self.reference_mm)
 
     def reset(self, rng: np.random.Generator) -> np.ndarray | None:

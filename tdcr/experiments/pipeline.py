@@ -27,6 +27,16 @@ CHARACTERISATION_ON_A_BENCH = (
 )
 
 
+def sweep_points_per_motor(ctx: Context) -> int:
+    """The profile's sweep grid for this robot (:func:`~tdcr.experts.points.points_per_motor`:
+    about ``sweep_grid``² points, each held ≥ 3 s, whatever the robot; two sections: 3⁴ = 81
+    for 5² = 25)."""
+    from tdcr.experts.points import points_per_motor
+    from tdcr.plant.factory import plant_channels
+
+    return points_per_motor(ctx.profile.sweep_grid, plant_channels(ctx.twin).n_commands)
+
+
 def _plant(ctx: Context) -> dict:
     """The plant's steady-state sweep and, on the twin, its fidelity report. On a bench the
     report is skipped (it reads the twin's ground truth, which a bench does not have) and
@@ -35,7 +45,7 @@ def _plant(ctx: Context) -> dict:
 
     folder = ctx.path("plant")
     folder.mkdir(parents=True, exist_ok=True)
-    sweep = run_sweep(ctx.twin, folder, grid=ctx.profile.sweep_grid, extent=1.0)
+    sweep = run_sweep(ctx.twin, folder, grid=sweep_points_per_motor(ctx), extent=1.0)
     if not isinstance(ctx.twin, TwinConfig):
         skipped = {"skipped": CHARACTERISATION_ON_A_BENCH}
         write_json_atomic(folder / "characterisation.json", skipped)

@@ -48,8 +48,9 @@ class Profile:
     mpc_iterations: int
     """Levenberg–Marquardt iterations per MPC solve at most."""
     sweep_grid: int
-    """Points per axis of the plant's steady-state sweep (fig. 3.10); each point holds ≥ 3 s,
-    in real time on a bench."""
+    """Points per axis of the plant's steady-state sweep (fig. 3.10) for a two-motor robot;
+    each point holds ≥ 3 s, in real time on a bench. A robot of n motors gets
+    ⌈sweep_grid^(2/n)⌉ per axis (about as many points)."""
 
 
 PROFILES = {

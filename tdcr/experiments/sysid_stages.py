@@ -78,10 +78,11 @@ def validate_stage(ctx: Context) -> dict:
 
 def measured_lag_steps(ctx: Context) -> int:
     """The plant's lag from command to tip (samples): the ``analyze`` stage's cross-correlation
-    peak A→x (fig. 3.8), which bounds a policy that sees only the current goal."""
+    peak of the first command to its main output (fig. 3.8; A→x for the endoscope), which
+    bounds a policy that sees only the current goal."""
     from tdcr.io import load_json_object
 
-    return int(load_json_object(ctx.path("sysid/correlation.json"))["peak_lag_samples"]["A_to_x"])
+    return int(load_json_object(ctx.path("sysid/correlation.json"))["plant_lag_samples"])
 
 
 def ensemble_stage(ctx: Context) -> dict:

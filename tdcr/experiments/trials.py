@@ -168,13 +168,13 @@ def run_trial(trial: dict[str, Any]) -> dict[str, Any]:
         reference = np.tile(goal, (STEPS_PER_GOAL, 1))
     else:  # a global policy follows the skew-sine reference (fig. 4.17)
         reference = protocol_reference(assembled, "skew")
-    final = rollout(result.policy, assembled.backend, reference, spec.reward_weights)
+    final = rollout(result.policy, assembled.backend, reference, assembled.reward_weights)
     np.savez(folder / "last_rollout.npz", reference_mm=final.reference_mm, positions_mm=final.positions_mm)
     plot_rollout(final, folder / "final_rollout.png", f"{trial['arm']} (seed {trial['seed']}), last rollout")
     best = {}
     if (folder / BEST_POLICY).exists():  # the best evaluated policy's rollout (fig. 4.16)
         best_policy = PolicyFile(folder / BEST_POLICY)
-        run = rollout(best_policy, assembled.backend, reference, spec.reward_weights)
+        run = rollout(best_policy, assembled.backend, reference, assembled.reward_weights)
         np.savez(folder / "best_rollout.npz", reference_mm=run.reference_mm, positions_mm=run.positions_mm)
         step = best_policy.metadata["best_evaluation"]["step"]
         plot_rollout(

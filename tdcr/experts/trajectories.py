@@ -1,8 +1,10 @@
 """Expert trajectories by optimisation through the NARX model (thesis §3.4.1, SPEC §3).
 
-Target points are the model's steady states for a grid of constant commands. For every
-ordered pair of points (start → goal, start = goal included) ``per_pair`` trajectories of
-``horizon`` steps are found by minimising, in normalised coordinates,
+Target points are the model's steady states (every output) for a grid of constant commands
+(one axis per motor). For every ordered pair of points (start → goal, start = goal
+included) ``per_pair`` trajectories of ``horizon`` steps are found by minimising, in
+normalised coordinates of the goal's outputs x (the tip's: the model's ``goal_width``
+leading outputs),
 
     L(τ_i) = Σ_t ‖x_t − x_d‖ − min(e_τ1, …, e_τ(i−1), α),   e_τj = Σ_t ‖x_t − x_j,t‖,
 
@@ -48,7 +50,7 @@ class ExpertConfig:
     """Knobs of expert generation (defaults: the thesis's)."""
 
     grid: int = GRID_POINTS
-    """Points per axis of the command grid (3 × 3 = 9 points)."""
+    """Points per motor of the command grid (the endoscope's 3 × 3 = 9 points)."""
     extent: float = GRID_EXTENT
     """Fraction of the tendon limit the grid spans (the thesis kept away from the edge)."""
     horizon: int = 40
@@ -71,13 +73,13 @@ class ExpertConfig:
             raise ValueError("extent must lie in (0, 1] and alpha be >= 0")
 
 
-def grid_commands(config: ExpertConfig, limit_mm: float) -> np.ndarray:
-    """The grid of constant commands of ``config`` (:func:`command_grid`)."""
-    return command_grid(config.grid, config.extent, limit_mm)
+def grid_commands(config: ExpertConfig, limit_mm: float, n_commands: int) -> np.ndarray:
+    """The grid of constant commands of ``config`` for ``n_commands`` motors (:func:`command_grid`)."""
+    return command_grid(config.grid, config.extent, limit_mm, n_commands)
 
 
 def steady_points(model: NarxModel, commands_mm: np.ndarray, settle_steps: int) -> np.ndarray:
-    """The model's settled tip position for each command (mm)."""
+    """The model's settled outputs (every one, the tip's first) for each command (mm)."""
     return np.array([settled_history(model, command, settle_steps)[1][-1] for command in commands_mm])
 
 
@@ -194,6 +196,11 @@ class ExpertSet:
         return cls(**arrays, config=config, metadata=metadata)
 
 
+def goal_points(experts: ExpertSet, model: NarxModel) -> np.ndarray:
+    """The target points' goal coordinates (n, goal_width): the tip's, on ``model``."""
+    return experts.points_mm[:, : model.channels.goal_width]
+
+
 EXPERT_ARRAYS = tuple(f.name for f in fields(ExpertSet) if f.name not in ("config", "metadata"))
 """The arrays of an experts file."""
 
@@ -242,20 +249,24 @@ def optimise_round(
     alpha: float,
     max_iterations: int,
 ):
-    """One batch of trajectories: minimise the summed pair costs with L-BFGS-B."""
+    """One batch of trajectories to ``goals`` (B, goal_width): minimise the summed pair costs
+    with L-BFGS-B; tracking and diversity in the goal's (the tip's) coordinates."""
     batch, horizon = initial_mm.shape[:2]
-    low = torch.as_tensor(workspace.low_mm)
-    span = torch.as_tensor(workspace.span_mm)
+    width = goals.shape[-1]
+    low = torch.as_tensor(workspace.low_mm[:width])
+    span = torch.as_tensor(workspace.span_mm[:width])
     goals_n = (goals - low) / span
 
     def costs(inputs: torch.Tensor):
         positions = narx.run(lines, inputs)
-        normalised = (positions - low) / span
+        normalised = (positions[..., :width] - low) / span
         tracking = smooth_norm(normalised - goals_n[:, None, :]).sum(dim=1)
         if earlier is None or alpha == 0:
             diversity = torch.zeros(batch, dtype=torch.float64)
         else:
-            distances = smooth_norm(normalised[:, None] - (earlier - low) / span).sum(dim=2)  # (B, k)
+            distances = smooth_norm(normalised[:, None] - (earlier[..., :width] - low) / span).sum(
+                dim=2
+            )  # (B, k)
             diversity = torch.clamp(distances.min(dim=1).values, max=alpha)
         return positions, tracking, diversity
 
@@ -286,14 +297,14 @@ def generate_experts(
     """Target points and ``per_pair`` trajectories for every (or the given) ordered pair."""
     limit = float(np.max(np.abs(np.concatenate([model.normaliser.u_min, model.normaliser.u_max]))))
     settle_steps = round(config.settle_s * TRACKER_RATE_HZ)
-    commands = grid_commands(config, limit)
+    commands = grid_commands(config, limit, model.structure.n_inputs)
     points = steady_points(model, commands, settle_steps)
     n = len(commands)
     pairs = pairs if pairs is not None else [(a, b) for a in range(n) for b in range(n)]
     narx = TorchNarx(model)
     histories = [settled_history(model, commands[a], settle_steps) for a, _ in pairs]
     lines = narx.initial_lines(histories)
-    goals = torch.as_tensor(points[[b for _, b in pairs]])
+    goals = torch.as_tensor(points[[b for _, b in pairs]][:, : model.channels.goal_width])
     workspace = model_workspace(model)
     rng = np.random.default_rng(config.seed)
     goal_commands = commands[[b for _, b in pairs]]

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from tdcr.control import MpcConfig
 from tdcr.envs import GlobalTask, NarxBackend, ReachEnv
-from tdcr.envs.registration import settled_position
+from tdcr.envs.registration import settled_position, tip_of
 from tdcr.errors import TdcrError
 from tdcr.imitation.clone import CloneConfig, clone, save_student
 from tdcr.io import write_bytes_atomic, write_json_atomic
@@ -83,10 +83,11 @@ class DaggerRun:
 def with_random_goals(
     backend: NarxBackend, commands: np.ndarray, points: np.ndarray, extra: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The grid's (command, settled position) pairs and ``extra`` more: random commands,
-    uniform within the grid's command range, with where ``backend`` settles at them."""
+    """The grid's (command, goal) pairs and ``extra`` more: random commands, uniform within the
+    grid's command range, with where ``backend``'s tip settles at them."""
     drawn = rng.uniform(commands.min(axis=0), commands.max(axis=0), (extra, commands.shape[1]))
-    settled = np.array([settled_position(backend, command) for command in drawn]).reshape(extra, -1)
+    settled = tip_of(backend, np.array([settled_position(backend, command) for command in drawn]))
+    settled = settled.reshape(extra, points.shape[1])
     return np.vstack([commands, drawn]), np.vstack([points, settled])
 
 

@@ -8,7 +8,7 @@ in the schema of :mod:`tdcr.policies.demonstrations`.
 from __future__ import annotations
 
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
-from tdcr.experts.trajectories import ExpertSet
+from tdcr.experts.trajectories import ExpertSet, goal_points
 from tdcr.plant.config import TRACKER_RATE_HZ
 from tdcr.policies.demonstrations import Demonstrations, TransitionRecorder
 from tdcr.sysid.narx import NarxModel
@@ -19,9 +19,10 @@ def replay_experts(model: NarxModel, experts: ExpertSet) -> Demonstrations:
     settle_s = experts.metadata.get("settle_steps", 120) / TRACKER_RATE_HZ
     backend = NarxBackend(model, settle_s=settle_s)
     recorder = TransitionRecorder()
+    goals = goal_points(experts, model)
     for index in range(len(experts)):
         start = experts.points_commands_mm[experts.start[index]]
-        goal = experts.points_mm[experts.goal[index]]
+        goal = goals[experts.goal[index]]
         env = ReachEnv(backend, LocalTask(goal, start_command=start))
         observation, _ = env.reset(seed=index)
         inputs = experts.inputs_mm[index]

@@ -6,8 +6,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from tdcr.control.frames import FrameLayout
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
-from tdcr.experts.trajectories import ExpertSet
+from tdcr.experts.trajectories import ExpertSet, goal_points
 from tdcr.imitation.clone import CloneConfig, clone, plot_clone_curve, save_student
 from tdcr.imitation.expert_replay import replay_experts
 from tdcr.io import write_json_atomic
@@ -46,6 +47,7 @@ def clone_students(
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     demos = replay_experts(model, experts)
+    layout = FrameLayout.of(model.channels)
     demos_path = folder / "demos.parquet"
     demos.to_parquet(
         demos_path,
@@ -53,12 +55,12 @@ def clone_students(
             "env_id": "tdcr/Reach-v0",
             "model": str(model_path),
             "experts": str(experts_path),
-            "observation": "ReachEnv: 10 frames x 9",
+            "observation": f"ReachEnv: {demos.observation.shape[1] // layout.size} frames x {layout.size}",
         },
     )
     students, summaries, curve = {}, {}, folder / "clone_curve.png"
     for seed in seeds:
-        env = ReachEnv(NarxBackend(model), LocalTask(experts.points_mm[0]))
+        env = ReachEnv(NarxBackend(model), LocalTask(goal_points(experts, model)[0]))
         result = clone(demos, env, SacConfig(seed=seed), CloneConfig(seed=seed, max_epochs=max_epochs))
         students[seed] = save_student(
             result,

@@ -3,9 +3,11 @@
 May import: no other stage (the shared helpers of ``tdcr`` only).
 """
 
-from tdcr.plant.config import ConfigError, TrackerConfig, TwinConfig
+from tdcr.plant.config import ConfigError, SectionConfig, TrackerConfig, TwinConfig
 from tdcr.plant.interface import (
     TENDON_NAMES,
+    Channel,
+    Channels,
     InvalidCommandError,
     Plant,
     PlantDivergenceError,
@@ -14,11 +16,15 @@ from tdcr.plant.interface import (
     PlantNotReadyError,
     Reading,
     SensorFaultError,
+    endoscope_channels,
 )
+from tdcr.plant.sections import twin_channels
 from tdcr.plant.twin import MujocoTwin, measure_workspace
 
 __all__ = [
     "TENDON_NAMES",
+    "Channel",
+    "Channels",
     "ConfigError",
     "InvalidCommandError",
     "MujocoTwin",
@@ -28,8 +34,11 @@ __all__ = [
     "PlantLimits",
     "PlantNotReadyError",
     "Reading",
+    "SectionConfig",
     "SensorFaultError",
     "TrackerConfig",
     "TwinConfig",
+    "endoscope_channels",
     "measure_workspace",
+    "twin_channels",
 ]

@@ -30,8 +30,14 @@ from typing import Any
 import numpy as np
 
 from tdcr.plant.bench_config import BenchConfig, BenchConnectionError, BenchTimeoutError
-from tdcr.plant.interface import Plant, PlantError, PlantLimits, PlantNotReadyError, Reading, check_command
-from tdcr.plant.twin import pair_to_tendons
+from tdcr.plant.interface import (
+    Plant,
+    PlantError,
+    PlantLimits,
+    PlantNotReadyError,
+    Reading,
+    check_command,
+)
 
 _FLUSH_S = 0.1
 """Time given to rospy's sending thread before the node goes away."""
@@ -57,13 +63,16 @@ def start_ros_node(name: str, master_uri: str | None) -> str:
     return uri
 
 
-def command_message(command_mm: np.ndarray) -> Any:
-    """The ``command`` message for a pair command (A, B) in mm: [A, B, -B, -A]."""
+def command_message(command_mm: np.ndarray, config: BenchConfig) -> Any:
+    """The ``command`` message for one command per motor (mm): each tendon's displacement in
+    the config's tendon order (the endoscope: [A, B, -B, -A])."""
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
     message = Float64MultiArray()
-    message.layout.dim = [MultiArrayDimension(label="tendon_displacement_mm_ABCD", size=4, stride=4)]
-    message.data = [float(v) for v in pair_to_tendons(np.asarray(command_mm, dtype=float))]
+    n = len(config.tendons)
+    label = "tendon_displacement_mm_" + "".join(config.tendons)
+    message.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
+    message.data = [float(v) for v in config.tendon_displacements(command_mm)]
     return message
 
 
@@ -138,7 +147,11 @@ class BenchPlant(Plant):
 
                 workspace = measure_workspace(TwinConfig())
             self._limits = PlantLimits(
-                self.config.rate_hz, self.config.tendon_limit_mm, self.config.tension_limit_n, dict(workspace)
+                self.config.rate_hz,
+                self.config.tendon_limit_mm,
+                self.config.tension_limit_n,
+                dict(workspace),
+                self.config.channels,
             )
         return self._limits
 
@@ -151,9 +164,10 @@ class BenchPlant(Plant):
             raise PlantError(f"the bench's tension reset failed: {message or 'no reason given'}")
         with self._arrived:
             after = self._pose_count
-        self._publisher.publish(command_message(np.zeros(2)))
+        zero = np.zeros(len(self.config.pairs))
+        self._publisher.publish(command_message(zero, self.config))
         self._ready = True
-        return self._read(after, np.zeros(2), False)
+        return self._read(after, zero, False)
 
     def step(self, command: object) -> Reading:
         """Publish the command now; return the next tracker reading (one period later)."""
@@ -162,7 +176,7 @@ class BenchPlant(Plant):
             raise PlantNotReadyError(
                 "call reset() before step(): the bench has no displacement zero (or was stopped)"
             )
-        sent, clipped = check_command(command, self.config.tendon_limit_mm, strict=False)
+        sent, clipped = check_command(command, self.config.tendon_limit_mm, False, self.limits.channels)
         self.clip_count += int(clipped)
         with self._arrived:
             late = self._pose_count - self._answered
@@ -170,7 +184,7 @@ class BenchPlant(Plant):
         if late > 0:
             self.deadline_misses += 1
             self.skipped_readings += late
-        self._publisher.publish(command_message(sent))
+        self._publisher.publish(command_message(sent, self.config))
         return self._read(after, sent, clipped)
 
     def close(self) -> None:
@@ -224,10 +238,11 @@ class BenchPlant(Plant):
         displacement = np.asarray(message.position, dtype=float) * 1000.0
         tension = np.asarray(message.effort, dtype=float)
         with self._arrived:
-            if displacement.shape != (4,) or tension.shape != (4,):
+            tendons = self.config.tendons
+            if displacement.shape != (len(tendons),) or tension.shape != (len(tendons),):
                 self._fault = (
                     f"{self.config.topics['tendon_state']} carried {displacement.size} displacements and "
-                    f"{tension.size} tensions, expected 4 of each (tendons A-D)"
+                    f"{tension.size} tensions, expected {len(tendons)} of each (tendons {', '.join(tendons)})"
                 )
                 self._arrived.notify_all()
                 return
@@ -248,7 +263,7 @@ class BenchPlant(Plant):
         """Best-effort safe stop: the zero command (peer-to-peer links outlive the master)."""
         self._ready = False
         with contextlib.suppress(Exception):  # a failing publish must not hide the fault being raised
-            self._publisher.publish(command_message(np.zeros(2)))
+            self._publisher.publish(command_message(np.zeros(len(self.config.pairs)), self.config))
 
     def _check_fault(self) -> None:
         if self._fault is not None:

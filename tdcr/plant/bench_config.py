@@ -7,9 +7,12 @@ Every name below sits under :attr:`BenchConfig.namespace` (default ``/tdcr``):
 ==================  ===========================  ==========  ==========================================
 name                type                         direction   content
 ==================  ===========================  ==========  ==========================================
-``command``         std_msgs/Float64MultiArray   tdcr → MCU  tendon displacements A, B, C, D (mm),
-                                                             C = -B, D = -A; one per tracker reading
-``tendon_state``    sensor_msgs/JointState       MCU → tdcr  name A..D; position = encoder displacement
+``command``         std_msgs/Float64MultiArray   tdcr → MCU  one displacement per tendon (mm), in the
+                                                             order of ``tendons``: each motor's pair
+                                                             pulled and released by as much (the
+                                                             endoscope: A, B, -B, -A for motors A, B);
+                                                             one per tracker reading
+``tendon_state``    sensor_msgs/JointState       MCU → tdcr  name per tendon; position = encoder displacement
                                                              (m, + = pulled); effort = load cell (N)
 ``tip_pose``        geometry_msgs/PoseStamped    tracker →   tip position in the plant frame (m); an
                                                  tdcr        invalid sample has NaN coordinates
@@ -19,6 +22,11 @@ name                type                         direction   content
 
 ``tip_pose`` is not used when ``pose_source="ndi"``: tdcr then reads the tracker itself
 through scikit-surgerynditracker (:mod:`tdcr.plant.ndi`).
+
+Which motor drives which tendons is the config's ``pairs``: each entry ``[pulled, released]``
+is one motor, named after the tendon it pulls; ``tendons`` is the order of the tendon arrays
+on the wire. The thesis's endoscope is ``pairs = [["A", "D"], ["B", "C"]]``, ``tendons =
+["A", "B", "C", "D"]``; a two-section robot lists four pairs and eight tendons.
 """
 
 from __future__ import annotations
@@ -35,7 +43,7 @@ import numpy as np
 
 from tdcr.errors import is_finite_number, refuse_unknown_keys
 from tdcr.plant.config import TRACKER_RATE_HZ, ConfigError
-from tdcr.plant.interface import PlantError
+from tdcr.plant.interface import Channel, Channels, PlantError
 
 
 class BenchTimeoutError(PlantError):
@@ -88,6 +96,11 @@ class BenchConfig:
     """Tracker rate (Hz); the plant acts once per reading."""
     tendon_limit_mm: float = 8.0
     """Largest displacement command per tendon pair, both directions (mm)."""
+    tendons: tuple[str, ...] = ("A", "B", "C", "D")
+    """The tendons, in the order of the ``command`` and ``tendon_state`` arrays."""
+    pairs: tuple[tuple[str, str], ...] = (("A", "D"), ("B", "C"))
+    """One ``(pulled, released)`` pair of tendons per motor; the motor is named after the
+    tendon it pulls, and its command displaces that tendon by +u and the other by -u."""
     tension_limit_n: float = 10.0
     """Tendon tension that the safety layer treats as a fault (N)."""
     workspace_mm: dict[str, tuple[float, float]] | None = None
@@ -128,6 +141,7 @@ class BenchConfig:
             raise ConfigError("bench config: registration must be a 4×4 matrix (list of 4 rows of 4 numbers)")
         if self.registration is not None and not np.all(np.isfinite(self.registration)):
             raise ConfigError("bench config: registration must hold finite numbers")
+        _check_pairs(self.tendons, self.pairs)
         if self.workspace_mm is not None:
             bounds = self.workspace_mm
             shaped = isinstance(bounds, dict) and set(bounds) == set("xyz")
@@ -139,6 +153,24 @@ class BenchConfig:
                     "bench config: workspace_mm must map x, y and z each to [min, max], finite numbers "
                     f"with min < max. Got {bounds!r}"
                 )
+
+    @property
+    def channels(self) -> Channels:
+        """The bench's motors (one per pair), its tendons and the tracked tip x, y, z (mm)."""
+        return Channels(
+            commands=tuple(Channel(pulled, "mm") for pulled, _ in self.pairs),
+            tendons=self.tendons,
+            outputs=tuple(Channel(axis, "mm", "tip") for axis in "xyz"),
+        )
+
+    def tendon_displacements(self, command_mm: np.ndarray) -> np.ndarray:
+        """Each tendon's displacement (mm, in ``tendons`` order) for one command per motor."""
+        index = {name: i for i, name in enumerate(self.tendons)}
+        displacement = np.zeros(len(self.tendons))
+        for value, (pulled, released) in zip(np.asarray(command_mm, dtype=float), self.pairs, strict=True):
+            displacement[index[pulled]] = value
+            displacement[index[released]] = -value
+        return displacement
 
     @property
     def topics(self) -> dict[str, str]:
@@ -158,6 +190,12 @@ class BenchConfig:
             values["workspace_mm"] = {axis: tuple(bounds) for axis, bounds in values["workspace_mm"].items()}
         if values.get("registration") is not None:
             values["registration"] = tuple(tuple(float(v) for v in row) for row in values["registration"])
+        if isinstance(values.get("tendons"), list):
+            values["tendons"] = tuple(values["tendons"])
+        if isinstance(values.get("pairs"), list):
+            values["pairs"] = tuple(
+                tuple(pair) if isinstance(pair, list) else pair for pair in values["pairs"]
+            )
         return cls(**values)
 
     def save(self, path: Path) -> None:
@@ -165,3 +203,23 @@ class BenchConfig:
         from tdcr.io import write_text_atomic
 
         write_text_atomic(Path(path), json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+def _check_pairs(tendons: object, pairs: object) -> None:
+    """Every tendon named once and driven by exactly one motor, as (pulled, released) pairs."""
+    names = list(tendons) if isinstance(tendons, tuple) else None
+    if (
+        not names
+        or not all(isinstance(n, str) and n.isidentifier() for n in names)
+        or len(set(names)) != len(names)
+    ):
+        raise ConfigError(
+            f"bench config: tendons must be distinct names (letters, digits, _). Got {tendons!r}"
+        )
+    shaped = isinstance(pairs, tuple) and pairs and all(isinstance(p, tuple) and len(p) == 2 for p in pairs)
+    driven = [name for pair in pairs for name in pair] if shaped else []
+    if not shaped or sorted(driven) != sorted(names):
+        raise ConfigError(
+            "bench config: pairs must list [pulled, released] tendons per motor, each tendon in exactly one "
+            f"pair. Got pairs {pairs!r} for tendons {list(names)}"
+        )

@@ -24,13 +24,35 @@ from typing import IO, Any
 import numpy as np
 
 from tdcr.plant.bench import start_ros_node
-from tdcr.plant.bench_config import topic_names
+from tdcr.plant.bench_config import BenchConfig, topic_names
 from tdcr.plant.config import TwinConfig
-from tdcr.plant.interface import Reading
+from tdcr.plant.interface import Channels, Reading
 from tdcr.plant.twin import MujocoTwin
 
-LOG_COLUMNS = ("stamp_s", "event", "command_a_mm", "command_b_mm", "x_mm", "y_mm", "z_mm")
-"""Columns of the node's log."""
+ANTAGONISTS = {"A": "D", "B": "C"}
+"""The thesis's pairs: tendon A is pulled against D, B against C (a twin's tendons carry a
+section suffix: A1 against D1)."""
+
+
+def twin_bench_config(channels: Channels) -> BenchConfig:
+    """The bench config (tendon order and pairs) that drives a twin of these channels: each
+    motor is named after the tendon it pulls, its antagonist by :data:`ANTAGONISTS`."""
+    pairs = tuple((name, ANTAGONISTS[name[0]] + name[1:]) for name in channels.command_names)
+    return BenchConfig(tendons=channels.tendons, pairs=pairs)
+
+
+def log_columns(channels: Channels) -> tuple[str, ...]:
+    """Columns of the node's log: stamp, event, the command in force, the published tip."""
+    return (
+        "stamp_s",
+        "event",
+        *(f"command_{c.lower()}_mm" for c in channels.command_names),
+        "x_mm",
+        "y_mm",
+        "z_mm",
+    )
+
+
 _REBASE_PERIODS = 4
 """Periods behind schedule (e.g. the node was stopped) after which the clock is rebased."""
 
@@ -46,16 +68,19 @@ class TwinBenchNode:
         from std_srvs.srv import Trigger
 
         self.twin = MujocoTwin(config)
+        self.bench = twin_bench_config(self.twin.channels)
+        """The tendon order and pairs this node speaks (a client's bench config must agree)."""
         self.period_s = config.control_period_s
         self.overruns = 0
         """Periods the node itself finished late (it could not keep real time)."""
-        self._command = np.zeros(2)
+        self._zero = np.zeros(self.twin.channels.n_commands)
+        self._command = self._zero.copy()
         self._reset_requested = threading.Event()
         self._reset_done = threading.Event()
         self._log: IO[str] | None = None
         if log_path is not None:
             self._log = Path(log_path).open("w", buffering=1)  # noqa: SIM115  (open for the node's life)
-            self._log.write(",".join(LOG_COLUMNS) + "\n")
+            self._log.write(",".join(log_columns(self.twin.channels)) + "\n")
         topics = topic_names(namespace)
         self._topics = topics
         self._tendon_publisher = rospy.Publisher(topics["tendon_state"], JointState, queue_size=10)
@@ -64,15 +89,20 @@ class TwinBenchNode:
         self._service = rospy.Service(topics["reset_tension"], Trigger, self._on_reset)
 
     def _on_command(self, message: Any) -> None:
-        """Keep a well-formed command [A, B, -B, -A]; anything else is logged and ignored."""
+        """Keep a well-formed command (each pair pulled and released by as much, e.g.
+        [A, B, -B, -A]); anything else is logged and ignored."""
         import rospy
 
         values = np.asarray(message.data, dtype=float)
-        well_formed = values.shape == (4,) and np.all(np.isfinite(values))
-        if not (well_formed and np.allclose(values[2:], -values[1::-1])):
-            rospy.logwarn(f"ignored a command that is not [A, B, -B, -A] in mm: {values.tolist()}")
+        tendons = self.bench.tendons
+        well_formed = values.shape == (len(tendons),) and np.all(np.isfinite(values))
+        command = values[[tendons.index(pulled) for pulled, _ in self.bench.pairs]] if well_formed else None
+        if command is None or not np.allclose(self.bench.tendon_displacements(command), values):
+            rospy.logwarn(
+                f"ignored a command that is not one antagonistic pull per motor (mm): {values.tolist()}"
+            )
             return
-        self._command = values[:2].copy()
+        self._command = command
 
     def _on_reset(self, request: Any) -> Any:
         from std_srvs.srv import TriggerResponse
@@ -88,14 +118,15 @@ class TwinBenchNode:
         from sensor_msgs.msg import JointState
 
         stamp = rospy.Time.now()
-        tendons = JointState(name=["A", "B", "C", "D"])
+        tendons = JointState(name=list(self.bench.tendons))
         tendons.header.stamp = stamp
         tendons.position = (reading.tendon_displacement_mm / 1000.0).tolist()
         tendons.effort = reading.tendon_tension_n.tolist()
         pose = PoseStamped()
         pose.header.stamp = stamp
         pose.header.frame_id = "tdcr_base"
-        position = np.full(3, np.nan) if reading.position_mm is None else reading.position_mm
+        tip = reading.position_mm[: self.twin.channels.goal_width] if reading.valid else None
+        position = np.full(3, np.nan) if tip is None else tip  # a pose is one 3-D point: the tip
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (position / 1000.0).tolist()
         pose.pose.orientation.w = 1.0 if reading.valid else float("nan")
         self._tendon_publisher.publish(tendons)
@@ -108,7 +139,7 @@ class TwinBenchNode:
         """Publish readings in real time until ``stop`` is set or ROS shuts down."""
         import rospy
 
-        self._applied = np.zeros(2)
+        self._applied = self._zero.copy()
         reading, event = self.twin.reset(), "reset"
         origin = time.monotonic() - self.twin.time_s
         while not stop.is_set() and not rospy.is_shutdown():
@@ -123,7 +154,7 @@ class TwinBenchNode:
             else:
                 stop.wait(-lag)
             if event == "reset":
-                self._applied = np.zeros(2)
+                self._applied = self._zero.copy()
                 self._publish(reading, event)
                 self._reset_done.set()
             else:
@@ -131,7 +162,7 @@ class TwinBenchNode:
                 self._publish(self.twin.step(self._applied), event)
             if self._reset_requested.is_set():
                 self._reset_requested.clear()
-                self._command = np.zeros(2)
+                self._command = self._zero.copy()
                 reading, event = self.twin.reset(), "reset"
             else:
                 event = "step"

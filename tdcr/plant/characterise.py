@@ -8,6 +8,11 @@ identification reuses the first two on recordings. Every analysis takes a
 the safety layer (:func:`safe_twin`; the ground truth is read from the twin behind it) and
 returns a typed result with the raw series (for plots) and the figures of merit (for JSON
 and tests). :func:`characterise` runs them all.
+
+Widths come from the config's channels (:func:`~tdcr.plant.sections.twin_channels`): on a
+twin with several sections every analysis drives all its motors (the others at 0 where one
+motor is studied: pair 0 is the proximal section's A, ``A1``), and a lateral position is read
+along the studied motor's pull direction (tip x for the A pair of a section at 0°).
 """
 
 from __future__ import annotations
@@ -21,16 +26,18 @@ from tqdm import tqdm
 from tdcr.plant.config import TwinConfig
 from tdcr.plant.correlation import CrossCorrelation, cross_correlation
 from tdcr.plant.dropouts import DropoutStatistics, dropout_statistics
+from tdcr.plant.interface import Channels
 from tdcr.plant.safety import SafePlant, SafetyConfig, safe_twin
+from tdcr.plant.sections import pull_directions, twin_channels
 from tdcr.plant.signals import triangle_levels
-from tdcr.plant.step_response import StepResponse, step_response
+from tdcr.plant.step_response import StepResponse, motor_command, step_response
 
 SETTLE_S = 3.0
 """Hold time before a steady state is read; shorter holds mistake ringing for hysteresis."""
 
 
 def settled_position_mm(
-    plant: SafePlant, command: tuple[float, float], hold_s: float, average_s: float
+    plant: SafePlant, command: tuple[float, ...], hold_s: float, average_s: float
 ) -> np.ndarray:
     """Hold ``command`` for ``hold_s``; the true tip position averaged over the last ``average_s``."""
     config = plant.plant.config
@@ -46,17 +53,27 @@ def settled_position_mm(
 # --- static map ---------------------------------------------------------------------------
 @dataclass
 class StaticMap:
-    """Steady tip positions for commands on one tendon pair (the other at 0)."""
+    """Steady tip positions for commands on one motor's tendon pair (the others at 0)."""
 
     pair: int
     commands_mm: np.ndarray
     positions_mm: np.ndarray
+    pair_name: str = ""
+    """The motor's channel name (``""``: ``"AB"[pair]``, the single-section names)."""
+    direction: tuple[float, float] | None = None
+    """Unit (x, y) the motor's pull bends toward; the map reads the tip along it (``None``:
+    +x for pair 0, +y for pair 1, the single-section twin's)."""
+
+    def lateral_mm(self) -> np.ndarray:
+        """Tip position along the pull direction at each level (mm)."""
+        direction = self.direction or ((1.0, 0.0) if self.pair == 0 else (0.0, 1.0))
+        return self.positions_mm[:, :2] @ np.asarray(direction, dtype=float)
 
     def metrics(self) -> dict:
-        axis = self.positions_mm[:, self.pair]
-        mirrored = self.positions_mm[::-1, self.pair]
+        axis = self.lateral_mm()
+        mirrored = axis[::-1]
         return {
-            "pair": "AB"[self.pair],
+            "pair": self.pair_name or "AB"[self.pair],
             "lateral_range_mm": [float(axis.min()), float(axis.max())],
             "monotone": bool(np.all(np.diff(axis) > 0)),
             "asymmetry_mm": float(np.max(np.abs(axis + mirrored))),
@@ -67,19 +84,24 @@ class StaticMap:
 def static_map(
     config: TwinConfig, pair: int = 0, n_levels: int = 17, safety: SafetyConfig | None = None
 ) -> StaticMap:
-    """Settle at ``n_levels`` commands from -limit to +limit on ``pair`` (0 = A/D, 1 = B/C).
+    """Settle at ``n_levels`` commands from -limit to +limit on motor ``pair`` (0 = A/D,
+    1 = B/C; with sections 2 = A2, ...), the other motors at 0.
 
     Each level starts from a tension reset and is reached by a 2 s ramp (a step would
     ring, and stiction would freeze a random point of the ringing), then held 3 s.
     """
     plant = safe_twin(config, safety)
+    channels = plant.limits.channels
+    if not 0 <= pair < channels.n_commands:
+        raise ValueError(f"pair must be a motor index 0..{channels.n_commands - 1}. Got {pair}")
     commands = np.linspace(-config.tendon_limit_mm, config.tendon_limit_mm, n_levels)
     positions = []
     for level in commands:
         plant.reset()
-        target = np.array((level, 0.0) if pair == 0 else (0.0, level))
+        target = motor_command(channels.n_commands, pair, level)
         positions.append(ramp_and_settle_mm(plant, target))
-    return StaticMap(pair, commands, np.array(positions))
+    direction = tuple(float(v) for v in pull_directions(config)[pair])
+    return StaticMap(pair, commands, np.array(positions), channels.command_names[pair], direction)
 
 
 def ramp_and_settle_mm(plant: SafePlant, target_mm: np.ndarray, ramp_s: float = 2.0) -> np.ndarray:
@@ -93,7 +115,8 @@ def ramp_and_settle_mm(plant: SafePlant, target_mm: np.ndarray, ramp_s: float = 
 # --- stiction: hysteresis loop ------------------------------------------------------------
 @dataclass
 class HysteresisLoop:
-    """Quasi-static triangular sweep of pair A/D, with and without tendon friction."""
+    """Quasi-static triangular sweep of pair A/D (motor 0), with and without tendon friction;
+    ``x`` is the settled tip along that motor's pull direction (tip x at 0°)."""
 
     commands_mm: np.ndarray
     x_with_friction_mm: np.ndarray
@@ -128,7 +151,14 @@ def _sweep_x(
 ) -> np.ndarray:
     plant = safe_twin(config, safety)
     plant.reset()
-    return np.array([settled_position_mm(plant, (level, 0.0), hold_s, 0.5)[0] for level in levels])
+    width = plant.limits.channels.n_commands
+    direction = pull_directions(config)[0]
+    return np.array(
+        [
+            settled_position_mm(plant, tuple(motor_command(width, 0, level)), hold_s, 0.5)[:2] @ direction
+            for level in levels
+        ]
+    )
 
 
 def hysteresis_loop(
@@ -155,7 +185,7 @@ class CreepExperiment:
     and the full twin (stiction also shifts the rest position after a bent hold).
     """
 
-    hold_command_mm: tuple[float, float]
+    hold_command_mm: tuple[float, ...]
     hold_s: float
     rests_mm: dict[str, tuple[np.ndarray, np.ndarray]]
     """Per run, the rest positions (resets × 3) before and after the hold."""
@@ -176,7 +206,7 @@ class CreepExperiment:
 
 
 def _resets_hold_resets(
-    config: TwinConfig, command: tuple[float, float], hold_s: float, resets: int, safety: SafetyConfig | None
+    config: TwinConfig, command: tuple[float, ...], hold_s: float, resets: int, safety: SafetyConfig | None
 ) -> tuple[np.ndarray, np.ndarray]:
     plant = safe_twin(config, safety)
 
@@ -194,12 +224,17 @@ def _resets_hold_resets(
 
 def creep_experiment(
     config: TwinConfig,
-    hold_command_mm: tuple[float, float] = (8.0, 0.0),
+    hold_command_mm: tuple[float, ...] | None = None,
     hold_s: float = 3600.0,
     resets: int = 5,
     safety: SafetyConfig | None = None,
 ) -> CreepExperiment:
-    """Thesis fig. 4.1: reset ×5, hold a bent pose for ``hold_s``, reset ×5."""
+    """Thesis fig. 4.1: reset ×5, hold a bent pose for ``hold_s``, reset ×5.
+
+    ``hold_command_mm`` ``None``: motor 0 at 8 mm, the others at 0 (the thesis's (8, 0)).
+    """
+    if hold_command_mm is None:
+        hold_command_mm = tuple(float(v) for v in motor_command(twin_channels(config).n_commands, 0, 8.0))
     frictionless = dataclasses.replace(config, tendon_friction_n=0.0)
     runs = {
         "creep_only": frictionless,
@@ -225,6 +260,8 @@ class Characterisation:
     dropouts: DropoutStatistics
     safety: dict = dataclasses.field(default_factory=dict)
     """The safety layer's config every analysis ran under."""
+    channels: Channels | None = None
+    """The twin's motors and outputs (figure labels); ``None``: the single-section names."""
 
     def metrics(self) -> dict:
         """Figures of merit of every analysis and the safety config, JSON-ready."""
@@ -252,4 +289,6 @@ def characterise(
         for name, analysis in bar:
             bar.set_postfix_str(name)
             results[name] = analysis(config, safety=safety)
-    return Characterisation(**results, safety=safe_twin(config, safety).description())
+    return Characterisation(
+        **results, safety=safe_twin(config, safety).description(), channels=twin_channels(config)
+    )

@@ -7,6 +7,13 @@ tendon→tip cross-correlation peaks near 11 samples, steps ring, tendon stictio
 hysteresis loop and the backbone creeps with a time constant of minutes.
 
 The thesis gives no backbone length; we chose 0.2 m (20 segments of 10 mm).
+
+The backbone is one section by default (the thesis's endoscope). :attr:`TwinConfig.sections`
+describes a multi-section twin instead (:class:`SectionConfig`; the geometry it implies is
+:mod:`tdcr.plant.sections`). "Segment" keeps its meaning: a rigid link of the discretisation.
+
+Long module: every physical number of the twin, its unit, default and validation, in one
+place (the twin's single source of parameters, and what a config file holds).
 """
 
 from __future__ import annotations
@@ -59,6 +66,35 @@ class TrackerConfig:
 
 
 @dataclass(frozen=True)
+class SectionConfig:
+    """One section of the backbone: a stretch whose own two antagonistic tendon pairs end at
+    its distal spacer. Sections are listed from the holder (proximal) to the tip.
+
+    A section's tendons run straight, parallel to the backbone, through the spacer holes of
+    every section before it: their tension bends those sections too (the distal tendons
+    load the proximal section). Its holes sit at ``TwinConfig.tendon_offset_m`` from the axis,
+    A at ``tendon_angle_deg`` from +x (toward +y), B at +90°, C at -90° and D at 180° from A;
+    each of its two motors drives one pair (A/D, B/C) as in the single-section twin. Tube
+    fields left ``None`` take the twin's (``outer_diameter_m``, ...).
+    """
+
+    length_m: float
+    """Length of the section along the backbone (m)."""
+    n_segments: int
+    """Rigid segments of the section, each joined to its parent by an x and a y hinge."""
+    tendon_angle_deg: float = 0.0
+    """Angle of the section's tendon A about the backbone axis, from +x toward +y (deg).
+    Sections need different angles modulo 90° so their holes in a shared spacer do not
+    coincide (two sections: 0° and 45°, the eight holes evenly spaced)."""
+    outer_diameter_m: float | None = None
+    """Outer diameter of the section's tube (m); ``None``: the twin's ``outer_diameter_m``."""
+    inner_diameter_m: float | None = None
+    """Inner diameter of the section's tube (m); ``None``: the twin's ``inner_diameter_m``."""
+    youngs_modulus_pa: float | None = None
+    """Young's modulus of the section's tube (Pa); ``None``: the twin's ``youngs_modulus_pa``."""
+
+
+@dataclass(frozen=True)
 class TwinConfig:
     """Physical and numerical parameters of the tendon-driven continuum robot twin.
 
@@ -92,6 +128,16 @@ class TwinConfig:
     """Density of acrylic (kg/m³)."""
     tip_mass_kg: float = 0.002
     """Mass of the tip connector and the 6D probe (kg)."""
+    sections: tuple[SectionConfig, ...] = ()
+    """The backbone's sections from holder to tip (:class:`SectionConfig`). ``()``, the
+    default and what every file without the key means: one section of ``backbone_length_m``
+    in ``n_segments`` with tendons A-D at 0°, the thesis's endoscope. When given, their
+    lengths and segment counts must add up to ``backbone_length_m`` and ``n_segments``, which
+    keep describing the whole backbone, and the tendon and motor names carry the section's
+    number (``A1``, ``B1``, ``A2``, ...; :func:`tdcr.plant.sections.twin_channels`)."""
+    joint_sensor: bool = False
+    """A second tracker sensor at each section joint (needs two or more sections): its
+    x, y, z follow the tip's in every reading (``x_joint``, ``y_joint``, ``z_joint``)."""
 
     # --- tendons and low-level displacement control --------------------------------------
     tendon_offset_m: float = 0.006
@@ -148,6 +194,8 @@ class TwinConfig:
     """Tracker and load-cell model."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.sections, list):  # a list of sections is as good as a tuple
+            object.__setattr__(self, "sections", tuple(self.sections))
         _validate(self)
 
     # --- derived quantities ----------------------------------------------------------------
@@ -158,12 +206,14 @@ class TwinConfig:
 
     @property
     def segment_length_m(self) -> float:
-        """Length of one rigid segment (m)."""
+        """Length of one rigid segment (m); with :attr:`sections`, the backbone's mean (each
+        section's own: :func:`tdcr.plant.sections.resolve_sections`)."""
         return self.backbone_length_m / self.n_segments
 
     @property
     def bending_stiffness_nm2(self) -> float:
-        """Flexural rigidity EI of the tube (N·m²)."""
+        """Flexural rigidity EI of the twin's tube (N·m²): of every section that keeps the
+        twin's tube fields."""
         second_moment = math.pi / 64 * (self.outer_diameter_m**4 - self.inner_diameter_m**4)
         return self.youngs_modulus_pa * second_moment
 
@@ -193,11 +243,19 @@ class TwinConfig:
     ) -> TwinConfig:
         """A variant with parameters scaled by ``1 + x`` for sim-to-real studies.
 
-        ``stiffness=0.1`` makes the tube 10 % stiffer; ``delay=-0.2`` shortens both motor
-        lag and transport delay by 20 %; ``creep`` scales the relaxing spring.
+        ``stiffness=0.1`` makes the tube 10 % stiffer (every section's, also one with its own
+        modulus); ``delay=-0.2`` shortens both motor lag and transport delay by 20 %;
+        ``creep`` scales the relaxing spring.
         """
+        sections = tuple(
+            section
+            if section.youngs_modulus_pa is None
+            else dataclasses.replace(section, youngs_modulus_pa=section.youngs_modulus_pa * (1 + stiffness))
+            for section in self.sections
+        )
         return dataclasses.replace(
             self,
+            sections=sections,
             youngs_modulus_pa=self.youngs_modulus_pa * (1 + stiffness),
             tendon_friction_n=self.tendon_friction_n * (1 + friction),
             motor_timeconst_s=self.motor_timeconst_s * (1 + delay),
@@ -207,8 +265,14 @@ class TwinConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON form of the configuration (tuples become lists)."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        """Plain-JSON form of the configuration (tuples become lists). ``sections`` and
+        ``joint_sensor`` are left out at their defaults, so a single-section twin's form is
+        what it was before sections existed (run fingerprints hash it)."""
+        data = json.loads(json.dumps(dataclasses.asdict(self)))
+        for name, default in (("sections", []), ("joint_sensor", False)):
+            if data[name] == default:
+                del data[name]
+        return data
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "config") -> TwinConfig:
@@ -216,9 +280,13 @@ class TwinConfig:
         values = dict(data)
         tracker_data = values.pop("tracker", {})
         _reject_unknown(cls, values, source)
+        if not isinstance(tracker_data, Mapping):
+            raise ConfigError(f"{source}: tracker must be a JSON object. Got {tracker_data!r}")
         _reject_unknown(TrackerConfig, tracker_data, f"{source}: tracker")
         if isinstance(values.get("tip_load_n"), list | tuple):
             values["tip_load_n"] = tuple(values["tip_load_n"])
+        if "sections" in values:
+            values["sections"] = _sections_from(values["sections"], source)
         try:
             return cls(**values, tracker=TrackerConfig(**tracker_data))
         except TypeError as error:
@@ -244,6 +312,26 @@ class TwinConfig:
 
 def _reject_unknown(cls: type, values: Mapping[str, Any], source: str) -> None:
     refuse_unknown_keys(values, (f.name for f in fields(cls)), f"{source}: unknown key(s)", ConfigError)
+
+
+def _sections_from(data: Any, source: str) -> tuple[SectionConfig, ...]:
+    """The sections of a config file: a list of objects of :class:`SectionConfig` fields."""
+    if not isinstance(data, list | tuple):
+        raise ConfigError(f"{source}: sections must be a list of section objects. Got {data!r}")
+    sections = []
+    for index, item in enumerate(data):
+        where = f"{source}: sections[{index}]"
+        if isinstance(item, SectionConfig):
+            sections.append(item)
+            continue
+        if not isinstance(item, Mapping):
+            raise ConfigError(f"{where} must be an object of section fields. Got {item!r}")
+        _reject_unknown(SectionConfig, item, where)
+        try:
+            sections.append(SectionConfig(**item))
+        except TypeError as error:
+            raise ConfigError(f"{where}: {error}") from error
+    return tuple(sections)
 
 
 _POSITIVE = (
@@ -319,3 +407,60 @@ def _validate(config: TwinConfig) -> None:
         raise ConfigError("tracker noise levels must be >= 0")
     if tracker.dropout_accel_width_m_s2 <= 0 or tracker.dropout_edge_radius_mm <= 0:
         raise ConfigError("tracker widths/radii must be > 0")
+    _validate_sections(config)
+
+
+def _validate_sections(config: TwinConfig) -> None:
+    """The sections fit together and the backbone: lengths and segment counts add up, their
+    tube is a tube, their holes do not coincide; a joint sensor needs a joint."""
+    sections = config.sections
+    if not isinstance(sections, tuple):
+        raise ConfigError(f"sections must be a tuple of SectionConfig. Got {sections!r}")
+    if config.joint_sensor and len(sections) < 2:
+        raise ConfigError(
+            "joint_sensor needs two or more sections (a sensor at the joint between them); "
+            f"this config has {'one section' if sections else 'no sections'}"
+        )
+    if not sections:
+        return
+    for index, section in enumerate(sections):
+        where = f"sections[{index}]"
+        if not isinstance(section, SectionConfig):
+            raise ConfigError(f"{where} must be a SectionConfig. Got {section!r}")
+        check_field_types(section, f"{where}.", ConfigError)
+        if not (math.isfinite(section.length_m) and section.length_m > 0):
+            raise ConfigError(f"{where}.length_m must be a finite number > 0. Got {section.length_m!r}")
+        if section.n_segments < 1:
+            raise ConfigError(f"{where}.n_segments must be an integer >= 1. Got {section.n_segments!r}")
+        if not math.isfinite(section.tendon_angle_deg):
+            raise ConfigError(f"{where}.tendon_angle_deg must be finite. Got {section.tendon_angle_deg!r}")
+        for name in ("outer_diameter_m", "youngs_modulus_pa"):
+            value = getattr(section, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{where}.{name} must be a finite number > 0 or null. Got {value!r}")
+        outer = config.outer_diameter_m if section.outer_diameter_m is None else section.outer_diameter_m
+        inner = config.inner_diameter_m if section.inner_diameter_m is None else section.inner_diameter_m
+        if not 0 <= inner < outer:
+            raise ConfigError(f"{where}: inner diameter {inner} m must lie in [0, outer diameter {outer} m)")
+    length = sum(section.length_m for section in sections)
+    if not math.isclose(length, config.backbone_length_m, rel_tol=1e-9):
+        raise ConfigError(
+            f"the sections' lengths add up to {length:.6g} m, backbone_length_m is "
+            f"{config.backbone_length_m:.6g} m: set backbone_length_m to their sum"
+        )
+    count = sum(section.n_segments for section in sections)
+    if count != config.n_segments:
+        raise ConfigError(
+            f"the sections' n_segments add up to {count}, n_segments is {config.n_segments}: "
+            "set n_segments to their sum"
+        )
+    angles = [section.tendon_angle_deg % 90.0 for section in sections]
+    for i, first in enumerate(angles):
+        for j in range(i + 1, len(angles)):
+            gap = abs(first - angles[j])
+            if min(gap, 90.0 - gap) < 1e-6:
+                raise ConfigError(
+                    f"sections[{i}] and sections[{j}] put tendon holes at the same angle "
+                    f"({sections[i].tendon_angle_deg}° and {sections[j].tendon_angle_deg}°, modulo 90°): "
+                    "rotate one, e.g. by 45°"
+                )

@@ -55,11 +55,15 @@ def _split_means(values: np.ndarray, key: np.ndarray) -> tuple[float, float]:
 def dropout_statistics(
     config: TwinConfig, n_samples: int = 4800, seed: int = 2, safety: SafetyConfig | None = None
 ) -> DropoutStatistics:
-    """Drive the random square wave and record acceleration and validity of each reading."""
+    """Drive the random square wave (one per motor) and record acceleration and validity of
+    each reading; the acceleration and lateral distance are the tip's (what the tracker's
+    dropout model reads, for every sensor)."""
     plant = safe_twin(config, safety)
     twin = plant.plant
     plant.reset()
-    commands = random_square_wave(np.random.default_rng(seed), n_samples, amplitude_mm=config.tendon_limit_mm)
+    width = plant.limits.channels.n_commands
+    rng = np.random.default_rng(seed)
+    commands = random_square_wave(rng, n_samples, amplitude_mm=config.tendon_limit_mm, width=width)
     accelerations, lateral, invalid = np.empty(n_samples), np.empty(n_samples), np.empty(n_samples)
     for k, command in enumerate(commands):
         reading = plant.step(command)

@@ -19,7 +19,7 @@ from tdcr.errors import TdcrError, about_file
 from tdcr.io import load_json_object
 from tdcr.plant.bench_config import BenchConfig
 from tdcr.plant.config import ConfigError, TwinConfig
-from tdcr.plant.interface import Plant
+from tdcr.plant.interface import Channels, Plant
 
 PlantConfig = TwinConfig | BenchConfig
 """What :func:`build_plant` accepts."""
@@ -93,3 +93,13 @@ def build_plant(config: PlantConfig) -> Plant:
     from tdcr.plant.twin import MujocoTwin
 
     return MujocoTwin(config)
+
+
+def plant_channels(config: PlantConfig) -> Channels:
+    """The channels of the plant ``config`` describes, without building it (a bench would
+    connect): a twin's from its sections, a bench's from its pairs."""
+    if isinstance(config, BenchConfig):
+        return config.channels
+    from tdcr.plant.sections import twin_channels
+
+    return twin_channels(config)

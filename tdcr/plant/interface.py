@@ -14,8 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-TENDON_NAMES = ("A", "B", "C", "D")
-"""Tendon order of every 4-vector: A (+x), B (+y), C (-y), D (-x)."""
+from tdcr.plant.channels import TENDON_NAMES, Channel, Channels, endoscope_channels
+
+__all__ = ["TENDON_NAMES", "Channel", "Channels", "endoscope_channels"]  # the protocol's vocabulary
 
 
 class PlantError(RuntimeError):
@@ -35,7 +36,7 @@ class SensorFaultError(PlantError):
 
 
 class InvalidCommandError(ValueError):
-    """A command is not two finite numbers, or is out of range in strict mode."""
+    """A command is not one finite number per motor, or is out of range in strict mode."""
 
 
 def _float_array(value: object, name: str) -> np.ndarray:
@@ -57,20 +58,22 @@ class Reading:
     position is never a zero or NaN that could pass as a number. A non-finite position
     given by a plant is turned into ``None`` here (and ``position_rejected`` set), so it can
     never reach an observation, a reward or an error. Every array is stored as a float array
-    (a plant may give lists). A position that is not 3 numbers, tensions or displacements that
-    are not 4, or values that are not numbers raise :class:`SensorFaultError`.
+    (a plant may give lists). Arrays that are not 1-D, or values that are not numbers, raise
+    :class:`SensorFaultError`; :func:`check_reading` checks their widths against a
+    plant's channels.
     """
 
     time_s: float
     """Plant clock when the sample was taken (s since the plant was created)."""
     position_mm: np.ndarray | None
-    """Tip position x, y, z (mm) in the plant frame, or ``None`` if invalid."""
+    """Tracked coordinates (the plant's :attr:`Channels.outputs`: tip x, y, z first) in the
+    plant frame (mm), or ``None`` if invalid."""
     tendon_displacement_mm: np.ndarray
-    """Measured (encoder) displacements of tendons A, B, C, D (mm, + = pulled)."""
+    """Measured (encoder) displacement of each tendon (:attr:`Channels.tendons`; mm, + = pulled)."""
     tendon_tension_n: np.ndarray
-    """Measured tensions of tendons A, B, C, D (N)."""
+    """Measured tension of each tendon (N)."""
     command_mm: np.ndarray
-    """Displacement command for A and B actually sent (after clipping) (mm)."""
+    """Displacement command of each motor actually sent (after clipping) (mm)."""
     clipped: bool = False
     """True when the requested command exceeded the tendon limit and was clipped."""
     position_rejected: bool = False
@@ -86,18 +89,18 @@ class Reading:
             raise SensorFaultError(
                 f"reading's time_s is not a number ({error}): check the plant's clock"
             ) from None
-        for name, size in (("tendon_tension_n", 4), ("tendon_displacement_mm", 4)):
-            shape = np.shape(getattr(self, name))
-            if shape != (size,):
+        for name in ("tendon_tension_n", "tendon_displacement_mm", "command_mm"):
+            if np.ndim(getattr(self, name)) != 1:
                 raise SensorFaultError(
-                    f"reading's {name} has shape {shape}, expected ({size},) (tendons A-D): "
-                    "check the plant's sensor driver"
+                    f"reading's {name} has shape {np.shape(getattr(self, name))}, expected one value "
+                    "per tendon (or motor): check the plant's sensor driver"
                 )
         if self.position_mm is None:
             return
-        if np.shape(self.position_mm) != (3,):
+        if np.ndim(self.position_mm) != 1:
             raise SensorFaultError(
-                f"reading's position_mm has shape {np.shape(self.position_mm)}, expected (3,) (x, y, z)"
+                f"reading's position_mm has shape {np.shape(self.position_mm)}, expected one value "
+                "per tracked coordinate"
             )
         if not np.all(np.isfinite(self.position_mm)):
             object.__setattr__(self, "position_mm", None)
@@ -120,7 +123,10 @@ class PlantLimits:
     tension_limit_n: float
     """Largest safe tendon tension (N)."""
     workspace_mm: dict[str, tuple[float, float]]
-    """Range of the tip position reached at ±limit, per axis: {"x": (min, max), ...} (mm)."""
+    """Range of each tracked coordinate reached at ±limit, in the channels' output order:
+    {"x": (min, max), ...} (mm)."""
+    channels: Channels
+    """The plant's commands, tendons and tracked outputs (every width comes from here)."""
 
     @property
     def period_s(self) -> float:
@@ -134,22 +140,48 @@ class PlantLimits:
             "tendon_limit_mm": self.tendon_limit_mm,
             "tension_limit_n": self.tension_limit_n,
             "workspace_mm": {axis: list(bounds) for axis, bounds in self.workspace_mm.items()},
+            "channels": self.channels.to_dict(),
         }
 
 
-def check_command(command: object, limit_mm: float, strict: bool) -> tuple[np.ndarray, bool]:
-    """Validate a 2-D displacement command and clip it to ±``limit_mm``.
+def check_reading(reading: Reading, channels: Channels) -> None:
+    """A :class:`SensorFaultError` if ``reading``'s arrays do not have ``channels``' widths."""
+    widths = {
+        "tendon_tension_n": channels.n_tendons,
+        "tendon_displacement_mm": channels.n_tendons,
+        "command_mm": channels.n_commands,
+    }
+    if reading.position_mm is not None:
+        widths["position_mm"] = channels.n_outputs
+    for name, width in widths.items():
+        shape = np.shape(getattr(reading, name))
+        if shape != (width,):
+            raise SensorFaultError(
+                f"reading's {name} has shape {shape}, expected ({width},) for this plant's "
+                "channels: check the plant's sensor driver"
+            )
+
+
+def check_command(
+    command: object, limit_mm: float, strict: bool, channels: Channels
+) -> tuple[np.ndarray, bool]:
+    """Validate a displacement command (one per motor of ``channels``) and clip it to
+    ±``limit_mm``.
 
     Returns the command to send and whether it was clipped. Non-finite or wrongly shaped
     commands are refused; in ``strict`` mode out-of-range commands are refused too.
     """
+    names = ", ".join(channels.command_names)
     try:
         array = np.asarray(command, dtype=float)
     except (TypeError, ValueError) as error:
-        raise InvalidCommandError(f"command must be 2 numbers (mm for tendons A, B): {error}") from error
-    if array.shape != (2,):
         raise InvalidCommandError(
-            f"command must have shape (2,) (tendons A and B in mm). Got shape {array.shape}"
+            f"command must be {channels.n_commands} numbers (mm for {names}): {error}"
+        ) from error
+    if array.shape != (channels.n_commands,):
+        raise InvalidCommandError(
+            f"command must have shape ({channels.n_commands},) (motors {names} in mm). "
+            f"Got shape {array.shape}"
         )
     if not np.all(np.isfinite(array)):
         raise InvalidCommandError(f"command must be finite. Got {array.tolist()}; nothing was sent")
@@ -162,7 +194,8 @@ def check_command(command: object, limit_mm: float, strict: bool) -> tuple[np.nd
 
 
 class Plant(abc.ABC):
-    """A tendon-driven continuum robot driven as two antagonistic pairs (A/D, B/C).
+    """A tendon-driven continuum robot, each motor driving an antagonistic tendon pair; its
+    :attr:`limits` ``.channels`` say how many motors, tendons and tracked coordinates it has.
 
     Implementations must: clip commands to ±``limits.tendon_limit_mm`` and count clips
     (or refuse them in strict mode); refuse non-finite commands; mark invalid tracker
@@ -192,7 +225,8 @@ class Plant(abc.ABC):
 
     @abc.abstractmethod
     def step(self, command: object) -> Reading:
-        """Send displacements of tendons A and B (mm; D = -A, C = -B), return the next reading."""
+        """Send one displacement per motor (mm; each pulls one tendon of its pair and releases
+        the other by as much), return the next reading."""
 
     def hold(self, command: object, duration_s: float) -> Reading:
         """Keep sending ``command`` for ``duration_s`` seconds; return the last reading.

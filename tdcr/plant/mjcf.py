@@ -7,6 +7,12 @@ Four spatial tendons run from the holder through the holes to the tip, each pull
 pull-only position actuator ("drive") with a motor lag (``timeconst``) and a transport
 ``delay``; four force-free actuators with the same dynamics ("encoder") hold the motor
 positions the encoders read.
+
+With sections (:mod:`tdcr.plant.sections`) each section adds four tendons that end at its
+last spacer: a spacer has a hole for every tendon that passes it (eight in the proximal
+section of a two-section twin), each hinge carries its own section's stiffness and damping,
+and a site ``section<k>_end`` marks each joint between sections (where a joint sensor
+reads). The single-section document is what it was before sections existed, byte for byte.
 """
 
 from __future__ import annotations
@@ -14,41 +20,57 @@ from __future__ import annotations
 import math
 
 from tdcr.plant.config import TwinConfig
-from tdcr.plant.interface import TENDON_NAMES
-
-_HOLE_DIRECTIONS = {"A": (1.0, 0.0), "B": (0.0, 1.0), "C": (0.0, -1.0), "D": (-1.0, 0.0)}
+from tdcr.plant.sections import Section, TendonRoute, resolve_sections, tendon_routes
 
 
-def _hole_sites(prefix: str, offset_m: float, z_m: float) -> list[str]:
+def _hole_sites(prefix: str, routes: tuple[TendonRoute, ...], offset_m: float, z_m: float) -> list[str]:
     return [
-        f'<site name="{prefix}_{name}" pos="{dx * offset_m:.6g} {dy * offset_m:.6g} {z_m:.6g}"/>'
-        for name, (dx, dy) in _HOLE_DIRECTIONS.items()
+        f'<site name="{prefix}_{route.name}" pos="{route.direction[0] * offset_m:.6g} '
+        f'{route.direction[1] * offset_m:.6g} {z_m:.6g}"/>'
+        for route in routes
     ]
 
 
-def _segment_masses(config: TwinConfig) -> tuple[float, float]:
-    """Mass of one tube segment and of one spacer disk (kg)."""
-    tube_area = math.pi / 4 * (config.outer_diameter_m**2 - config.inner_diameter_m**2)
-    tube = config.backbone_density_kg_m3 * tube_area * config.segment_length_m
+def _segment_masses(config: TwinConfig, section: Section) -> tuple[float, float]:
+    """Mass of one tube segment of ``section`` and of one spacer disk (kg)."""
+    tube_area = math.pi / 4 * (section.outer_diameter_m**2 - section.inner_diameter_m**2)
+    tube = config.backbone_density_kg_m3 * tube_area * section.segment_length_m
     disk = config.spacer_density_kg_m3 * math.pi * config.spacer_radius_m**2 * config.spacer_thickness_m
     return tube, disk
 
 
-def _segment_body(config: TwinConfig, index: int, inner: str) -> str:
-    length = config.segment_length_m
-    tube_mass, disk_mass = _segment_masses(config)
+def _joint_attributes(config: TwinConfig, section: Section | None) -> str:
+    """Stiffness (elastic + creep spring) and damping of a hinge; ``None``: the default's."""
+    if section is None:
+        return ""
+    stiffness = section.joint_stiffness_nm_rad * (1 + config.creep_stiffness_ratio)
+    damping = config.damping_time_s * section.joint_stiffness_nm_rad
+    return f' stiffness="{stiffness:.6g}" damping="{damping:.6g}"'
+
+
+def _segment_body(
+    config: TwinConfig, sections: tuple[Section, ...], index: int, parent_length_m: float, inner: str
+) -> str:
+    section = next(s for s in sections if s.first_segment <= index <= s.last_segment)
+    multi = len(sections) > 1
+    joint = _joint_attributes(config, section if multi else None)
+    length = section.segment_length_m
+    tube_mass, disk_mass = _segment_masses(config, section)
     z_end = -length
+    routes = tuple(route for route in tendon_routes(config) if route.last_segment >= index)
     lines = [
-        f'<body name="seg{index}" pos="0 0 {0 if index == 1 else z_end:.6g}">',
-        f'<joint name="seg{index}_x" axis="1 0 0"/>',
-        f'<joint name="seg{index}_y" axis="0 1 0"/>',
+        f'<body name="seg{index}" pos="0 0 {0 if index == 1 else -parent_length_m:.6g}">',
+        f'<joint name="seg{index}_x" axis="1 0 0"{joint}/>',
+        f'<joint name="seg{index}_y" axis="0 1 0"{joint}/>',
         f'<geom name="tube{index}" type="capsule" fromto="0 0 0 0 0 {z_end:.6g}" '
-        f'size="{config.outer_diameter_m / 2:.6g}" mass="{tube_mass:.6g}" rgba="0.9 0.9 0.85 1"/>',
+        f'size="{section.outer_diameter_m / 2:.6g}" mass="{tube_mass:.6g}" rgba="0.9 0.9 0.85 1"/>',
         f'<geom name="spacer{index}" type="cylinder" pos="0 0 {z_end:.6g}" '
         f'size="{config.spacer_radius_m:.6g} {config.spacer_thickness_m / 2:.6g}" '
         f'mass="{disk_mass:.6g}" rgba="0.6 0.8 1 0.6"/>',
-        *_hole_sites(f"hole{index}", config.tendon_offset_m, z_end),
+        *_hole_sites(f"hole{index}", routes, config.tendon_offset_m, z_end),
     ]
+    if multi and index == section.last_segment and section is not sections[-1]:
+        lines.append(f'<site name="section{section.number}_end" pos="0 0 {z_end:.6g}" size="0.002"/>')
     if index == config.n_segments:
         lines += [
             f'<geom name="tip" type="sphere" pos="0 0 {z_end:.6g}" size="0.004" '
@@ -62,15 +84,16 @@ def _segment_body(config: TwinConfig, index: int, inner: str) -> str:
 
 def _tendons(config: TwinConfig) -> str:
     parts = []
-    for name in TENDON_NAMES:
-        sites = [f'<site site="holder_{name}"/>'] + [
-            f'<site site="hole{i}_{name}"/>' for i in range(1, config.n_segments + 1)
+    for route in tendon_routes(config):
+        sites = [f'<site site="holder_{route.name}"/>'] + [
+            f'<site site="hole{i}_{route.name}"/>' for i in range(1, route.last_segment + 1)
         ]
-        parts.append(f'<spatial name="{name}" width="0.0005">' + "".join(sites) + "</spatial>")
+        parts.append(f'<spatial name="{route.name}" width="0.0005">' + "".join(sites) + "</spatial>")
     return "\n".join(parts)
 
 
 def _actuators(config: TwinConfig) -> str:
+    names = [route.name for route in tendon_routes(config)]
     history = math.ceil(config.transport_delay_s / config.physics_timestep_s) + 2
     delay = (
         f'delay="{config.transport_delay_s:.6g}" nsample="{history}" ' if config.transport_delay_s > 0 else ""
@@ -80,14 +103,14 @@ def _actuators(config: TwinConfig) -> str:
         f'<position name="drive_{name}" tendon="{name}" kp="{config.tendon_stiffness_n_m:.6g}" '
         f'kv="{config.tendon_damping_n_s_m:.6g}" {dynamics}'
         f'forcerange="{-config.tendon_force_max_n:.6g} 0"/>'
-        for name in TENDON_NAMES
+        for name in names
     ]
     # Force-free replicas with the same delay and lag: their state is the motor position
     # the encoders measure, before the friction play of the tendon path.
     encoders = [
         f'<general name="encoder_{name}" tendon="{name}" dyntype="filterexact" '
         f'dynprm="{config.motor_timeconst_s:.6g}" gainprm="0" biasprm="0 0 0" {delay}/>'
-        for name in TENDON_NAMES
+        for name in names
     ]
     return "\n".join(drives + encoders)
 
@@ -110,9 +133,11 @@ def build_mjcf(config: TwinConfig) -> str:
     """
     stiffness = config.joint_stiffness_nm_rad * (1 + config.creep_stiffness_ratio)
     damping = config.damping_time_s * config.joint_stiffness_nm_rad
+    sections = resolve_sections(config)
+    lengths = {i: s.segment_length_m for s in sections for i in range(s.first_segment, s.last_segment + 1)}
     body = ""
     for index in range(config.n_segments, 0, -1):
-        body = _segment_body(config, index, body)
+        body = _segment_body(config, sections, index, lengths.get(index - 1, 0.0), body)
     return f"""<mujoco model="tdcr_twin">
 <compiler angle="radian" autolimits="true"/>
 <option timestep="{config.physics_timestep_s:.6g}" integrator="implicitfast"
@@ -128,7 +153,7 @@ def build_mjcf(config: TwinConfig) -> str:
 <light pos="0 0 0.3" dir="0 0 -1"/>
 <body name="holder" pos="0 0 0">
 <geom name="holder" type="cylinder" size="0.012 0.005" pos="0 0 0.005" rgba="0.3 0.3 0.3 1"/>
-{chr(10).join(_hole_sites("holder", config.tendon_offset_m, 0.0))}
+{chr(10).join(_hole_sites("holder", tendon_routes(config), config.tendon_offset_m, 0.0))}
 </body>
 {body}
 {_wall(config)}

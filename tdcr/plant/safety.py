@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tdcr.plant.config import TwinConfig
-from tdcr.plant.interface import Plant, PlantError, PlantLimits, Reading, SensorFaultError
+from tdcr.plant.interface import Plant, PlantError, PlantLimits, Reading, SensorFaultError, check_reading
 from tdcr.plant.twin import MujocoTwin
 
 SAFE_STOPS = ("tension_stop", "non_finite_stop", "watchdog_stop", "sensor_fault_stop")
@@ -113,7 +113,8 @@ class SafePlant(Plant):
         self._limit = limits.tendon_limit_mm
         self._tension_limit = self.config.tension_limit_n or limits.tension_limit_n
         self.simulated_hold = plant.simulated_hold
-        self._last = np.zeros(2)
+        self._channels = limits.channels
+        self._last = np.zeros(self._channels.n_commands)
         self._invalid_run = 0
         self.interventions: Counter[str] = Counter()
         self.last_interventions: list[str] = []
@@ -163,7 +164,7 @@ class SafePlant(Plant):
 
     def _checked_reset(self) -> Reading:
         """Reset the plant until its reading is safe, at most :data:`RESET_ATTEMPTS` times."""
-        self._last = np.zeros(2)
+        self._last = np.zeros(self._channels.n_commands)
         self._invalid_run = 0
         for _ in range(RESET_ATTEMPTS):
             reading = self._read(self.plant.reset)
@@ -192,7 +193,7 @@ class SafePlant(Plant):
     def safe_command(self, command: object) -> np.ndarray:
         """The command the layer would send for ``command`` now (records interventions)."""
         try:
-            requested = np.asarray(command, dtype=float).reshape(2)
+            requested = np.asarray(command, dtype=float).reshape(self._channels.n_commands)
         except (TypeError, ValueError):
             requested = None
         if requested is None or not np.all(np.isfinite(requested)):
@@ -233,7 +234,9 @@ class SafePlant(Plant):
         """``read(*args)`` (the plant's step, hold or reset); a reading that cannot be
         interpreted stops the plant, is counted, and raises :class:`SensorFaultError`."""
         try:
-            return read(*args)
+            reading = read(*args)
+            check_reading(reading, self._channels)
+            return reading
         except SensorFaultError as error:
             self._intervene("sensor_fault_stop")
             self.last_stop = SafeStop("sensor_fault_stop", None)
@@ -243,7 +246,7 @@ class SafePlant(Plant):
     def _stop_after_fault(self) -> None:
         """A tension reset after a reading that could not be read; its own reading is not
         trusted either (the same sensor gave it), only whether the reset raised."""
-        self._last = np.zeros(2)
+        self._last = np.zeros(self._channels.n_commands)
         self._invalid_run = 0
         with contextlib.suppress(SensorFaultError):
             self.plant.reset()

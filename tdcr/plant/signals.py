@@ -10,17 +10,25 @@ import numpy as np
 
 
 def random_square_wave(
-    rng: np.random.Generator, n_samples: int, hold_samples: int = 10, amplitude_mm: float = 8.0
+    rng: np.random.Generator,
+    n_samples: int,
+    hold_samples: int = 10,
+    amplitude_mm: float = 8.0,
+    width: int = 2,
 ) -> np.ndarray:
-    """Independent random-amplitude square waves for the two tendon pairs (thesis §3.3.1).
+    """Independent random-amplitude square waves, one per motor (thesis §3.3.1: two pairs).
 
-    Every ``hold_samples`` samples each pair gets a new amplitude drawn uniformly from
-    ±``amplitude_mm``. Returns an array of shape (n_samples, 2) in mm.
+    Every ``hold_samples`` samples each of the ``width`` motors (a plant's
+    ``channels.n_commands``) gets a new amplitude drawn uniformly from ±``amplitude_mm``.
+    Returns an array of shape (n_samples, width) in mm; for ``width=2`` the thesis's signal,
+    the same draws as before widths were a parameter.
     """
-    if n_samples < 1 or hold_samples < 1:
-        raise ValueError(f"n_samples and hold_samples must be >= 1. Got {n_samples}, {hold_samples}")
+    if n_samples < 1 or hold_samples < 1 or width < 1:
+        raise ValueError(
+            f"n_samples, hold_samples and width must be >= 1. Got {n_samples}, {hold_samples}, {width}"
+        )
     n_levels = -(-n_samples // hold_samples)
-    levels = rng.uniform(-amplitude_mm, amplitude_mm, size=(n_levels, 2))
+    levels = rng.uniform(-amplitude_mm, amplitude_mm, size=(n_levels, width))
     return np.repeat(levels, hold_samples, axis=0)[:n_samples]
 
 

@@ -11,9 +11,17 @@ from tdcr.plant.config import TwinConfig
 from tdcr.plant.safety import SafetyConfig, safe_twin
 
 
+def motor_command(width: int, motor: int, value_mm: float) -> np.ndarray:
+    """A command of ``width`` motors: ``value_mm`` on ``motor``, 0 on the others."""
+    command = np.zeros(width)
+    command[motor] = value_mm
+    return command
+
+
 @dataclass
 class StepResponse:
-    """Tip x after a step of tendon pair A/D (thesis fig. 4.4)."""
+    """Tip x after a step of tendon pair A/D, motor 0 (thesis fig. 4.4; ``A1`` on a twin of
+    several sections, whose proximal A tendon pulls toward +x at the default 0°)."""
 
     times_s: np.ndarray
     positions_mm: np.ndarray
@@ -64,14 +72,16 @@ def _ringing(deviation: np.ndarray, peaks: np.ndarray, sample_period_s: float) -
 def step_response(
     config: TwinConfig, step_mm: float = 4.0, duration_s: float = 4.0, safety: SafetyConfig | None = None
 ) -> StepResponse:
-    """Hold 0 for 1 s, then step pair A/D to ``step_mm``; record the true tip."""
+    """Hold 0 for 1 s, then step pair A/D (motor 0; the others stay at 0) to ``step_mm``;
+    record the true tip."""
     plant = safe_twin(config, safety)
     plant.reset()
+    width = plant.limits.channels.n_commands
     rate = config.control_rate_hz
     times, positions = [], []
     for k in range(round((1.0 + duration_s) * rate)):
         t = k / rate
-        plant.step((step_mm if t >= 1.0 else 0.0, 0.0))
+        plant.step(motor_command(width, 0, step_mm if t >= 1.0 else 0.0))
         times.append(t)
         positions.append(plant.plant.tip_position_mm())
     return StepResponse(np.array(times), np.array(positions), step_mm, 1.0)

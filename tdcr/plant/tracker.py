@@ -20,10 +20,15 @@ def dropout_probability(config: TrackerConfig, acceleration_m_s2: float, lateral
 
 
 class Tracker:
-    """Turns true tip position and tensions into measurements, with one seeded generator.
+    """Turns true tracked positions and tensions into measurements, with one seeded generator.
 
     Draws happen in a fixed order every sample (validity, position noise, tension noise),
     so the same seed and the same motion give bit-identical readings.
+
+    Several sensors (the tip's x, y, z first, then e.g. a section joint's) are one sample of
+    the field generator: one validity draw decides for all of them, from the tip's
+    acceleration and lateral distance (the tip moves most, so its term is the largest), and a
+    sample is invalid as a whole (``None``); every coordinate gets the same noise level.
     """
 
     def __init__(self, config: TrackerConfig, rng: np.random.Generator) -> None:
@@ -33,10 +38,13 @@ class Tracker:
     def sample(
         self, true_position_mm: np.ndarray, acceleration_m_s2: float, true_tension_n: np.ndarray
     ) -> tuple[np.ndarray | None, np.ndarray]:
-        """One reading: position (``None`` if invalid) and measured tensions."""
+        """One reading: positions (``None`` if invalid) and measured tensions.
+
+        ``true_position_mm`` holds every tracked coordinate, the tip's x, y, z first.
+        """
         lateral = float(np.hypot(true_position_mm[0], true_position_mm[1]))
         invalid = self.rng.random() < dropout_probability(self.config, acceleration_m_s2, lateral)
-        noise = self.rng.normal(0.0, self.config.position_noise_mm, 3)
+        noise = self.rng.normal(0.0, self.config.position_noise_mm, true_position_mm.shape)
         tension = true_tension_n + self.rng.normal(0.0, self.config.tension_noise_n, true_tension_n.shape)
         position = None if invalid else true_position_mm + noise
         return position, tension

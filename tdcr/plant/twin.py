@@ -15,6 +15,12 @@ What each bench behaviour comes from:
   the spring reference (``qpos_spring``) at run time; we advance the reference exactly at
   every control step, and analytically while the robot holds a pose (:meth:`hold`);
 * the EM tracker and load cells: :mod:`tdcr.plant.tracker`.
+
+A config with :attr:`TwinConfig.sections` gives a multi-section twin (:mod:`tdcr.plant.sections`):
+two motors per section, each driving one antagonistic pair of that section's tendons, the
+same play and lag per tendon, the same tension reset of every tendon, and the tracker reading
+the tip and, with :attr:`TwinConfig.joint_sensor`, each section joint. Its widths are in
+:attr:`MujocoTwin.channels` (from :func:`~tdcr.plant.sections.twin_channels`).
 """
 
 from __future__ import annotations
@@ -27,7 +33,6 @@ import numpy as np
 
 from tdcr.plant.config import TwinConfig
 from tdcr.plant.interface import (
-    TENDON_NAMES,
     Plant,
     PlantDivergenceError,
     PlantLimits,
@@ -36,6 +41,7 @@ from tdcr.plant.interface import (
     check_command,
 )
 from tdcr.plant.mjcf import build_mjcf
+from tdcr.plant.sections import pair_to_tendons, sensor_sites, twin_channels, workspace_commands
 from tdcr.plant.tracker import Tracker
 
 _DIVERGENCE_WARNINGS = (
@@ -57,14 +63,9 @@ _HOLD_RESETTLE_S = 0.5
 """Physics time simulated after each analytic chunk to follow the drifting reference."""
 
 
-def pair_to_tendons(command_mm: np.ndarray) -> np.ndarray:
-    """Displacements of A, B, C, D (mm) for a pair command (A, B): D = -A, C = -B."""
-    a, b = command_mm
-    return np.array([a, b, -b, -a])
-
-
 class MujocoTwin(Plant):
-    """A physics twin of the single-segment tendon-driven endoscope (thesis §3.2).
+    """A physics twin of the tendon-driven endoscope (thesis §3.2): one section by default,
+    several with :attr:`TwinConfig.sections`.
 
     Args:
         config: physical parameters; see :class:`TwinConfig` for units and defaults.
@@ -79,7 +80,11 @@ class MujocoTwin(Plant):
         self.model = mujoco.MjModel.from_xml_string(build_mjcf(self.config))
         self.data = mujoco.MjData(self.model)
         self.clip_count = 0
+        self.channels = twin_channels(self.config)
+        """The twin's motors, tendons and tracked coordinates (from its config's sections)."""
+        self._n_tendons = self.channels.n_tendons
         self._tip_site = self.model.site("tip").id
+        self._joint_sites = [self.model.site(name).id for name in sensor_sites(self.config)[1:]]
         self._tip_body = self.model.body(f"seg{self.config.n_segments}").id
         self._elastic_stiffness = self.config.joint_stiffness_nm_rad
         self._creep_ratio = self.config.creep_stiffness_ratio
@@ -90,8 +95,8 @@ class MujocoTwin(Plant):
         self.time_s = 0.0
         self._tracker = Tracker(self.config.tracker, tracker_rng)
         self._creep_reference = np.zeros(self.model.nq)
-        self._zero_length_m = np.zeros(len(TENDON_NAMES))
-        self._tendon_side_mm = np.zeros(len(TENDON_NAMES))
+        self._zero_length_m = np.zeros(self._n_tendons)
+        self._tendon_side_mm = np.zeros(self._n_tendons)
         self._last_velocity = np.zeros(3)
         self.last_acceleration_m_s2 = 0.0
         """Mean tip acceleration over the last sample interval (what the tracker saw)."""
@@ -107,6 +112,7 @@ class MujocoTwin(Plant):
             tendon_limit_mm=self.config.tendon_limit_mm,
             tension_limit_n=self.config.tension_limit_n,
             workspace_mm=measure_workspace(self.config),
+            channels=self.channels,
         )
 
     def reset(self) -> Reading:
@@ -126,19 +132,21 @@ class MujocoTwin(Plant):
         self._zero_length_m = self._tension_equivalent_ctrl()
         self._tendon_side_mm[:] = 0.0
         self._set_tension_mode(False)
-        return self._step_for(np.zeros(2), self.config.reset_settle_s)
+        return self._step_for(np.zeros(self.channels.n_commands), self.config.reset_settle_s)
 
     def step(self, command: object) -> Reading:
-        """Send a command for tendons A and B (mm), advance 1/rate s, return the reading."""
+        """Send one displacement per motor (mm; ``channels.command_names``: A and B for one
+        section), advance 1/rate s, return the reading."""
         if not self._ready:
             raise PlantNotReadyError("call reset() before step(): the plant has no displacement zero")
-        sent, clipped = check_command(command, self.config.tendon_limit_mm, self.strict)
+        sent, clipped = check_command(command, self.config.tendon_limit_mm, self.strict, self.channels)
         self.clip_count += int(clipped)
         motor = pair_to_tendons(sent)
         play = self.config.friction_play_mm
         self._tendon_side_mm = np.clip(self._tendon_side_mm, motor - play, motor + play)
-        self.data.ctrl[:4] = self._zero_length_m - self._tendon_side_mm / 1000.0
-        self.data.ctrl[4:] = self._zero_length_m - motor / 1000.0
+        n = self._n_tendons
+        self.data.ctrl[:n] = self._zero_length_m - self._tendon_side_mm / 1000.0
+        self.data.ctrl[n:] = self._zero_length_m - motor / 1000.0
         self._advance()
         return self._read(sent, clipped)
 
@@ -230,7 +238,7 @@ class MujocoTwin(Plant):
     def _set_tension_mode(self, tension: bool) -> None:
         """Switch the low-level loop between tension control and displacement control."""
         kp, kv = self.config.tendon_stiffness_n_m, self.config.tendon_damping_n_s_m
-        drives = slice(0, len(TENDON_NAMES))
+        drives = slice(0, self._n_tendons)
         if tension:
             self.model.actuator_gainprm[drives, 0] = 0.0
             self.model.actuator_biasprm[drives, :3] = [-self.config.pretension_n, 0.0, -kv]
@@ -272,6 +280,17 @@ class MujocoTwin(Plant):
         """True (noise-free) tip position (mm); for analyses, not for controllers."""
         return self.data.site_xpos[self._tip_site] * 1000.0
 
+    def joint_position_mm(self) -> np.ndarray:
+        """True positions (mm) of the joint sensors, one x, y, z after another (empty without
+        :attr:`TwinConfig.joint_sensor`)."""
+        return self.data.site_xpos[self._joint_sites].ravel() * 1000.0
+
+    def tracked_position_mm(self) -> np.ndarray:
+        """True (noise-free) value of every tracked coordinate, in ``channels.outputs`` order."""
+        if not self._joint_sites:
+            return self.tip_position_mm()
+        return np.concatenate([self.tip_position_mm(), self.joint_position_mm()])
+
     def tip_velocity_m_s(self) -> np.ndarray:
         """True linear velocity of the tip (m/s)."""
         velocity = np.zeros(6)
@@ -283,9 +302,10 @@ class MujocoTwin(Plant):
         acceleration = float(np.linalg.norm(velocity - self._last_velocity)) / self.config.control_period_s
         self._last_velocity = velocity
         self.last_acceleration_m_s2 = acceleration
-        tension = np.maximum(-self.data.actuator_force[:4], 0.0)
-        displacement = (self._zero_length_m - self.data.act[4:]) * 1000.0
-        position, measured_tension = self._tracker.sample(self.tip_position_mm(), acceleration, tension)
+        n = self._n_tendons
+        tension = np.maximum(-self.data.actuator_force[:n], 0.0)
+        displacement = (self._zero_length_m - self.data.act[n:]) * 1000.0
+        position, measured_tension = self._tracker.sample(self.tracked_position_mm(), acceleration, tension)
         return Reading(
             time_s=self.time_s,
             position_mm=position,
@@ -296,9 +316,12 @@ class MujocoTwin(Plant):
         )
 
 
-def settled_tip_mm(config: TwinConfig, command_mm: tuple[float, float], hold_s: float = 3.0) -> np.ndarray:
-    """True tip position (mm) of a fresh twin of ``config`` after a tension reset and a
-    ``hold_s`` hold of ``command_mm`` (ringing must die out before a steady state is read).
+def settled_positions_mm(
+    config: TwinConfig, command_mm: tuple[float, ...], hold_s: float = 3.0
+) -> np.ndarray:
+    """True tracked coordinates (mm; the tip's x, y, z first, then a joint sensor's) of a
+    fresh twin of ``config`` after a tension reset and a ``hold_s`` hold of ``command_mm``
+    (ringing must die out before a steady state is read).
 
     A fresh twin per call: with stiction and creep the result would otherwise depend on
     what the twin did before. (The twin's own metadata: it drives the raw twin, not the
@@ -308,17 +331,21 @@ def settled_tip_mm(config: TwinConfig, command_mm: tuple[float, float], hold_s: 
     twin = MujocoTwin(config)
     twin.reset()
     twin.hold(command_mm, hold_s)
-    return twin.tip_position_mm()
+    return twin.tracked_position_mm()
 
 
 @functools.lru_cache(maxsize=16)
 def measure_workspace(config: TwinConfig) -> dict[str, tuple[float, float]]:
-    """Range of the true tip position (mm) over the 3×3 grid of commands {-L, 0, L}².
+    """Range of each true tracked coordinate (mm; the tip's, a joint sensor's) over
+    :func:`workspace_commands`: the 3×3 grid of
+    commands {-L, 0, L}² for one section; for more, the points of that grid that bend the
+    backbone furthest (on the example two-section twin they give the bounds of the whole
+    3⁴ grid, docs/two-section.md).
 
-    Each point is held 3 s from a tension reset of a fresh twin (:func:`settled_tip_mm`),
+    Each point is held 3 s from a tension reset of a fresh twin (:func:`settled_positions_mm`),
     so the bounds do not depend on the order of the points. Cached per config.
     """
-    limit = config.tendon_limit_mm
-    grid = [(a, b) for a in (-limit, 0.0, limit) for b in (-limit, 0.0, limit)]
-    stacked = np.array([settled_tip_mm(config, command) for command in grid])
-    return {axis: (float(stacked[:, i].min()), float(stacked[:, i].max())) for i, axis in enumerate("xyz")}
+    grid = workspace_commands(config)
+    stacked = np.array([settled_positions_mm(config, command) for command in grid])
+    names = twin_channels(config).output_names
+    return {name: (float(stacked[:, i].min()), float(stacked[:, i].max())) for i, name in enumerate(names)}

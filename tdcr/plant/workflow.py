@@ -6,6 +6,7 @@ line (:mod:`tdcr.plant.cli`) only parses options and calls one of them.
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -13,14 +14,36 @@ from typing import Any
 from tdcr.io import write_json_atomic, write_text_atomic
 from tdcr.plant import MujocoTwin, TwinConfig
 from tdcr.plant.factory import build_plant
+from tdcr.plant.sections import resolve_sections
+
+SINGLE_SECTION_TENDONS = "A (+x), B (+y), C (-y) = -B, D (-x) = -A"
+
+
+def tendon_description(config: TwinConfig) -> str:
+    """Where each tendon is and which move together, in words (``tdcr plant info``)."""
+    sections = resolve_sections(config)
+    if len(sections) == 1:
+        return SINGLE_SECTION_TENDONS
+    return "; ".join(
+        f"section {s.number} ({1000 * s.length_m:g} mm, {s.n_segments} segments): "
+        f"A{s.number} at {math.degrees(s.tendon_angle_rad):g}°, B{s.number} at "
+        f"{math.degrees(s.tendon_angle_rad) + 90:g}°, C{s.number} = -B{s.number}, D{s.number} = -A{s.number}"
+        for s in sections
+    )
 
 
 def plant_info_payload(config: TwinConfig) -> dict[str, Any]:
     """Limits, measured workspace and key parameters of the twin."""
-    limits = MujocoTwin(config).limits
+    limits = MujocoTwin(config).limits.to_dict()
+    channels = limits.pop("channels")
+    sections = resolve_sections(config)
+    several = {"sections": len(sections), "joint_sensor": config.joint_sensor} if len(sections) > 1 else {}
     return {
-        **limits.to_dict(),
-        "tendons": "A (+x), B (+y), C (-y) = -B, D (-x) = -A",
+        **limits,
+        "commands": ", ".join(f"{c['name']} ({c['unit']})" for c in channels["commands"]),
+        "outputs": ", ".join(f"{c['name']} ({c['unit']}, {c['sensor']})" for c in channels["outputs"]),
+        "tendons": tendon_description(config),
+        **several,
         "backbone_length_mm": 1000 * config.backbone_length_m,
         "n_segments": config.n_segments,
         "joint_stiffness_nm_rad": config.joint_stiffness_nm_rad,
@@ -54,8 +77,8 @@ def run_sweep(config: TwinConfig, folder: Path, grid: int, extent: float) -> dic
         "extent": extent,
         "points": len(result.positions_mm),
         "range_mm": {
-            axis: [float(result.positions_mm[:, i].min()), float(result.positions_mm[:, i].max())]
-            for i, axis in enumerate("xyz")
+            name: [float(result.positions_mm[:, i].min()), float(result.positions_mm[:, i].max())]
+            for i, name in enumerate(result.output_names)
         },
         "files": {"data": str(folder / "sweep.csv"), "plot": str(folder / "sweep.png")},
         "safety": result.safety,

@@ -36,15 +36,16 @@ task_option = click.option(
 goal_option = click.option(
     "--goal",
     type=float,
-    nargs=3,
+    nargs=3,  # the command line's goal is a tip's x y z; a goal of other widths: RunSpec.goal_mm
     default=None,
-    help="Local goal x y z (mm); default: where the backend settles at (4, 4) mm.",
+    help="Local goal x y z (mm); default: where the backend's tip settles at 4 mm on every motor.",
 )
 axes_option = click.option(
     "--reward-axes",
     default="xyz",
     show_default=True,
-    help="Axes in the reward (the thesis's global plant policy: xz).",
+    help="Goal coordinates in the reward, by the backend's output names: letters (the endoscope's; "
+    "the thesis's global plant policy: xz), or names of more letters comma-separated (y1,y3).",
 )
 invalid_option = click.option(
     "--invalid",

@@ -7,14 +7,16 @@ column             type                      meaning
 =================  ========================  ==============================================
 episode            int32                     index of the expert trajectory
 step               int32                     step within the episode (0 = first action)
-observation        list<float32>[90]         observation before the action (env layout)
-action             list<float32>[2]          expert action in [-1, 1] (× 8 mm)
+observation        list<float32>[size]       observation before the action (env layout)
+action             list<float32>[n_u]        expert action in [-1, 1] (× 8 mm)
 reward             float32                   reward received after the action
-next_observation   list<float32>[90]         observation after the action
+next_observation   list<float32>[size]       observation after the action
 terminated         bool                      always False (the task never terminates)
 truncated          bool                      True on the last step of each trajectory
-position_mm        list<float64>[3]          tip position after the action (mm)
+position_mm        list<float64>[n_y]        tracked positions after the action (mm)
 =================  ========================  ==============================================
+
+The widths are the env's (the endoscope's: observation 90, 2 actions, tip x, y, z).
 
 Metadata (schema key ``tdcr``): env id, observation layout, the model file, the experts'
 config.
@@ -64,11 +66,14 @@ class Demonstrations:
     next_observation: np.ndarray
     truncated: np.ndarray
     positions_mm: np.ndarray
-    """(N, 3) tip positions after each action (mm), as the env produced them (for checking
-    against the optimiser's prediction); the ``position_mm`` column."""
+    """(N, n_outputs) tracked positions after each action (mm), as the env produced them (for
+    checking against the optimiser's prediction); the ``position_mm`` column."""
 
     def to_parquet(self, path: Path, metadata: dict) -> None:
         size, actions = self.observation.shape[1], self.action.shape[1]
+        positions = np.asarray(self.positions_mm, dtype=float)
+        # No transitions have no shape; Arrow's lists need a width: one coordinate then.
+        coordinates = positions.shape[1] if positions.ndim == 2 else 1
         table = pa.table(
             {
                 "episode": pa.array(self.episode, pa.int32()),
@@ -86,7 +91,7 @@ class Demonstrations:
                 "terminated": pa.array(np.zeros(len(self.step), dtype=bool)),
                 "truncated": pa.array(self.truncated, pa.bool_()),
                 "position_mm": pa.FixedSizeListArray.from_arrays(
-                    pa.array(np.asarray(self.positions_mm, dtype=float).ravel(), pa.float64()), 3
+                    pa.array(positions.ravel(), pa.float64()), coordinates
                 ),
             }
         ).replace_schema_metadata({"tdcr": json.dumps({"format": DEMONSTRATIONS_FORMAT, **metadata})})
@@ -173,8 +178,10 @@ def _check_table(path: Path, table: pa.Table) -> None:
     sizes = {name: table.schema.field(name).type.list_size for name in ("observation", "next_observation")}
     if sizes["observation"] != sizes["next_observation"]:
         raise TdcrError(f"{path}: observations and next observations differ in size ({sizes}); {REWRITE}")
-    if table.schema.field("position_mm").type.list_size != 3:
-        raise TdcrError(f"{path}: column position_mm must hold 3 coordinates (x, y, z); {REWRITE}")
+    if table.schema.field("position_mm").type.list_size < 1:
+        raise TdcrError(
+            f"{path}: column position_mm must hold the tracked coordinates, at least one; {REWRITE}"
+        )
 
 
 class TransitionRecorder:

@@ -53,7 +53,7 @@ def evaluate_policy(policy_path: Path, spec: RunSpec, reference: Reference, out:
         target = np.tile(assembled.description["goal_mm"], (STEPS_PER_GOAL, 1))
     else:
         target = protocol_reference(assembled, reference)
-    result = run_on_protocol(policy, assembled, target, spec)
+    result = run_on_protocol(policy, assembled, target)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     title = f"{Path(policy_path).name} on the {spec.backend} ({reference})"

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from tdcr.control import MpcConfig, MpcController
 from tdcr.control.controller_file import save_mpc_controller
+from tdcr.control.frames import check_widths
 from tdcr.io import write_bytes_atomic, write_json_atomic
 from tdcr.policies.policy_file import PolicyFile
 from tdcr.policies.protocol import REFERENCES, protocol_rollouts
@@ -29,7 +30,11 @@ CONTROLLER_FILE = "mpc_controller.json"
 
 
 def controller_for(model: NarxModel, backend, config: MpcConfig) -> MpcController:
-    """An MPC controller matched to ``backend``: its workspace, tendon limit and action delay."""
+    """An MPC controller matched to ``backend``: its widths (refused if not the model's),
+    workspace, tendon limit and action delay."""
+    check_widths(
+        model.channels, backend.channels, "the MPC model", "identify a model of this backend's robot"
+    )
     config = replace(config, action_delay_steps=backend.action_delay_steps)
     return MpcController(model, config, workspace=backend.workspace, tendon_limit_mm=backend.tendon_limit_mm)
 

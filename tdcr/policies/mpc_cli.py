@@ -26,12 +26,24 @@ BACKEND_OPTION = click.option(
 )
 
 
+def _weights(_context, _parameter, value: str | None) -> tuple[float, ...] | None:
+    """``--tracking-weights`` as numbers (None: MpcConfig's default)."""
+    if value is None:
+        return None
+    try:
+        return tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"numbers separated by commas, e.g. 1,1,0.2. Got {value!r}") from None
+
+
 def mpc_settings(command):
     """The options of :class:`tdcr.control.MpcConfig` that the commands expose, given to the
     command as one ``settings`` argument (defaults: MpcConfig's)."""
 
     @functools.wraps(command)
-    def with_settings(*args, horizon, iterations, max_step_mm, move_weight, budget_ms, **kwargs):
+    def with_settings(
+        *args, horizon, iterations, max_step_mm, move_weight, budget_ms, tracking_weights, **kwargs
+    ):
         from tdcr.control import MpcConfig
 
         settings = MpcConfig(
@@ -40,6 +52,7 @@ def mpc_settings(command):
             max_step_mm=max_step_mm,
             move_weight=move_weight,
             budget_s=None if budget_ms is None else budget_ms / 1e3,
+            **({} if tracking_weights is None else {"tracking_weights": tracking_weights}),
         )
         return command(*args, settings=settings, **kwargs)
 
@@ -67,6 +80,12 @@ def mpc_settings(command):
             default=0.05,
             show_default=True,
             help="Weight of command changes against tracking error.",
+        ),
+        click.option(
+            "--tracking-weights",
+            callback=_weights,
+            default=None,
+            help="One weight per goal coordinate, comma-separated (default 1,1,0.2: endoscope's x, y, z).",
         ),
         click.option(
             "--budget-ms",

@@ -3,9 +3,13 @@
 A policy file is a ``torch.save`` of a plain dict (tensors, strings, numbers, lists),
 read back with ``torch.load(weights_only=True)``, so loading never runs code. It holds the
 actor's ``state_dict`` (``latent_pi``, ``mu``, ``log_std``), the observation and action
-sizes, the hidden layers and free-form metadata (how it was made). :func:`load_controller`
-reads either a policy file or an MPC controller file (:mod:`tdcr.control.controller_file`),
-whichever a path names: both deploy as ``observation → action``.
+sizes, the hidden layers, the channels of the env it was made for (its widths: commands,
+outputs, goal; a policy is refused on an env of other widths) and free-form metadata (how it
+was made). A file written before the channels were recorded is the endoscope's (2 commands,
+3 outputs) if its sizes say so (2 actions, frames of 9), and fits no env otherwise.
+:func:`load_controller` reads either a policy file or an MPC controller file
+(:mod:`tdcr.control.controller_file`), whichever a path names: both deploy as
+``observation → action``.
 
 A warm start (:func:`warm_start`) copies these weights into a new SB3 SAC actor. That is
 the thesis's method: the actor is initialised; the critics, their targets, the entropy
@@ -19,13 +23,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from stable_baselines3.common.vec_env import VecEnv
 
 from tdcr.control import MpcController
 from tdcr.control.controller_file import check_controller_fits, is_controller_file, load_mpc_controller
+from tdcr.control.frames import FrameLayout, check_widths
 from tdcr.envs.evaluation import Policy
-from tdcr.envs.reach import FRAME
 from tdcr.errors import TdcrError, is_integer, refuse_unknown_keys
 from tdcr.io import atomic_path, load_plain_torch
+from tdcr.plant import Channels, endoscope_channels
 from tdcr.policies.guides import residual_action
 
 POLICY_FORMAT = "tdcr-policy"
@@ -38,8 +44,9 @@ POLICY_KEYS = (
     "net_arch",
     "state_dict",
     "metadata",
+    "channels",
 )
-"""The entries of a policy file."""
+"""The entries of a policy file (``channels`` missing from files written before it)."""
 REMEDY = "train, clone or export the policy again"
 
 
@@ -56,6 +63,14 @@ class PolicyFileError(TdcrError):
     """A policy file is unreadable, of another version, or does not fit the environment."""
 
 
+def env_channels(env) -> Channels:
+    """The channels of a reach env (wrapped or not) or of a vectorised one (SB3's ``VecEnv``,
+    the batched env): the widths a policy trained on it has."""
+    if isinstance(env, VecEnv):
+        return env.get_attr("channels", [0])[0]
+    return env.get_wrapper_attr("channels")
+
+
 def save_policy(
     path: Path,
     actor: torch.nn.Module,
@@ -63,8 +78,10 @@ def save_policy(
     action_size: int,
     net_arch: list[int],
     metadata: dict[str, Any] | None = None,
+    channels: Channels | None = None,
 ) -> Path:
-    """Write an actor's weights and shape as a policy file (atomically)."""
+    """Write an actor's weights and shape, and the ``channels`` of the env it is for (None:
+    unrecorded, as in files written before them), as a policy file (atomically)."""
     payload = {
         "format": POLICY_FORMAT,
         "format_version": POLICY_FORMAT_VERSION,
@@ -74,6 +91,8 @@ def save_policy(
         "state_dict": {name: tensor.detach().cpu().clone() for name, tensor in actor.state_dict().items()},
         "metadata": metadata or {},
     }
+    if channels is not None:
+        payload["channels"] = channels.to_dict()
     with atomic_path(Path(path)) as temporary:
         torch.save(payload, temporary)
     return Path(path)
@@ -94,7 +113,7 @@ def load_policy(path: Path) -> dict[str, Any]:
             f"{POLICY_FORMAT_VERSION}"
         )
     refuse_unknown_keys(payload, POLICY_KEYS, f"{path}: policy file has unknown entries", PolicyFileError)
-    missing = [k for k in POLICY_KEYS if k not in payload]
+    missing = [k for k in POLICY_KEYS if k not in payload and k != "channels"]
     if missing:
         raise PolicyFileError(f"{path}: policy file misses {missing}; {REMEDY}")
     check_policy_fields(path, payload)
@@ -119,6 +138,23 @@ def check_policy_fields(path: Path, payload: dict[str, Any]) -> None:
     for name in ("state_dict", "metadata"):
         if not isinstance(payload[name], dict):
             raise PolicyFileError(f"{path}: {name} is a {type(payload[name]).__name__}, not a dict; {REMEDY}")
+    if "channels" in payload:
+        try:
+            Channels.from_dict(payload["channels"])
+        except ValueError as error:
+            raise PolicyFileError(f"{path}: bad channels ({error}); {REMEDY}") from None
+
+
+def policy_channels(payload: dict[str, Any]) -> Channels | None:
+    """The channels a policy file was made for; for a file written before they were recorded,
+    the endoscope's if its sizes are the endoscope's (2 actions, observations of 9-value
+    frames), else None (it fits no env)."""
+    if "channels" in payload:
+        return Channels.from_dict(payload["channels"])
+    endoscope = endoscope_channels()
+    layout = FrameLayout.of(endoscope)
+    sizes_fit = payload["action_size"] == layout.n_commands and payload["observation_size"] % layout.size == 0
+    return endoscope if sizes_fit else None
 
 
 def load_weights(
@@ -137,10 +173,16 @@ def load_weights(
 
 
 def check_fits(
-    payload: dict[str, Any], observation_size: int, action_size: int, net_arch: list[int] | None, source: str
+    payload: dict[str, Any],
+    observation_size: int,
+    action_size: int,
+    net_arch: list[int] | None,
+    source: str,
+    channels: Channels | None = None,
 ) -> None:
     """Refuse a policy made for another observation/action size or network (``net_arch``
-    None: any network, e.g. a guide)."""
+    None: any network, e.g. a guide) or, given the env's ``channels``, for other widths
+    (``payload["channels"]``: :func:`policy_channels`)."""
     if payload["observation_size"] != observation_size:
         raise PolicyFileError(
             f"{source}: policy expects observations of size {payload['observation_size']}, the environment "
@@ -155,6 +197,15 @@ def check_fits(
             f"{source}: policy layers {payload['net_arch']} differ from the agent's {list(net_arch)}; "
             "set the same net_arch"
         )
+    if channels is None:
+        return
+    made_for = payload["channels"]
+    if made_for is None:
+        raise PolicyFileError(
+            f"{source}: policy file written before policies recorded their widths, and its sizes are not the "
+            f"endoscope's; {REMEDY}"
+        )
+    check_widths(made_for, channels, f"policy {source}", "train or clone a policy for this environment")
 
 
 def warm_start(model, path: Path) -> dict[str, Any]:
@@ -163,11 +214,12 @@ def warm_start(model, path: Path) -> dict[str, Any]:
     observation_size = int(model.observation_space.shape[0])
     action_size = int(model.action_space.shape[0])
     check_fits(
-        payload,
+        {**payload, "channels": policy_channels(payload)},
         observation_size,
         action_size,
         model.policy.net_arch["pi"] if isinstance(model.policy.net_arch, dict) else model.policy.net_arch,
         str(path),
+        env_channels(model.get_env()),
     )
     missing, unexpected = load_weights(model.actor, payload["state_dict"], path, strict=False)
     if [m for m in missing if not m.startswith("features_extractor")] or unexpected:
@@ -178,7 +230,7 @@ def warm_start(model, path: Path) -> dict[str, Any]:
 
 
 def save_actor_of(model, path: Path, metadata: dict[str, Any] | None = None) -> Path:
-    """Save an SB3 SAC model's actor as a policy file."""
+    """Save an SB3 SAC model's actor as a policy file, with the channels of its env."""
     net_arch = (
         model.policy.net_arch["pi"] if isinstance(model.policy.net_arch, dict) else model.policy.net_arch
     )
@@ -189,6 +241,7 @@ def save_actor_of(model, path: Path, metadata: dict[str, Any] | None = None) -> 
         int(model.action_space.shape[0]),
         list(net_arch),
         metadata,
+        env_channels(model.get_env()),
     )
 
 
@@ -210,6 +263,9 @@ class PolicyFile:
         self.observation_size = payload["observation_size"]
         self.action_size = payload["action_size"]
         self.net_arch = list(payload["net_arch"])
+        self.channels = policy_channels(payload)
+        """The channels (widths) of the env the policy was made for; None for an old file of
+        sizes that are not the endoscope's (it fits no env)."""
         self.metadata = payload["metadata"]
         residual = self.metadata.get("residual_of")
         self.guide = load_controller(Path(residual["guide"])) if residual else None
@@ -240,27 +296,45 @@ def load_controller(path: Path) -> Policy:
     return PolicyFile(path)
 
 
-def check_policy_file(
-    path: Path, observation_size: int, action_size: int, net_arch: list[int] | None
-) -> None:
+def file_payload(policy: PolicyFile) -> dict[str, Any]:
+    """What :func:`check_fits` reads of a loaded policy file."""
+    return {
+        "observation_size": policy.observation_size,
+        "action_size": policy.action_size,
+        "net_arch": policy.net_arch,
+        "channels": policy.channels,
+    }
+
+
+def check_policy_file(path: Path, env, net_arch: list[int] | None) -> None:
     """Read a policy file as a run will use it and refuse it, naming the file, if it is
-    unreadable, has non-finite or ill-shaped weights, or does not fit the environment (and,
-    unless ``net_arch`` is None, the agent's layers). Call it before a run creates anything."""
-    policy = PolicyFile(path)
-    payload = {"observation_size": policy.observation_size, "action_size": policy.action_size}
-    check_fits({**payload, "net_arch": policy.net_arch}, observation_size, action_size, net_arch, str(path))
+    unreadable, has non-finite or ill-shaped weights, or does not fit the environment ``env``
+    (its sizes and widths; and, unless ``net_arch`` is None, the agent's layers). Call it
+    before a run creates anything."""
+    check_fits(
+        file_payload(PolicyFile(path)),
+        int(env.observation_space.shape[0]),
+        int(env.action_space.shape[0]),
+        net_arch,
+        str(path),
+        env_channels(env),
+    )
 
 
 def check_controller(controller: Policy, env, source: str) -> None:
     """Refuse a controller (from :func:`load_controller`) that does not fit the reach env
-    ``env``: a network for another observation or action size, or an MPC controller that needs
-    more frames than ``env`` stacks or was exported for another backend."""
+    ``env``: a network for another observation or action size or other widths, or an MPC
+    controller of other widths, that needs more frames than ``env`` stacks or was exported for
+    another backend."""
     observation_size = int(env.observation_space.shape[0])
     if not isinstance(controller, MpcController):
-        sizes = {"observation_size": controller.observation_size, "action_size": controller.action_size}
-        check_fits(sizes, observation_size, int(env.action_space.shape[0]), None, source)
+        sizes = file_payload(controller)
+        check_fits(sizes, observation_size, int(env.action_space.shape[0]), None, source, env_channels(env))
         return
-    frames = observation_size // FRAME
+    check_widths(
+        controller.channels, env_channels(env), f"controller {source}", "export one for this environment"
+    )
+    frames = observation_size // controller.layout.size
     if controller.frames_needed() > frames:
         raise TdcrError(
             f"controller {source} needs {controller.frames_needed()} observed frames; "

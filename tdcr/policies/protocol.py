@@ -56,10 +56,10 @@ def protocol_reference(assembled: Assembled, kind: Reference) -> np.ndarray:
     )
 
 
-def run_on_protocol(policy: Policy, assembled: Assembled, reference_mm: np.ndarray, spec: RunSpec) -> Rollout:
+def run_on_protocol(policy: Policy, assembled: Assembled, reference_mm: np.ndarray) -> Rollout:
     """``policy`` closed loop on ``reference_mm``, the dynamics first restored where they can be."""
     assembled.backend.restore_initial_state(RESTORE_SEED)
-    return rollout(policy, assembled.backend, reference_mm, spec.reward_weights)
+    return rollout(policy, assembled.backend, reference_mm, assembled.reward_weights)
 
 
 def _entry(result: Rollout, policy: TimedPolicy, backend: Backend, realtime: bool) -> dict:
@@ -109,7 +109,7 @@ def protocol_rollouts(
             backend.realtime = realtime
             backend.deadline_misses = 0
             backend.plant.interventions.clear()
-        result = run_on_protocol(policy, assembled, protocol_reference(assembled, kind), spec)
+        result = run_on_protocol(policy, assembled, protocol_reference(assembled, kind))
         entry = _entry(result, policy, backend, realtime)
         if out is not None:
             entry["plot"] = _save(result, Path(out), name_of(kind), f"{title} on the {spec.backend} ({kind})")

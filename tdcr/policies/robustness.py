@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
-from tdcr.experts.trajectories import ExpertSet
+from tdcr.experts.trajectories import ExpertSet, goal_points
 from tdcr.io import write_json_atomic
 from tdcr.plant import Plant
 from tdcr.plant.factory import PlantConfig, build_plant
@@ -25,7 +25,7 @@ from tdcr.sysid.narx import NarxModel
 
 @dataclass
 class OpenLoopRuns:
-    """Tip paths (repeats, T, 3) of the replays."""
+    """Tracked paths (repeats, T, n_outputs; the tip's coordinates first) of the replays."""
 
     paths_mm: np.ndarray
 
@@ -65,8 +65,8 @@ def open_loop_spread(
 
 
 def expert_env(model, experts, start: int, goal: int) -> ReachEnv:
-    """The model env of a trajectory from expert point ``start`` to ``goal``."""
-    task = LocalTask(experts.points_mm[goal], start_command=experts.points_commands_mm[start])
+    """The model env of a trajectory from expert point ``start`` to ``goal`` (its tip)."""
+    task = LocalTask(goal_points(experts, model)[goal], start_command=experts.points_commands_mm[start])
     return ReachEnv(NarxBackend(model), task)
 
 
@@ -87,16 +87,21 @@ def sim_expert_inputs(
     return np.array(commands)
 
 
-def plot_open_loop(result: OpenLoopRuns, goal_mm: np.ndarray, path: Path, title: str) -> Path:
+def plot_open_loop(
+    result: OpenLoopRuns, goal_mm: np.ndarray, path: Path, title: str, names: tuple[str, ...]
+) -> Path:
+    """The replays' paths in the first goal coordinate against the last (``names``: the goal's;
+    the endoscope's x–z) and the goal."""
+    h, v = 0, len(names) - 1
     figure, ax = new_figure()
     for k, run in enumerate(result.paths_mm):
-        ax.plot(run[:, 0], run[:, 2], lw=0.9, label=f"replay {k + 1}")
-        ax.scatter(run[-1, 0], run[-1, 2], s=12)
-    ax.scatter(goal_mm[0], goal_mm[2], marker="x", color="k", s=60, label="goal (model)")
+        ax.plot(run[:, h], run[:, v], lw=0.9, label=f"replay {k + 1}")
+        ax.scatter(run[-1, h], run[-1, v], s=12)
+    ax.scatter(goal_mm[h], goal_mm[v], marker="x", color="k", s=60, label="goal (model)")
     spread = result.metrics()["final_spread_mm"]
     ax.set(
-        xlabel="tip x (mm)",
-        ylabel="tip z (mm)",
+        xlabel=f"tip {names[h]} (mm)",
+        ylabel=f"tip {names[v]} (mm)",
         title=f"{title}: open loop on the plant, spread {spread:.1f} mm",
     )
     ax.legend(fontsize=7)
@@ -110,8 +115,10 @@ def robustness_study(model, experts, policy_path: Path, plant: Plant, folder: Pa
     open loop on ``plant`` (through the safety layer, whose config goes in the JSON); plots
     and ``robustness.json`` in ``folder``."""
     plant = safe_plant(plant)
-    centre = len(experts.points_mm) // 2
-    goal = int(np.argmax(np.linalg.norm(experts.points_mm - experts.points_mm[centre], axis=1)))
+    names = model.channels.output_names[: model.channels.goal_width]
+    tips = goal_points(experts, model)
+    centre = len(tips) // 2
+    goal = int(np.argmax(np.linalg.norm(tips - tips[centre], axis=1)))
     index = int(np.nonzero((experts.start == centre) & (experts.goal == goal) & (experts.round == 0))[0][0])
     runs = {
         "expert": experts.inputs_mm[index],
@@ -123,9 +130,9 @@ def robustness_study(model, experts, policy_path: Path, plant: Plant, folder: Pa
     for name, inputs in runs.items():
         result = open_loop_spread(plant, inputs, experts.points_commands_mm[centre], repeats)
         plot = plot_open_loop(
-            result, experts.points_mm[goal], folder / f"{name}_open_loop.png", name.replace("_", " ")
+            result, tips[goal], folder / f"{name}_open_loop.png", name.replace("_", " "), names
         )
-        payload[name] = {**result.metrics(), "goal_mm": experts.points_mm[goal].tolist(), "plot": str(plot)}
+        payload[name] = {**result.metrics(), "goal_mm": tips[goal].tolist(), "plot": str(plot)}
     payload["safety"] = plant.description()
     write_json_atomic(folder / "robustness.json", payload)
     return payload

@@ -35,16 +35,16 @@ def summarise(folder: Path) -> dict[str, Any]:
     summary: dict[str, Any] = {}
     if characterisation:
         summary["plant"] = {
-            "cross_correlation_peak_samples": characterisation["cross_correlation"][
-                "peak_lag_A_to_x_samples"
-            ],
+            "cross_correlation_peak_samples": characterisation["cross_correlation"]["plant_lag_samples"],
             "step_overshoot_percent": characterisation["step_response"]["overshoot_percent"],
             "hysteresis_loop_area_mm2": characterisation["hysteresis"]["loop_area_with_friction_mm2"],
             "creep_rest_shift_mm": characterisation["creep"]["rest_shift_creep_only_mm"],
             "invalid_fraction": characterisation["dropouts"]["invalid_fraction"],
         }
     if correlation:
-        summary["analysis"] = {"peak_lag_samples": correlation["peak_lag_samples"]}
+        summary["analysis"] = {
+            key: correlation[key] for key in ("peak_lag_samples", "plant_lag_samples", "plant_lag_pair")
+        }
     if validation:
         summary["narx"] = {
             key: validation[key]
@@ -53,7 +53,9 @@ def summarise(folder: Path) -> dict[str, Any]:
                 "free_run_max_error_percent_of_range",
                 "free_run_mean_error_mm",
                 "one_step_rmse_mm",
+                "units",
             )
+            if key in validation
         }
         if "step_response" in validation:
             summary["narx"]["step_overshoot_percent"] = {

@@ -38,7 +38,9 @@ def figures(summary: dict) -> list[Figure]:
     global_ = summary.get("global", {}).get("arms", {}).get("random", {})
     max_pct = narx.get("free_run_max_error_percent_of_range", {})
     overshoot = narx.get("step_overshoot_percent", {})
-    peak_lag = summary.get("analysis", {}).get("peak_lag_samples", {}).get("A_to_x", "?")
+    analysis = summary.get("analysis", {})
+    peak_lag = analysis.get("plant_lag_samples", "?")
+    peak_pair = analysis.get("plant_lag_pair", "?").replace("_to_", "→")
     verdicts = verdict_line(sc)
     beyond_verdicts = verdict_line(summary.get("beyond", {}))
     global_arms = summary.get("global", {}).get("arms", {})
@@ -55,7 +57,7 @@ def figures(summary: dict) -> list[Figure]:
             "sysid/correlation.png",
             "Auto- and cross-correlation",
             "cross-correlation of tendon and tip peaks at 11 samples",
-            f"peak at {peak_lag} samples (A→x)",
+            f"peak at {peak_lag} samples ({peak_pair})",
         ),
         Figure(
             "3.10",
@@ -83,7 +85,7 @@ def figures(summary: dict) -> list[Figure]:
             "sysid/validation.png",
             "NARX free run on the validation run",
             "multi-step error below 20 % of each coordinate's range, mean ≈ 0",
-            "max " + ", ".join(f"{a} {fmt(max_pct.get(a, float('nan')))} %" for a in "xyz"),
+            "max " + ", ".join(f"{a} {fmt(v)} %" for a, v in max_pct.items()),
         ),
         Figure(
             "4.4",
@@ -261,10 +263,11 @@ def figures(summary: dict) -> list[Figure]:
             'range", largest when changing direction near the edges of the workspace',
             "RMSE "
             + ", ".join(
-                f"{a} {fmt(narx.get('free_run_rmse_mm', {}).get(a, float('nan')), 2)} mm" for a in "xyz"
+                f"{a} {fmt(v, 2)} {narx.get('units', {}).get(a, '')}".rstrip()
+                for a, v in narx.get("free_run_rmse_mm", {}).items()
             )
             + "; max "
-            + ", ".join(f"{a} {fmt(max_pct.get(a, float('nan')))} %" for a in "xyz")
+            + ", ".join(f"{a} {fmt(v)} %" for a, v in max_pct.items())
             + " of the range",
         ),
         Figure(

@@ -53,10 +53,9 @@ def train_run(run: TrainRun, out: Path, resume: bool, checkpoint_every: int = 20
         }
         refuse_changed_resume(out / "run.json", run.defining(), defaults)
     assembled = assemble(run.spec)
-    observations = int(assembled.env.observation_space.shape[0])
     init = run.sac.init_policy
     if init is not None:  # before the run folder is made (train_sac checks the guide)
-        check_policy_file(init, observations, 2, list(run.sac.sac.net_arch))
+        check_policy_file(init, assembled.env, list(run.sac.sac.net_arch))
     result = train_sac(
         assembled.env,
         assembled.evaluator,

@@ -20,11 +20,29 @@ from tdcr.clitools import (
 from tdcr.plant.factory import plant_config_from
 from tdcr.sysid.workflow import (
     run_analyze,
+    run_choose_delays,
     run_collect,
     run_identify,
     run_repair,
     run_validate,
 )
+
+
+class DelaysType(click.ParamType):
+    """``--delays``: a whole number of samples >= 1, or ``auto``."""
+
+    name = "N|auto"
+
+    def convert(self, value, param, ctx):
+        if value == "auto" or (isinstance(value, int) and value >= 1):
+            return value
+        text = str(value).strip()
+        if text.isdigit() and int(text) >= 1:
+            return int(text)
+        self.fail(f"{value!r} is neither a whole number >= 1 nor 'auto'", param, ctx)
+
+
+DELAYS = DelaysType()
 
 
 @click.group()
@@ -104,6 +122,45 @@ def repair(source, out, max_invalid, force, as_json) -> None:
     emit(run_repair(source, target, max_invalid, force), as_json)
 
 
+@sysid.command("import")
+@click.argument("table", type=EXISTING_FILE)
+@click.option(
+    "--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help="Recording to write."
+)
+@click.option("--command", "commands", multiple=True, required=True, help="A command column, NAME[:UNIT].")
+@click.option("--output", "outputs", multiple=True, required=True, help="An output column, NAME[:UNIT].")
+@click.option("--time", "time_column", default=None, help="Column of sample times (s).")
+@click.option(
+    "--rate", "rate_hz", type=click.FloatRange(min=0, min_open=True), default=None, help="Sample rate (Hz)."
+)
+@click.option(
+    "--kind",
+    type=click.Choice(["identification", "validation"]),
+    default="identification",
+    show_default=True,
+)
+@force_option
+@json_option
+def import_command(table, out, commands, outputs, time_column, rate_hz, kind, force, as_json) -> None:
+    """Import another system's CSV table (one row per sample) as a recording."""
+    from tdcr.sysid.tabular import ColumnSpec, import_table
+
+    if out.exists() and not force:
+        raise FileExistsError(f"{out} exists; pass --force to overwrite it")
+    specs = [ColumnSpec.parse(c) for c in commands], [ColumnSpec.parse(o) for o in outputs]
+    recording = import_table(table, *specs, kind, time_column, rate_hz)
+    recording.write(out, force=force)
+    emit(
+        {
+            "file": str(out),
+            "samples": len(recording),
+            "invalid_fraction": float(1 - recording.valid.mean()),
+            "channels": recording.metadata["channels"],
+        },
+        as_json,
+    )
+
+
 @sysid.command("recover")
 @click.argument("recording", type=click.Path(dir_okay=False, path_type=Path))
 @json_option
@@ -137,10 +194,19 @@ def analyze(source, out, max_lag, force, as_json) -> None:
 )
 @click.option(
     "--delays",
-    type=click.IntRange(min=1),
-    default=10,
+    type=DELAYS,
+    default="10",
     show_default=True,
-    help="Input and feedback delays 1..N.",
+    help="Input and feedback delays 1..N, or 'auto': chosen from the recording's correlations "
+    "(inputs 1..the peak lag of the strong command→output pairs, feedback 1..the outputs' 1/e "
+    "memory, at most the input reach; see `tdcr sysid analyze`).",
+)
+@click.option(
+    "--max-lag",
+    type=click.IntRange(min=1),
+    default=40,
+    show_default=True,
+    help="Longest lag the correlations of --delays auto look at (samples).",
 )
 @click.option("--hidden", type=click.IntRange(min=1), default=20, show_default=True)
 @click.option(
@@ -160,16 +226,27 @@ def analyze(source, out, max_lag, force, as_json) -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the initial weights.")
 @force_option
 @json_option
-def identify_command(source, out, delays, hidden, br_epochs, lm_epochs, seed, force, as_json) -> None:
+def identify_command(
+    source, out, delays, max_lag, hidden, br_epochs, lm_epochs, seed, force, as_json
+) -> None:
     """Fit the NARX model in two stages (series-parallel trainbr, then closed-loop trainlm)."""
     from tdcr.sysid.network import NarxStructure
     from tdcr.sysid.train import TrainConfig
 
     if out.exists() and not force:
         raise FileExistsError(f"{out} exists; pass --force to overwrite it")
-    structure = NarxStructure(tuple(range(1, delays + 1)), tuple(range(1, delays + 1)), hidden)
+    choice = None
+    if delays == "auto":
+        choice = run_choose_delays(source, max_lag)
+        input_delays, feedback_delays = choice.input_delays, choice.feedback_delays
+    else:
+        input_delays = feedback_delays = tuple(range(1, delays + 1))
+    structure = NarxStructure(input_delays, feedback_delays, hidden)
     config = TrainConfig(structure=structure, seed=seed, br_epochs=br_epochs, lm_epochs=lm_epochs)
-    emit(run_identify(source, out, config), as_json)
+    payload = run_identify(source, out, config)
+    if choice is not None:
+        payload["delay_choice"] = choice.to_dict()
+    emit(payload, as_json)
 
 
 @sysid.command("validate")

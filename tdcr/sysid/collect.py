@@ -87,9 +87,10 @@ def collect_run(
         raise ValueError(f"n_samples must be >= 1. Got {n_samples}")
     plant = safe_plant(plant)
     rate = plant.limits.rate_hz
-    commands = excitation_commands(excitation, n_samples, rate)
+    commands = excitation_commands(excitation, n_samples, rate, n_commands=plant.limits.channels.n_commands)
     metadata = base_metadata(
         kind,
+        plant.limits.channels,
         seed=excitation.seed,
         excitation=excitation.to_dict(),
         plant=plant_description(plant),

@@ -2,7 +2,7 @@
 
 The thesis excited the robot with independent random-amplitude square waves and found its
 model too damped; it names a broader excitation (frequency sweep / multisine) as the fix.
-Both are here, seeded, as commands for tendons A and B in mm.
+Both are here, seeded, as one command per motor (the plant's ``channels.n_commands``) in mm.
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ class ExcitationConfig:
 
     kind: ExcitationKind = "square"
     """``square``: thesis §3.3.1; ``multisine``: random-phase sum of tones over ``band_hz``;
-    ``step``: pair A/D steps from 0 to ``amplitude_mm`` after ``step_time_s`` (thesis fig. 4.4)."""
+    ``step``: the first motor (pair A/D) steps from 0 to ``amplitude_mm`` after ``step_time_s``
+    (thesis fig. 4.4)."""
     amplitude_mm: float = 8.0
     """Largest command per tendon pair (mm)."""
     hold_samples: int = 10
@@ -59,8 +60,9 @@ def multisine(
     band_hz: tuple[float, float],
     n_tones: int,
     amplitude_mm: float,
+    n_commands: int,
 ) -> np.ndarray:
-    """Independent multisines for the two pairs, scaled so each peaks at ``amplitude_mm``.
+    """Independent multisines, one per motor, scaled so each peaks at ``amplitude_mm``.
 
     Tones are log-spaced over the band (more of them where the robot's dynamics change
     fastest, at low frequency) with equal amplitude and uniform random phases.
@@ -70,7 +72,7 @@ def multisine(
     t = np.arange(n_samples) / rate_hz
     frequencies = np.geomspace(band_hz[0], band_hz[1], n_tones)
     signals = []
-    for _ in range(2):
+    for _ in range(n_commands):
         phases = rng.uniform(0, 2 * np.pi, n_tones)
         signal = np.sin(2 * np.pi * frequencies[None, :] * t[:, None] + phases[None, :]).sum(axis=1)
         signals.append(amplitude_mm * signal / np.abs(signal).max())
@@ -78,14 +80,15 @@ def multisine(
 
 
 def excitation_commands(
-    config: ExcitationConfig, n_samples: int, rate_hz: float = TRACKER_RATE_HZ
+    config: ExcitationConfig, n_samples: int, rate_hz: float = TRACKER_RATE_HZ, *, n_commands: int
 ) -> np.ndarray:
-    """The (n_samples, 2) command sequence in mm for ``config``."""
+    """The (n_samples, n_commands) command sequence in mm for ``config``, independent per motor
+    (a step moves the first motor only)."""
     rng = np.random.default_rng(config.seed)
     if config.kind == "square":
-        return random_square_wave(rng, n_samples, config.hold_samples, config.amplitude_mm)
+        return random_square_wave(rng, n_samples, config.hold_samples, config.amplitude_mm, width=n_commands)
     if config.kind == "step":
-        commands = np.zeros((n_samples, 2))
+        commands = np.zeros((n_samples, n_commands))
         commands[round(config.step_time_s * rate_hz) :, 0] = config.amplitude_mm
         return commands
-    return multisine(rng, n_samples, rate_hz, config.band_hz, config.n_tones, config.amplitude_mm)
+    return multisine(rng, n_samples, rate_hz, config.band_hz, config.n_tones, config.amplitude_mm, n_commands)

@@ -10,8 +10,6 @@ from tdcr.plotting import new_figure, save_figure
 from tdcr.sysid.repair import ReconstructionCheck
 from tdcr.sysid.validate import StepComparison, Validation
 
-AXES = "xyz"
-
 
 def plot_reconstruction_check(check: ReconstructionCheck, path: Path) -> Path:
     """Error of reconstructing removed samples per gap length (fig. 4.2b)."""
@@ -31,16 +29,18 @@ def plot_reconstruction_check(check: ReconstructionCheck, path: Path) -> Path:
 
 
 def plot_validation(result: Validation, path: Path) -> Path:
-    """Measured vs free-run predicted tip position over the validation run (fig. 4.3)."""
-    figure, axes = new_figure(3, 1, width_in=9, height_in=7)
-    for i, (ax, axis) in enumerate(zip(axes, AXES, strict=True)):
+    """Measured vs free-run predicted outputs over the validation run (fig. 4.3), one panel each."""
+    outputs = result.channels.outputs
+    figure, axes = new_figure(len(outputs), 1, width_in=9, height_in=1 + 2 * len(outputs), squeeze=False)
+    axes = axes[:, 0]
+    for i, (ax, channel) in enumerate(zip(axes, outputs, strict=True)):
         ax.plot(result.time_s, result.measured_mm[:, i], lw=0.8, label="measured")
         ax.plot(result.time_s, result.predicted_mm[:, i], lw=0.8, label="NARX free run")
         repaired = result.repaired
         ax.scatter(
             result.time_s[repaired], result.measured_mm[repaired, i], s=4, color="C3", label="repaired"
         )
-        ax.set_ylabel(f"{axis} (mm)")
+        ax.set_ylabel(_label(channel.name, channel.unit))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, ncols=3)
     axes[0].set_title("Validation run: free-run prediction (fig. 4.3)")
@@ -49,18 +49,20 @@ def plot_validation(result: Validation, path: Path) -> Path:
 
 
 def plot_validation_errors(result: Validation, path: Path) -> Path:
-    """Free-run error per axis through the validation run (fig. B.1)."""
-    figure, axes = new_figure(3, 1, width_in=9, height_in=6)
+    """Free-run error per output through the validation run (fig. B.1)."""
+    outputs = result.channels.outputs
+    figure, axes = new_figure(len(outputs), 1, width_in=9, height_in=2 * len(outputs), squeeze=False)
+    axes = axes[:, 0]
     errors = result.errors_mm
     times = result.time_s[result.seeds :]
     figures = result.metrics()
-    for i, (ax, axis) in enumerate(zip(axes, AXES, strict=True)):
+    for i, (ax, channel) in enumerate(zip(axes, outputs, strict=True)):
         ax.plot(times, errors[:, i], lw=0.7)
         ax.axhline(0, color="k", lw=0.5)
-        ax.set_ylabel(f"error {axis} (mm)")
+        ax.set_ylabel(_label(f"error {channel.name}", channel.unit))
         ax.set_title(
-            f"max {figures['free_run_max_error_percent_of_range'][axis]:.1f} % of range, "
-            f"mean {figures['free_run_mean_error_mm'][axis]:+.2f} mm",
+            f"max {figures['free_run_max_error_percent_of_range'][channel.name]:.1f} % of range, "
+            f"mean {figures['free_run_mean_error_mm'][channel.name]:+.2f} {channel.unit}",
             fontsize=8,
         )
         ax.grid(alpha=0.3)
@@ -78,7 +80,16 @@ def plot_step_comparison(result: StepComparison, path: Path) -> Path:
             response.positions_mm[:, 0],
             label=f"{name}: overshoot {figures[name]['overshoot_percent']:.0f} %",
         )
-    ax.set(xlabel="time (s)", ylabel="tip x (mm)", title="Step response, plant vs NARX (fig. 4.4)")
+    first = result.channels.outputs[0]
+    ax.set(
+        xlabel="time (s)",
+        ylabel=_label(first.name, first.unit),
+        title="Step response, plant vs NARX (fig. 4.4)",
+    )
     ax.legend()
     ax.grid(alpha=0.3)
     return save_figure(figure, path)
+
+
+def _label(name: str, unit: str) -> str:
+    return f"{name} ({unit})" if unit else name

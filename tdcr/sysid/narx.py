@@ -4,9 +4,10 @@ The network's parts (structure, normalisation, weights, regressors) are in
 :mod:`tdcr.sysid.network`: ``y[t] = W2 · relu(W1 · z[t] + b1) + b2`` with the regressor
 ``z[t] = [u[t-d] for d in input_delays] + [y[t-d] for d in feedback_delays]``, everything
 min–max normalised to 0..1 with the training run's extrema. The widths come from the data
-(:attr:`NarxStructure.n_inputs` / ``n_outputs``): for the endoscope 2 inputs (tendon A and B
-commands) and 3 outputs (tip x, y, z), the defaults; any other system (a two-segment robot
-with 4 inputs, a single-input single-output plant) uses the same code. Input delay 1 is
+(:attr:`NarxStructure.n_inputs` / ``n_outputs``), their names and units from the recording
+(:attr:`NarxModel.channels`): for the endoscope 2 inputs (motor A and B commands) and 3
+outputs (tip x, y, z); any other system (a two-section robot with 4 inputs, a single-input
+single-output plant) uses the same code. Input delay 1 is
 the command sent right after reading ``t - 1``, i.e. the one that produced reading ``t``
 (MATLAB's ``narxnet`` convention).
 
@@ -30,7 +31,8 @@ from tdcr import __version__
 from tdcr.errors import TdcrError
 from tdcr.io import check_finite_arrays, read_npz, write_bytes_atomic
 from tdcr.plant.coordinates import Workspace
-from tdcr.sysid.network import N_INPUTS, N_OUTPUTS, NarxStructure, NarxWeights, Normaliser, regressor_matrix
+from tdcr.plant.interface import Channel, Channels
+from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser, regressor_matrix
 
 MODEL_FORMAT = "tdcr-narx"
 MODEL_FORMAT_VERSION = 1
@@ -57,8 +59,29 @@ class NarxModel:
                 f"the normaliser has {widths[0]} inputs and {widths[1]} outputs but the structure "
                 f"{self.structure.n_inputs} and {self.structure.n_outputs}"
             )
+        channels = self.channels  # a malformed or mis-sized description is refused here
+        if (channels.n_commands, channels.n_outputs) != widths:
+            raise ValueError(
+                f"the channels name {channels.n_commands} inputs and {channels.n_outputs} outputs but the "
+                f"network has {widths[0]} and {widths[1]}"
+            )
 
     # --- prediction -----------------------------------------------------------------------
+    @property
+    def channels(self) -> Channels:
+        """Names and units of the model's inputs and outputs: the recording's it was identified
+        from (``metadata["channels"]``), or ``u1…``/``y1…`` without units for a model fitted
+        from plain arrays (then without tendons)."""
+        stored = self.metadata.get("channels")
+        if stored is not None:
+            return Channels.from_dict(stored)
+        n_u, n_y = self.structure.n_inputs, self.structure.n_outputs
+        return Channels(
+            commands=tuple(Channel(f"u{i + 1}", "") for i in range(n_u)),
+            tendons=(),
+            outputs=tuple(Channel(f"y{i + 1}", "") for i in range(n_y)),
+        )
+
     def one_step_mm(self, commands_mm: np.ndarray, positions_mm: np.ndarray) -> np.ndarray:
         """One-step-ahead predictions (mm) for t = max_delay..T-1 from measured data."""
         z = regressor_matrix(self.structure, self.normaliser.u(commands_mm), self.normaliser.y(positions_mm))
@@ -122,9 +145,8 @@ class NarxModel:
                 input_delays=tuple(structure_data["input_delays"]),
                 feedback_delays=tuple(structure_data["feedback_delays"]),
                 hidden=int(structure_data["hidden"]),
-                # Files written before the widths were stored are the endoscope's.
-                n_inputs=int(structure_data.get("n_inputs", N_INPUTS)),
-                n_outputs=int(structure_data.get("n_outputs", N_OUTPUTS)),
+                n_inputs=int(structure_data["n_inputs"]),
+                n_outputs=int(structure_data["n_outputs"]),
             )
             normaliser = Normaliser.from_dict(meta["normaliser"])
         except (KeyError, TypeError, ValueError) as error:
@@ -318,4 +340,4 @@ def model_workspace(model: NarxModel) -> Workspace:
     workspace_mm = model.metadata.get("workspace_mm")
     if workspace_mm:
         return Workspace.from_dict(workspace_mm)
-    return Workspace(model.normaliser.y_min, model.normaliser.y_max)
+    return Workspace(model.normaliser.y_min, model.normaliser.y_max, model.channels.output_names)

@@ -3,7 +3,8 @@ normalisation, the weights with their forward pass, and the series-parallel regr
 
 ``y[t] = W2 · relu(W1 · z[t] + b1) + b2`` with the regressor
 ``z[t] = [u[t-d] for d in input_delays] + [y[t-d] for d in feedback_delays]``, everything
-normalised to 0..1. The widths come from the data; the endoscope's are the defaults.
+normalised to 0..1. The widths come from the data (a structure is fitted with none and gets
+the recording's).
 :mod:`tdcr.sysid.narx` assembles them into a model, its file and its simulators.
 """
 
@@ -12,11 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-N_INPUTS = 2
-"""The endoscope's inputs (tendon pairs A and B): the default width of a model's input."""
-N_OUTPUTS = 3
-"""The endoscope's outputs (tip x, y, z): the default width of a model's output."""
 
 
 @dataclass(frozen=True)
@@ -29,10 +25,10 @@ class NarxStructure:
     """Delays (samples) of the tip position fed back (thesis: 1..10)."""
     hidden: int = 20
     """ReLU units in the hidden layer (thesis: 20)."""
-    n_inputs: int = N_INPUTS
-    """Input channels u (the endoscope: 2 tendon commands); set from the data when fitting."""
-    n_outputs: int = N_OUTPUTS
-    """Output channels y (the endoscope: tip x, y, z); set from the data when fitting."""
+    n_inputs: int | None = None
+    """Input channels u (the endoscope: 2 motor commands); None until set from the data."""
+    n_outputs: int | None = None
+    """Output channels y (the endoscope: tip x, y, z); None until set from the data."""
 
     def __post_init__(self) -> None:
         for name in ("input_delays", "feedback_delays"):
@@ -43,8 +39,15 @@ class NarxStructure:
                 raise ValueError(f"{name} must not repeat a delay. Got {delays!r}")
         for name in ("hidden", "n_inputs", "n_outputs"):
             value = getattr(self, name)
+            if value is None and name != "hidden":
+                continue
             if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1. Got {value!r}")
+
+    def _widths(self) -> tuple[int, int]:
+        if self.n_inputs is None or self.n_outputs is None:
+            raise ValueError("the structure has no widths yet: they are set from the data when fitting")
+        return self.n_inputs, self.n_outputs
 
     @property
     def max_delay(self) -> int:
@@ -52,11 +55,12 @@ class NarxStructure:
 
     @property
     def n_regressors(self) -> int:
-        return self.n_inputs * len(self.input_delays) + self.n_outputs * len(self.feedback_delays)
+        n_inputs, n_outputs = self._widths()
+        return n_inputs * len(self.input_delays) + n_outputs * len(self.feedback_delays)
 
     @property
     def n_parameters(self) -> int:
-        return self.hidden * (self.n_regressors + 1) + self.n_outputs * (self.hidden + 1)
+        return self.hidden * (self.n_regressors + 1) + self._widths()[1] * (self.hidden + 1)
 
 
 def _float_array(value: object, name: str) -> np.ndarray:

@@ -4,23 +4,31 @@ One row per tracker reading, in the order they arrived; row ``t`` holds reading 
 the command sent in response to it (so the command of row ``t - 1`` produced the reading
 of row ``t``: MATLAB's NARX convention, input delay 1 = previous row's command).
 
-Columns (SI-ish units in the names; positions are null where the tracker was invalid):
+The widths come from the plant: the metadata's ``channels`` (:class:`~tdcr.plant.Channels`)
+name the motors, the tendons and the tracked coordinates with their units, and the columns
+follow from them (``positions`` are null where the tracker was invalid):
 
-====================  =====  ===============================================
-column                type   meaning
-====================  =====  ===============================================
-time_s                f64    plant clock at the reading (s)
-command_{a,b,c,d}_mm  f64    displacement command sent after the reading (mm)
-displacement_*_mm     f64    encoder displacement of each tendon (mm)
-tension_*_n           f64    load-cell tension of each tendon (N)
-x_mm, y_mm, z_mm      f64    tracked tip position (mm), null when invalid
-valid                 bool   the tracker returned a position
-repaired              bool   the position was reconstructed offline
-clipped               bool   the command was clipped to the tendon limit
-====================  =====  ===============================================
+=========================  =====  ===============================================
+column                     type   meaning
+=========================  =====  ===============================================
+time_s                     f64    plant clock at the reading (s)
+command_{motor}_{unit}     f64    command sent to each motor after the reading
+displacement_{tendon}_mm   f64    encoder displacement of each tendon (mm)
+tension_{tendon}_n         f64    load-cell tension of each tendon (N)
+{output}_{unit}            f64    each tracked coordinate, null when invalid
+valid                      bool   the tracker returned a position
+repaired                   bool   the position was reconstructed offline
+clipped                    bool   the command was clipped to the tendon limit
+=========================  =====  ===============================================
+
+The endoscope's columns are ``command_A_mm, command_B_mm``, ``displacement_A_mm`` …
+``tension_D_n`` and ``x_mm, y_mm, z_mm``; a system without tendons has no displacement or
+tension columns; a channel without a unit has no unit suffix. Version-1 files (the
+endoscope only, before the widths were stored) are read as the endoscope's.
 
 Metadata (schema key ``tdcr``, JSON): format and version, tdcr version, run kind, seed,
-excitation, plant config, whether the run completed, and the repair applied if any.
+excitation, plant config, the channels, whether the run completed, and the repair applied
+if any.
 
 While a run is recorded, rows go to an Arrow IPC stream journal ``<file>.partial``,
 flushed and fsync'd every ``flush_every`` rows; :meth:`RecordingWriter.close` turns it into
@@ -49,23 +57,58 @@ import pyarrow.parquet as pq
 from tdcr import __version__
 from tdcr.errors import TdcrError
 from tdcr.io import atomic_path
-from tdcr.plant import Reading
+from tdcr.plant import Channels, Reading, endoscope_channels
+from tdcr.plant.interface import check_reading
 
 FORMAT = "tdcr-recording"
-FORMAT_VERSION = 1
-TENDONS = "abcd"
-SCHEMA = pa.schema(
-    [("time_s", pa.float64())]
-    + [(f"command_{t}_mm", pa.float64()) for t in TENDONS]
-    + [(f"displacement_{t}_mm", pa.float64()) for t in TENDONS]
-    + [(f"tension_{t}_n", pa.float64()) for t in TENDONS]
-    + [(f"{axis}_mm", pa.float64()) for axis in "xyz"]
-    + [("valid", pa.bool_()), ("repaired", pa.bool_()), ("clipped", pa.bool_())]
-)
+FORMAT_VERSION = 2
+FLAGS = ("valid", "repaired", "clipped")
 
 
 class RecordingError(TdcrError):
     """A recording file is missing, corrupt, of another schema or version."""
+
+
+def _with_unit(name: str, unit: str) -> str:
+    return f"{name}_{unit}" if unit else name
+
+
+@dataclass(frozen=True)
+class Columns:
+    """The column names of a recording of ``channels``, grouped as the arrays they fill."""
+
+    commands: tuple[str, ...]
+    displacements: tuple[str, ...]
+    tensions: tuple[str, ...]
+    outputs: tuple[str, ...]
+
+    @classmethod
+    def of(cls, channels: Channels) -> Columns:
+        return cls(
+            commands=tuple(_with_unit(f"command_{c.name}", c.unit) for c in channels.commands),
+            displacements=tuple(f"displacement_{t}_mm" for t in channels.tendons),
+            tensions=tuple(f"tension_{t}_n" for t in channels.tendons),
+            outputs=tuple(_with_unit(c.name, c.unit) for c in channels.outputs),
+        )
+
+    def schema(self) -> pa.Schema:
+        """The Arrow schema; RecordingError if two channels give the same column."""
+        names = ["time_s", *self.commands, *self.displacements, *self.tensions, *self.outputs, *FLAGS]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise RecordingError(f"channels give the column(s) {repeated} twice; rename the channels")
+        types = {flag: pa.bool_() for flag in FLAGS}
+        return pa.schema([(name, types.get(name, pa.float64())) for name in names])
+
+
+def recording_channels(metadata: dict[str, Any], source: Path | str) -> Channels:
+    """The channels a recording's metadata names, or a RecordingError saying what is wrong."""
+    if "channels" not in metadata:
+        raise RecordingError(f"{source}: metadata has no 'channels' (what its columns are); re-record it")
+    try:
+        return Channels.from_dict(metadata["channels"])
+    except ValueError as error:
+        raise RecordingError(f"{source}: metadata's channels are malformed: {error}") from None
 
 
 def journal_path(path: Path) -> Path:
@@ -79,11 +122,14 @@ class Recording:
 
     time_s: np.ndarray
     commands_mm: np.ndarray
-    """(T, 2): commands of tendons A and B (C = -B, D = -A)."""
+    """(T, n_commands): the command of each motor (in its channel's unit)."""
     displacement_mm: np.ndarray
+    """(T, n_tendons): encoder displacements (mm)."""
     tension_n: np.ndarray
+    """(T, n_tendons): load-cell tensions (N)."""
     positions_mm: np.ndarray
-    """(T, 3): tip positions; NaN exactly where ``valid`` and ``repaired`` are both False."""
+    """(T, n_outputs): tracked coordinates; NaN exactly where ``valid`` and ``repaired`` are
+    both False."""
     valid: np.ndarray
     repaired: np.ndarray
     clipped: np.ndarray
@@ -97,6 +143,11 @@ class Recording:
         return bool(self.metadata.get("complete", False))
 
     @property
+    def channels(self) -> Channels:
+        """What the columns are (the metadata's ``channels``)."""
+        return recording_channels(self.metadata, "the recording")
+
+    @property
     def known(self) -> np.ndarray:
         """Samples with a position: measured or repaired."""
         return self.valid | self.repaired
@@ -105,34 +156,52 @@ class Recording:
         """Refuse a recording whose time, command, displacement or tension column is not
         finite (NaN or inf), naming ``source`` (its file), the column and the first bad row:
         analyses of such a run would silently report nonsense (a lag of 0, NaN gains)."""
+        columns = Columns.of(self.channels)
         signals = {
-            "time_s": self.time_s[:, None],
-            "command_{}_mm": self.commands_mm,
-            "displacement_{}_mm": self.displacement_mm,
-            "tension_{}_n": self.tension_n,
+            ("time_s",): self.time_s[:, None],
+            columns.commands: self.commands_mm,
+            columns.displacements: self.displacement_mm,
+            columns.tensions: self.tension_n,
         }
-        for pattern, values in signals.items():
+        for names, values in signals.items():
             bad = ~np.isfinite(values)
             if bad.any():
                 row, channel = (int(i[0]) for i in np.nonzero(bad))
-                column = pattern.format(TENDONS[channel])
                 raise RecordingError(
-                    f"{source}: column {column} is not finite at row {row} "
+                    f"{source}: column {names[channel]} is not finite at row {row} "
                     f"({values[row, channel]!r}); fix or re-record the run"
                 )
 
+    def check_widths(self, source: Path | str = "the recording") -> None:
+        """Refuse arrays whose widths differ from the channels' (a RecordingError naming them)."""
+        channels = self.channels
+        widths = {
+            "commands_mm": channels.n_commands,
+            "displacement_mm": channels.n_tendons,
+            "tension_n": channels.n_tendons,
+            "positions_mm": channels.n_outputs,
+        }
+        for name, width in widths.items():
+            shape = np.shape(getattr(self, name))
+            if shape != (len(self), width):
+                raise RecordingError(
+                    f"{source}: {name} has shape {shape}; its channels need ({len(self)}, {width})"
+                )
+
     def to_table(self) -> pa.Table:
-        columns: dict[str, Any] = {"time_s": self.time_s}
-        tendon_commands = np.column_stack([self.commands_mm, -self.commands_mm[:, ::-1]])
-        for i, t in enumerate(TENDONS):
-            columns[f"command_{t}_mm"] = tendon_commands[:, i]
-            columns[f"displacement_{t}_mm"] = self.displacement_mm[:, i]
-            columns[f"tension_{t}_n"] = self.tension_n[:, i]
-        for i, axis in enumerate("xyz"):
-            values = self.positions_mm[:, i]
-            columns[f"{axis}_mm"] = pa.array(values, mask=~self.known, type=pa.float64())
-        columns.update(valid=self.valid, repaired=self.repaired, clipped=self.clipped)
-        table = pa.table({name: columns[name] for name in SCHEMA.names}, schema=SCHEMA)
+        self.check_widths()
+        columns = Columns.of(self.channels)
+        data: dict[str, Any] = {"time_s": self.time_s}
+        for names, values in (
+            (columns.commands, self.commands_mm),
+            (columns.displacements, self.displacement_mm),
+            (columns.tensions, self.tension_n),
+        ):
+            data.update({name: values[:, i] for i, name in enumerate(names)})
+        for i, name in enumerate(columns.outputs):
+            data[name] = pa.array(self.positions_mm[:, i], mask=~self.known, type=pa.float64())
+        data.update(valid=self.valid, repaired=self.repaired, clipped=self.clipped)
+        table = pa.table(data, schema=columns.schema())
         return table.replace_schema_metadata({"tdcr": json.dumps(self.metadata)})
 
     def write(self, path: Path, force: bool = False) -> None:
@@ -144,13 +213,15 @@ class Recording:
             pq.write_table(self.to_table(), temporary)
 
 
-def base_metadata(kind: str, **fields: Any) -> dict[str, Any]:
-    """Metadata every recording carries; ``fields`` adds seed, excitation, plant config..."""
+def base_metadata(kind: str, channels: Channels, **fields: Any) -> dict[str, Any]:
+    """Metadata every recording carries: its kind and ``channels`` (what its columns are);
+    ``fields`` adds seed, excitation, plant config..."""
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "tdcr_version": __version__,
         "kind": kind,
+        "channels": channels.to_dict(),
         "complete": False,
         **fields,
     }
@@ -184,6 +255,9 @@ class RecordingWriter:
                         + (" (or `tdcr sysid recover` it)" if existing == self.journal else "")
                     )
         self.metadata = dict(metadata)
+        self.channels = recording_channels(self.metadata, self.path)
+        self._columns = Columns.of(self.channels)
+        self._schema = self._columns.schema()
         self.flush_every = flush_every
         self.count = 0 if earlier is None else len(earlier)
         self._rows: list[dict[str, Any]] = []
@@ -194,7 +268,7 @@ class RecordingWriter:
     def _start_journal(self, earlier: Recording | None) -> tuple[Any, pa.ipc.RecordBatchStreamWriter]:
         """A new journal holding the schema, the metadata and ``earlier``'s rows, fsync'd and
         renamed into place: a crash now leaves the old journal or the new one, never neither."""
-        schema = SCHEMA.with_metadata({"tdcr": json.dumps(self.metadata)})
+        schema = self._schema.with_metadata({"tdcr": json.dumps(self.metadata)})
         temporary = self.journal.with_name(f".{self.journal.name}.tmp")
         stream_file = open(temporary, "wb")  # noqa: SIM115  (closed in close())
         stream = pa.ipc.new_stream(stream_file, schema)
@@ -207,14 +281,17 @@ class RecordingWriter:
 
     def append(self, reading: Reading, command_mm: np.ndarray, clipped: bool = False) -> None:
         """Record one reading and the command sent in response to it (and if it was clipped)."""
-        a, b = (float(v) for v in command_mm)
+        check_reading(reading, self.channels)
+        columns = self._columns
         row: dict[str, Any] = {"time_s": reading.time_s}
-        for i, (t, command) in enumerate(zip(TENDONS, (a, b, -b, -a), strict=True)):
-            row[f"command_{t}_mm"] = command
-            row[f"displacement_{t}_mm"] = float(reading.tendon_displacement_mm[i])
-            row[f"tension_{t}_n"] = float(reading.tendon_tension_n[i])
-        for i, axis in enumerate("xyz"):
-            row[f"{axis}_mm"] = None if reading.position_mm is None else float(reading.position_mm[i])
+        for names, values in (
+            (columns.commands, np.asarray(command_mm, dtype=float).reshape(self.channels.n_commands)),
+            (columns.displacements, reading.tendon_displacement_mm),
+            (columns.tensions, reading.tendon_tension_n),
+        ):
+            row.update({name: float(v) for name, v in zip(names, values, strict=True)})
+        for i, name in enumerate(columns.outputs):
+            row[name] = None if reading.position_mm is None else float(reading.position_mm[i])
         row.update(valid=reading.valid, repaired=False, clipped=bool(clipped))
         self._rows.append(row)
         self.count += 1
@@ -225,7 +302,7 @@ class RecordingWriter:
         """Write buffered rows to the journal and force them to disk."""
         if not self._rows:
             return
-        self._stream.write_batch(pa.RecordBatch.from_pylist(self._rows, schema=SCHEMA))
+        self._stream.write_batch(pa.RecordBatch.from_pylist(self._rows, schema=self._schema))
         self._rows = []
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -248,19 +325,7 @@ class RecordingWriter:
         self.close(complete=kind is None)
 
 
-def _from_table(table: pa.Table, source: Path) -> Recording:
-    missing = [name for name in SCHEMA.names if name not in table.column_names]
-    if missing:
-        raise RecordingError(f"{source}: not a tdcr recording, missing column(s) {missing}")
-    unknown = [name for name in table.column_names if name not in SCHEMA.names]
-    if unknown:
-        raise RecordingError(f"{source}: not a tdcr recording, unknown column(s) {unknown}")
-    for name in SCHEMA.names:
-        if table.schema.field(name).type != SCHEMA.field(name).type:
-            raise RecordingError(
-                f"{source}: column {name!r} has type {table.schema.field(name).type}, "
-                f"expected {SCHEMA.field(name).type}"
-            )
+def _metadata(table: pa.Table, source: Path) -> dict[str, Any]:
     raw = (table.schema.metadata or {}).get(b"tdcr")
     try:
         metadata = json.loads(raw) if raw else {}
@@ -270,31 +335,69 @@ def _from_table(table: pa.Table, source: Path) -> Recording:
         raise RecordingError(f"{source}: metadata does not say format={FORMAT!r}; not a tdcr recording")
     if table.num_rows == 0 and metadata.get("complete"):  # a crashed run may end before its first row
         raise RecordingError(f"{source}: a finished recording of no samples; record the run again")
+    return metadata
+
+
+def _upgraded_v1(table: pa.Table, metadata: dict[str, Any]) -> tuple[pa.Table, dict[str, Any]]:
+    """A version-1 recording (the endoscope's fixed columns: commands of tendons a-d with
+    C = -B, D = -A, lower-case tendon names) as version 2: its motors A and B, its tendons."""
+    names = {f"command_{t}_mm": f"command_{t.upper()}_mm" for t in "ab"}
+    for t in "abcd":
+        names.update(
+            {
+                f"displacement_{t}_mm": f"displacement_{t.upper()}_mm",
+                f"tension_{t}_n": f"tension_{t.upper()}_n",
+            }
+        )
+    dropped = [c for c in ("command_c_mm", "command_d_mm") if c in table.column_names]
+    table = table.drop_columns(dropped)
+    table = table.rename_columns([names.get(c, c) for c in table.column_names])
+    return table, {**metadata, "format_version": FORMAT_VERSION, "channels": endoscope_channels().to_dict()}
+
+
+def _from_table(table: pa.Table, source: Path) -> Recording:
+    metadata = _metadata(table, source)
+    if metadata.get("format_version") == 1:
+        table, metadata = _upgraded_v1(table, metadata)
     if metadata.get("format_version") != FORMAT_VERSION:
         raise RecordingError(
             f"{source}: recording format version {metadata.get('format_version')!r}, "
-            f"this tdcr reads version {FORMAT_VERSION}; re-record or convert it"
+            f"this tdcr reads versions 1 and {FORMAT_VERSION}; re-record or convert it"
         )
+    columns = Columns.of(recording_channels(metadata, source))
+    schema = columns.schema()
+    missing = [name for name in schema.names if name not in table.column_names]
+    if missing:
+        raise RecordingError(f"{source}: not a tdcr recording of its channels, missing column(s) {missing}")
+    unknown = [name for name in table.column_names if name not in schema.names]
+    if unknown:
+        raise RecordingError(f"{source}: not a tdcr recording of its channels, unknown column(s) {unknown}")
+    for name in schema.names:
+        if table.schema.field(name).type != schema.field(name).type:
+            raise RecordingError(
+                f"{source}: column {name!r} has type {table.schema.field(name).type}, "
+                f"expected {schema.field(name).type}"
+            )
 
     def column(name: str) -> np.ndarray:
         return table.column(name).to_numpy(zero_copy_only=False)
 
-    def floats(name: str) -> np.ndarray:
-        return table.column(name).fill_null(np.nan).to_numpy(zero_copy_only=False).astype(float)
+    def floats(names: tuple[str, ...]) -> np.ndarray:
+        values = [table.column(n).fill_null(np.nan).to_numpy(zero_copy_only=False) for n in names]
+        return np.column_stack(values).astype(float) if values else np.zeros((table.num_rows, 0))
 
-    positions = np.column_stack([floats(f"{axis}_mm") for axis in "xyz"])
     recording = Recording(
         time_s=column("time_s").astype(float),
-        commands_mm=np.column_stack([column("command_a_mm"), column("command_b_mm")]).astype(float),
-        displacement_mm=np.column_stack([column(f"displacement_{t}_mm") for t in TENDONS]).astype(float),
-        tension_n=np.column_stack([column(f"tension_{t}_n") for t in TENDONS]).astype(float),
-        positions_mm=positions,
+        commands_mm=floats(columns.commands),
+        displacement_mm=floats(columns.displacements),
+        tension_n=floats(columns.tensions),
+        positions_mm=floats(columns.outputs),
         valid=column("valid").astype(bool),
         repaired=column("repaired").astype(bool),
         clipped=column("clipped").astype(bool),
         metadata=metadata,
     )
-    has_position = np.all(np.isfinite(positions), axis=1)
+    has_position = np.all(np.isfinite(recording.positions_mm), axis=1)
     if np.any(has_position != recording.known):
         raise RecordingError(f"{source}: positions disagree with the valid/repaired flags (corrupt file)")
     recording.check_signals(source)

@@ -113,8 +113,10 @@ def repair_positions(
 ) -> RepairResult:
     """Trim the edges and fill every interior gap (see module docstring)."""
     known = np.asarray(known, dtype=bool)
-    if positions_mm.shape != (len(known), 3):
-        raise ValueError(f"positions must have shape (T, 3) matching the flags. Got {positions_mm.shape}")
+    if np.ndim(positions_mm) != 2 or len(positions_mm) != len(known):
+        raise ValueError(
+            f"positions must have shape (T, n_outputs) matching the flags. Got {np.shape(positions_mm)}"
+        )
     invalid_fraction = 1.0 - known.mean() if len(known) else 1.0
     if invalid_fraction > max_invalid_fraction:
         raise RepairError(
@@ -160,14 +162,17 @@ class OnlineExtrapolator:
 
     Feed every reading's position (or ``None``); get back a position: the measured one,
     or the recurrence's prediction from the last three returned positions, clipped to the
-    workspace ``bounds_mm`` (3 × 2: min, max per axis). Until three positions are known, an
+    workspace ``bounds_mm`` (n_outputs × 2: min, max per coordinate). Until three positions are known, an
     invalid reading repeats the last one; before any position it is an error.
     """
 
     def __init__(self, bounds_mm: np.ndarray) -> None:
         self.bounds_mm = np.asarray(bounds_mm, dtype=float)
-        if self.bounds_mm.shape != (3, 2) or np.any(self.bounds_mm[:, 0] > self.bounds_mm[:, 1]):
-            raise ValueError(f"bounds_mm must be (3, 2) rows of (min, max). Got {self.bounds_mm.tolist()}")
+        shaped = self.bounds_mm.ndim == 2 and self.bounds_mm.shape[1] == 2
+        if not shaped or np.any(self.bounds_mm[:, 0] > self.bounds_mm[:, 1]):
+            raise ValueError(
+                f"bounds_mm must be rows of (min, max), one per coordinate. Got {self.bounds_mm.tolist()}"
+            )
         self.history: list[np.ndarray] = []
         self.extrapolated_count = 0
 
@@ -191,7 +196,7 @@ class OnlineExtrapolator:
 
 
 def extrapolate(last_three_mm: np.ndarray, bounds_mm: np.ndarray) -> np.ndarray:
-    """Eq. 3.7 from ``[x[k-2], x[k-1], x[k]]`` (3 × 3), clipped to ``bounds_mm``."""
+    """Eq. 3.7 from ``[x[k-2], x[k-1], x[k]]`` (3 × n_outputs), clipped to ``bounds_mm``."""
     x_km2, x_km1, x_k = last_three_mm
     prediction = RECURRENCE[0] * x_k + RECURRENCE[1] * x_km1 + RECURRENCE[2] * x_km2
     return np.clip(prediction, bounds_mm[:, 0], bounds_mm[:, 1])

@@ -363,8 +363,9 @@ def block_free_run_rmse(model: NarxModel, commands: np.ndarray, outputs: np.ndar
 def identify(recording: Recording, config: TrainConfig, progress: bool = False) -> NarxModel:
     """Fit a NARX model to a repaired identification run of the plant (both stages).
 
-    :func:`identify_arrays` on its commands and tip positions, plus what the recording
-    knows: its kind, seed and excitation, and the plant's workspace (normalised coordinates).
+    :func:`identify_arrays` on its commands and tracked outputs, plus what the recording
+    knows: its channels (names, units: the model's widths), kind, seed and excitation, and
+    the plant's workspace (normalised coordinates).
     """
     positions = recording.positions_mm
     if not np.all(np.isfinite(positions)):
@@ -373,6 +374,7 @@ def identify(recording: Recording, config: TrainConfig, progress: bool = False) 
     sample_time_s = 1.0 / float(rate_hz) if rate_hz else None
     model = identify_arrays(recording.commands_mm, positions, config, sample_time_s, progress)
     recording_metadata: dict[str, Any] = {
+        "channels": recording.channels.to_dict(),
         "recording": {
             key: recording.metadata.get(key) for key in ("kind", "seed", "excitation", "n_samples")
         },

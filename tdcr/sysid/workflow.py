@@ -78,18 +78,37 @@ def run_repair(source: Path, target: Path, max_invalid: float, force: bool) -> d
 
 def run_analyze(source: Path, folder: Path, max_lag: int) -> dict[str, Any]:
     from tdcr.plant.figures import plot_cross_correlation
-    from tdcr.sysid.analysis import correlation_analysis
+    from tdcr.sysid.analysis import choose_delays, correlation_analysis
     from tdcr.sysid.recording import read_recording
 
     with about_file(source):
         result = correlation_analysis(read_recording(source), max_lag)
     folder.mkdir(parents=True, exist_ok=True)
     plot = plot_cross_correlation(result, folder / "correlation.png")
-    lags = {f"{c}_to_{a}": result.peak_lag(i, j) for i, c in enumerate("AB") for j, a in enumerate("xyz")}
-    first_zero = {axis: _first_crossing(result.autocorrelation[j]) for j, axis in enumerate("xyz")}
-    payload = {"peak_lag_samples": lags, "autocorrelation_first_zero_lag": first_zero, "plot": str(plot)}
+    first_zero = {
+        name: _first_crossing(result.autocorrelation[j]) for j, name in enumerate(result.output_names)
+    }
+    payload = {
+        "peak_lag_samples": result.peak_lags(),
+        "plant_lag_samples": result.plant_lag(),
+        "plant_lag_pair": result.metrics()["plant_lag_pair"],
+        "autocorrelation_first_zero_lag": first_zero,
+        "suggested_delays": choose_delays(result).to_dict(),
+        "plot": str(plot),
+    }
     write_json_atomic(folder / "correlation.json", payload)
     return payload
+
+
+def run_choose_delays(source: Path, max_lag: int):
+    """The :class:`~tdcr.sysid.analysis.DelayChoice` for the recording at ``source`` (repaired
+    in memory if it has gaps; the lag window shortened to fit a short run)."""
+    from tdcr.sysid.analysis import choose_delays, correlation_analysis
+    from tdcr.sysid.recording import read_recording
+
+    with about_file(source):
+        recording = _repaired(read_recording(source))
+        return choose_delays(correlation_analysis(recording, min(max_lag, (len(recording) - 1) // 2)))
 
 
 def _first_crossing(values: np.ndarray) -> int | None:
@@ -114,7 +133,12 @@ def run_identify(source: Path, target: Path, train_config) -> dict[str, Any]:
         "stage2_stop": (meta["stage2"] or {}).get("stop_reason"),
         "stage2_epochs": (meta["stage2"] or {}).get("epochs", 0),
         "free_run_rmse_mm": {
-            block: dict(zip("xyz", v, strict=True)) for block, v in meta["free_run_rmse_mm"].items()
+            block: dict(zip(model.channels.output_names, v, strict=True))
+            for block, v in meta["free_run_rmse_mm"].items()
+        },
+        "delays": {
+            "input": list(model.structure.input_delays),
+            "feedback": list(model.structure.feedback_delays),
         },
     }
 
