@@ -397,11 +397,13 @@ def main() -> None:
             folder, "validation", ExcitationConfig(kind=kind, seed=1), args.validation_samples
         )
         step_run = recorded(folder, "step", ExcitationConfig(kind="step", amplitude_mm=4.0), 200)
+        channels = identification.channels
+        structure = replace(config.structure, n_inputs=channels.n_commands, n_outputs=channels.n_outputs)
         free_run_normal_equations(  # compile (or load) the kernels outside the timings
-            NarxWeights.initial(replace(config.structure), np.random.default_rng(0)),
-            config.structure,
-            np.zeros((20, config.structure.n_inputs)),
-            np.zeros((20, config.structure.n_outputs)),
+            NarxWeights.initial(structure, np.random.default_rng(0)),
+            structure,
+            np.zeros((20, channels.n_commands)),
+            np.zeros((20, channels.n_outputs)),
         )
         model, new = timed_fit(identification, validation_run, config)
         entry = {"samples": args.samples, "epochs_cap": [config.br_epochs, config.lm_epochs], "new": new}

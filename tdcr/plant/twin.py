@@ -337,14 +337,11 @@ def settled_positions_mm(
 @functools.lru_cache(maxsize=16)
 def measure_workspace(config: TwinConfig) -> dict[str, tuple[float, float]]:
     """Range of each true tracked coordinate (mm; the tip's, a joint sensor's) over
-    :func:`workspace_commands`: the 3×3 grid of
-    commands {-L, 0, L}² for one section; for more, the points of that grid that bend the
-    backbone furthest (on the example two-section twin they give the bounds of the whole
-    3⁴ grid, docs/two-section.md).
-
-    Each point is held 3 s from a tension reset of a fresh twin (:func:`settled_positions_mm`),
-    so the bounds do not depend on the order of the points. Cached per config.
-    """
+    :func:`workspace_commands`: the 3×3 grid {-L, 0, L}² for one section; for more, the points
+    of that grid that bend the backbone furthest (on the two-section example the bounds of
+    the whole 3⁴ grid, docs/two-section.md). Each point is held 3 s from a tension reset of a
+    fresh twin (:func:`settled_positions_mm`): the bounds do not depend on the order of the
+    points. Cached per config."""
     grid = workspace_commands(config)
     stacked = np.array([settled_positions_mm(config, command) for command in grid])
     names = twin_channels(config).output_names
