@@ -24,6 +24,7 @@ from tdcr.experiments.statistics import (
 )
 from tdcr.experiments.study import StudyConfig, run_study
 from tdcr.experiments.trials import run_trials
+from tdcr.experts.trajectories import ExpertConfig
 from tdcr.plant import TwinConfig
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sysid.synthetic import linear_narx
@@ -245,29 +246,56 @@ def test_fingerprints_follow_the_inputs_a_stage_reads():
     assert fingerprint(identify, quick, replace(twin, tendon_friction_n=0.1), 0, {}) != base
 
 
+TINY = replace(
+    PROFILES["quick"],
+    name="tiny",
+    identification_samples=1500,
+    validation_samples=400,
+    br_epochs=3,
+    lm_epochs=1,
+    expert_iterations=3,
+    clone_epochs=3,
+    sim_expert_steps=400,
+    sim_expert_evaluations=2,
+    seeds=2,
+    study_episodes=2,
+    study_evaluations=2,
+    local_episodes=2,
+    global_episodes=2,
+    global_evaluations=2,
+    beyond_episodes=1,
+    mpc_horizon=10,
+    mpc_iterations=1,
+)
+"""Every stage at a size that checks the plumbing, not the results."""
+TWO_SECTIONS = Path(__file__).resolve().parents[1] / "examples" / "two_section.json"
+
+
+@pytest.mark.slow
+def test_the_pipeline_runs_every_stage_on_the_two_section_robot(tmp_path):
+    """The example two-section twin (4 motors, tip and joint sensors) through every stage:
+    the files carry its widths and names, the report labels its figures with them."""
+    twin = TwinConfig.load(TWO_SECTIONS)
+    result = run_pipeline(tmp_path, replace(TINY, seeds=1), twin, log=lambda line: None)
+    assert result["stages_run"] == [stage.name for stage in STAGES]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["missing_figures"] == []
+    outputs = ["x", "y", "z", "x_joint", "y_joint", "z_joint"]
+    assert list(summary["narx"]["free_run_rmse_mm"]) == outputs
+    assert summary["analysis"]["plant_lag_pair"].startswith("A1_to_")
+    controller = load_mpc_controller(tmp_path / "mpc" / "mpc_controller.json")
+    assert controller.channels.command_names == ("A1", "B1", "A2", "B2")
+    sweep = json.loads((tmp_path / "plant" / "sweep.json").read_text())
+    assert sweep["grid"] == 3 and sweep["points"] == 81  # ⌈5^(2/4)⌉ per motor: about the endoscope's 25
+    experts = json.loads((tmp_path / "experts" / "experts.json").read_text())
+    assert experts["trajectories"] == 16 * 16 * ExpertConfig().per_pair  # 2⁴ points: ⌈3^(2/4)⌉ per motor
+    report = (tmp_path / "report.html").read_text()
+    assert "(A1→x)" in report and "x_joint" in report
+
+
 @pytest.mark.slow
 def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
-    tiny = replace(
-        PROFILES["quick"],
-        name="tiny",
-        identification_samples=1500,
-        validation_samples=400,
-        br_epochs=3,
-        lm_epochs=1,
-        expert_iterations=3,
-        clone_epochs=3,
-        sim_expert_steps=400,
-        sim_expert_evaluations=2,
-        seeds=2,
-        study_episodes=2,
-        study_evaluations=2,
-        local_episodes=2,
-        global_episodes=2,
-        global_evaluations=2,
-        beyond_episodes=1,
-        mpc_horizon=10,
-        mpc_iterations=1,
-    )
+    tiny = TINY
     lines: list[str] = []
     first = run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
     assert set(first["stages"]) == {stage.name for stage in STAGES}

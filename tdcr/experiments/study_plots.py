@@ -64,7 +64,8 @@ def plot_rollouts(folder: Path, arms: dict[str, ArmSummary], path: Path, kind: s
         rollout_file = folder / "trials" / f"{name}-seed0" / file_name
         if rollout_file.exists():
             with np.load(rollout_file) as data:
-                error = np.linalg.norm(data["positions_mm"] - data["reference_mm"], axis=1)
+                reference = data["reference_mm"]  # the tip's coordinates, which lead the positions
+                error = np.linalg.norm(data["positions_mm"][:, : reference.shape[1]] - reference, axis=1)
             ax.plot(np.arange(len(error)) / TRACKER_RATE_HZ, error, **styles[name], label=name)
     ax.set(xlabel="time (s)", ylabel="distance to goal (mm)", yscale="log", title=title)
     _legend(ax, many)

@@ -26,9 +26,8 @@ def correlation_analysis(recording: Recording, max_lag: int = 40) -> CrossCorrel
             f"the recording has {len(recording)} samples; need more than {2 * max_lag} for lag {max_lag}"
         )
     channels = recording.channels
-    return correlations(
-        recording.commands_mm, positions, max_lag, channels.command_names, channels.output_names
-    )
+    names = channels.command_names, channels.output_names
+    return correlations(recording.commands_mm, positions, max_lag, *names, channels.goal_width)
 
 
 AUTOCORRELATION_MEMORY = float(np.exp(-1.0))
