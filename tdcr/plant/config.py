@@ -38,6 +38,14 @@ class ConfigError(TdcrError):
     """A configuration value or key is invalid; the message names it and says what to do."""
 
 
+def tube_bending_stiffness(
+    outer_diameter_m: float, inner_diameter_m: float, youngs_modulus_pa: float
+) -> float:
+    """Flexural rigidity EI (N·m²) of a tube: E · π/64 · (OD⁴ − ID⁴)."""
+    second_moment = math.pi / 64 * (outer_diameter_m**4 - inner_diameter_m**4)
+    return youngs_modulus_pa * second_moment
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
     """The electromagnetic tracker (NDI Aurora-like) and the tension load cells.
@@ -214,8 +222,7 @@ class TwinConfig:
     def bending_stiffness_nm2(self) -> float:
         """Flexural rigidity EI of the twin's tube (N·m²): of every section that keeps the
         twin's tube fields."""
-        second_moment = math.pi / 64 * (self.outer_diameter_m**4 - self.inner_diameter_m**4)
-        return self.youngs_modulus_pa * second_moment
+        return tube_bending_stiffness(self.outer_diameter_m, self.inner_diameter_m, self.youngs_modulus_pa)
 
     @property
     def joint_stiffness_nm_rad(self) -> float:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tdcr.plant.config import TwinConfig
+from tdcr.plant.config import TwinConfig, tube_bending_stiffness
 from tdcr.plant.interface import TENDON_NAMES, Channel, Channels, endoscope_channels
 
 HOLE_ANGLES_DEG = {"A": 0.0, "B": 90.0, "C": -90.0, "D": 180.0}
@@ -63,8 +63,7 @@ class Section:
     @property
     def bending_stiffness_nm2(self) -> float:
         """Flexural rigidity EI of the section's tube (N·m²)."""
-        second_moment = math.pi / 64 * (self.outer_diameter_m**4 - self.inner_diameter_m**4)
-        return self.youngs_modulus_pa * second_moment
+        return tube_bending_stiffness(self.outer_diameter_m, self.inner_diameter_m, self.youngs_modulus_pa)
 
     @property
     def joint_stiffness_nm_rad(self) -> float:
