@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 from sksurgerynditracker.nditracker import NDITracker
 
-from tdcr.plant import ConfigError, MujocoTwin, TwinConfig
+from tdcr.plant import ConfigError, MujocoTwin, TwinConfig, endoscope_channels
 from tdcr.plant.bench_config import BenchConfig, BenchTimeoutError, topic_names
 from tdcr.plant.factory import build_plant, plant_config_from, plant_config_from_dict, twin_config_from
 from tdcr.plant.ndi import NdiPoseSource, frame_position_mm, registration_matrix
+
+TWO_SECTIONS = Path(__file__).resolve().parents[1] / "examples" / "two_section.json"
 
 
 def test_a_bench_config_round_trips_through_json_and_the_cli_loader(tmp_path):
@@ -165,3 +168,39 @@ def test_commands_that_study_the_twin_refuse_a_bench_config(tmp_path, capsys, co
     )
     assert "this command studies the MuJoCo twin" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_bench_config_says_which_motor_drives_which_tendons():
+    """The default is the thesis's endoscope ([A, B, -B, -A] on the wire); a two-section
+    bench lists four pairs and eight tendons, and each motor's command pulls its first
+    tendon by +u and releases the second by u; a tendon in no pair, or in two, is refused."""
+    endoscope = BenchConfig()
+    np.testing.assert_array_equal(
+        endoscope.tendon_displacements(np.array([2.0, -3.0])), [2.0, -3.0, 3.0, -2.0]
+    )
+    assert endoscope.channels == endoscope_channels()
+    tendons = ("A1", "B1", "C1", "D1", "A2", "B2", "C2", "D2")
+    pairs = (("A1", "D1"), ("B1", "C1"), ("A2", "D2"), ("B2", "C2"))
+    two = BenchConfig.from_dict(
+        {"kind": "bench", "tendons": list(tendons), "pairs": [list(p) for p in pairs]}
+    )
+    assert two.channels.command_names == ("A1", "B1", "A2", "B2") and two.channels.n_tendons == 8
+    np.testing.assert_array_equal(
+        two.tendon_displacements(np.array([1.0, 2.0, 3.0, 4.0])), [1.0, 2.0, -2.0, -1.0, 3.0, 4.0, -4.0, -3.0]
+    )
+    with pytest.raises(ConfigError, match="each tendon in exactly one pair"):
+        BenchConfig(tendons=tendons, pairs=pairs[:3])
+    with pytest.raises(ConfigError, match="each tendon in exactly one pair"):
+        BenchConfig(pairs=(("A", "D"), ("A", "C")))
+
+
+def test_serve_twin_speaks_the_pairs_of_the_twin_it_serves():
+    """Each motor of a twin pulls the tendon it is named after against the thesis's
+    antagonist (A against D, B against C) of its section."""
+    from tdcr.plant import twin_channels
+    from tdcr.plant.bench_twin import twin_bench_config
+
+    assert twin_bench_config(twin_channels(TwinConfig())).pairs == (("A", "D"), ("B", "C"))
+    two = twin_bench_config(twin_channels(TwinConfig.load(TWO_SECTIONS)))
+    assert two.pairs == (("A1", "D1"), ("B1", "C1"), ("A2", "D2"), ("B2", "C2"))
+    assert two.tendons == ("A1", "B1", "C1", "D1", "A2", "B2", "C2", "D2")
