@@ -49,10 +49,11 @@ OWN_TESTS = {"benchmarks/narx_fit.py": "tests/test_benchmark_narx_fit.py"}
 """Scripts whose smoke runs live in another test file."""
 
 
-def run_script(script: str, *args: object, python: str = sys.executable, env: dict | None = None) -> str:
-    """Run ``script`` (relative to the repository root) with ``args``; fail showing its output
-    unless it exits 0; its stdout."""
-    completed = subprocess.run(
+def completed_script(
+    script: str, *args: object, python: str = sys.executable, env: dict | None = None
+) -> subprocess.CompletedProcess:
+    """``script`` (relative to the repository root) run with ``args``, whatever its exit status."""
+    return subprocess.run(
         [python, str(ROOT / script), *map(str, args)],
         cwd=ROOT,
         env=env or ENV,
@@ -60,6 +61,12 @@ def run_script(script: str, *args: object, python: str = sys.executable, env: di
         text=True,
         timeout=HANG_S,
     )
+
+
+def run_script(script: str, *args: object, python: str = sys.executable, env: dict | None = None) -> str:
+    """Run ``script`` (relative to the repository root) with ``args``; fail showing its output
+    unless it exits 0; its stdout."""
+    completed = completed_script(script, *args, python=python, env=env)
     assert completed.returncode == 0, (
         f"{script} exited {completed.returncode}\nstdout:\n{completed.stdout[-3000:]}\n"
         f"stderr:\n{completed.stderr[-6000:]}"
@@ -221,20 +228,8 @@ def test_beyond_study(pipeline, tmp_path):
 
 
 def test_beyond_study_refuses_an_unknown_arm_before_any_work(tmp_path):
-    completed = subprocess.run(
-        [
-            sys.executable,
-            "benchmarks/beyond_study.py",
-            "--out",
-            tmp_path / "out",
-            "--arms",
-            "random,nonsense",
-        ],
-        cwd=ROOT,
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=HANG_S,
+    completed = completed_script(
+        "benchmarks/beyond_study.py", "--out", tmp_path / "out", "--arms", "random,nonsense"
     )
     assert completed.returncode == 1
     assert "--arms: unknown arm(s) nonsense; known: random, student" in completed.stderr
@@ -403,14 +398,7 @@ def test_narx_baseline_frols(narx_data):
         assert frols["rmse_mm"] == pytest.approx([0, 0, 0], abs=1e-6)
         assert frols["terms"]["x"][:2] == ["7.0000E-01 y(k-1)", "2.6250E+00 x1(k-1)"]
     else:
-        completed = subprocess.run(
-            [python, "benchmarks/narx_baseline.py", *map(str, arguments)],
-            cwd=ROOT,
-            env=ENV,
-            capture_output=True,
-            text=True,
-            timeout=HANG_S,
-        )
+        completed = completed_script("benchmarks/narx_baseline.py", *arguments, python=python)
         assert completed.returncode == 1
         assert "No module named 'sysidentpy': run this with .venv-baseline" in completed.stderr
 

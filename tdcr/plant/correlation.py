@@ -48,14 +48,16 @@ class CrossCorrelation:
         thesis's A→x, 11 samples)."""
         return self.peak_lag(0, self.main_output(0))
 
+    def plant_lag_pair(self) -> str:
+        """The pair :meth:`plant_lag` is read on, ``"{command}_to_{output}"`` (``A_to_x``)."""
+        return f"{self.command_names[0]}_to_{self.output_names[self.main_output(0)]}"
+
     def metrics(self) -> dict:
-        main = self.main_output(0)
-        pair = f"{self.command_names[0]}_to_{self.output_names[main]}"
         return {
             "peak_lag_samples": self.peak_lags(),
             "plant_lag_samples": self.plant_lag(),
-            "plant_lag_pair": pair,
-            "peak_correlation": float(np.max(np.abs(self.correlation[0, main]))),
+            "plant_lag_pair": self.plant_lag_pair(),
+            "peak_correlation": float(np.max(np.abs(self.correlation[0, self.main_output(0)]))),
             "thesis_peak_lag_samples": 11,
         }
 

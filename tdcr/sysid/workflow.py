@@ -91,7 +91,7 @@ def run_analyze(source: Path, folder: Path, max_lag: int) -> dict[str, Any]:
     payload = {
         "peak_lag_samples": result.peak_lags(),
         "plant_lag_samples": result.plant_lag(),
-        "plant_lag_pair": result.metrics()["plant_lag_pair"],
+        "plant_lag_pair": result.plant_lag_pair(),
         "autocorrelation_first_zero_lag": first_zero,
         "suggested_delays": choose_delays(result).to_dict(),
         "plot": str(plot),
