@@ -56,6 +56,8 @@ nav:
   - Usage: usage.md
   - Command reference: cli.md
   - The twin: twin.md
+  - Calibrating the twin: calibration.md
+  - The dead-time variant: dead-time.md
   - The two-section twin: two-section.md
   - The plant interface: plant.md
   - Safety layer: safety.md

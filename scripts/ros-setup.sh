@@ -36,6 +36,9 @@ done
 SITE="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 echo "$LINKS" > "$SITE/tdcr-ros.pth"
 "$VENV/bin/python" - <<'PY'
+from tdcr.plant.bench_wire import use_ros
+
+use_ros(1)  # ROS 2's packages of the same names (scripts/ros2-setup.sh) come first otherwise
 import numpy, rospy, std_srvs.srv, geometry_msgs.msg, sensor_msgs.msg  # noqa: F401
 assert "/usr/lib/python3/dist-packages" not in numpy.__file__, numpy.__file__
 print(f"ros-setup: rospy {rospy.__file__} importable; numpy {numpy.__version__} from the venv")

@@ -25,7 +25,7 @@ from tdcr.plant.cli import plant
 from tdcr.policies.cli import evaluate, robustness
 from tdcr.policies.mpc_cli import mpc
 from tdcr.sac.cli import train
-from tdcr.sysid.cli import sysid
+from tdcr.sysid.cli import calibrate_command, sysid
 from tdcr.sysid.train import TrainingError
 
 USER_ERRORS = (
@@ -53,6 +53,7 @@ def cli(debug: bool) -> None:
     """
 
 
+plant.add_command(calibrate_command)
 cli.add_command(plant)
 cli.add_command(bench)
 cli.add_command(sysid)

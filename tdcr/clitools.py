@@ -87,3 +87,16 @@ config_option = click.option(
 seed_option = click.option("--seed", type=int, default=None, help="Override the config's seed.")
 json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 force_option = click.option("--force", is_flag=True, help="Overwrite results already in --out.")
+executor_option = click.option(
+    "--executor",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="Parallel jobs (a study's trials, a calibration's twin runs) in a local process pool, or on Ray.",
+)
+workers_option = click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Parallel jobs (default: the cores there are).",
+)

@@ -23,10 +23,12 @@ from tdcr.experiments.statistics import (
     verdicts,
 )
 from tdcr.experiments.study import StudyConfig, run_study
+from tdcr.experiments.sysid_stages import SELF_CHECK_START
 from tdcr.experiments.trials import run_trials
 from tdcr.experts.trajectories import ExpertConfig
 from tdcr.plant import TwinConfig
 from tdcr.policies.setup import RunSpec, assemble
+from tdcr.sysid.narx import NarxModel
 from tdcr.sysid.synthetic import linear_narx
 
 
@@ -266,6 +268,7 @@ TINY = replace(
     beyond_episodes=1,
     mpc_horizon=10,
     mpc_iterations=1,
+    calibration_samples=200,
 )
 """Every stage at a size that checks the plumbing, not the results."""
 TWO_SECTIONS = Path(__file__).resolve().parents[1] / "examples" / "two_section.json"
@@ -331,6 +334,22 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     )
     study_arms = json.loads((tmp_path / "study" / "study_config.json").read_text())["arms"]
     assert study_arms["sim_expert"]["init"] == [expert["policy"]]
+    # the calibrated twin is a config any command takes, compared on the validation run with
+    # the identified NARX model on the same samples (after the model's seed samples)
+    calibration = json.loads((tmp_path / "calibration" / "twin.calibration.json").read_text())
+    assert TwinConfig.load(tmp_path / "calibration" / "twin.json").n_segments == TwinConfig().n_segments
+    validation = calibration["validation"]
+    assert validation["first_sample"] == NarxModel.load(tmp_path / "sysid" / "model.npz").structure.max_delay
+    assert set(validation["narx_rmse_mm"]) == set(validation["calibrated_twin_rmse_mm"]) == {"x", "y", "z"}
+    assert calibration["samples"] == tiny.calibration_samples
+    # the twin calibrated on the twin replays the validation run at the tracker's noise (0.1 mm),
+    # below what the NARX model identified from the same run free-runs to
+    calibrated, narx = validation["calibrated_twin_rmse_mm"], validation["narx_rmse_mm"]
+    assert max(calibrated.values()) < 0.15 and all(calibrated[a] < narx[a] for a in narx)
+    # the self-check: from parameters 10-25 % off, back to the twin the run used
+    assert set(calibration["self_check"]["recovery"]) == set(SELF_CHECK_START)
+    assert calibration["self_check"]["met"], calibration["self_check"]
+    assert "self-check met" in (tmp_path / "report.html").read_text()
     global_trial = json.loads((tmp_path / "global/trials/random-seed0/trial.json").read_text())
     assert global_trial["description"]["evaluation_reference"] == "skew"
     # MPC beside the learned controllers, both references on the model and on the twin, and the

@@ -100,6 +100,15 @@ def make_valid_files(folder: Path) -> None:
             "workspace_mm": {"x": [-40, 40], "y": [-40, 40], "z": [-200, -150]},
         },
     )
+    write_json(
+        folder / "bench_ros2.json",
+        {
+            "kind": "bench",
+            "ros": 2,
+            "domain_id": 7,
+            "workspace_mm": {"x": [-40, 40], "y": [-40, 40], "z": [-200, -150]},
+        },
+    )
     write_json(folder / "guide.json", {"guide": "residual"})
     write_json(folder / "sac.json", {"learning_rate": 3e-4, "buffer_size": 300, "batch_size": 16})
     write_json(
@@ -187,6 +196,7 @@ def recording_readers(raw: bool) -> dict[str, Reader]:
             *("--lm-epochs", "0", "--out", out / "model.npz"),
         ],
         "sysid validate": command("sysid", "validate", MODEL, BAD),
+        "plant calibrate": command("plant", "calibrate", BAD),
     }
     if raw:
         readers["sysid repair"] = lambda v, bad, out: ["sysid", "repair", bad, "--out", out / "r.parquet"]
@@ -199,6 +209,7 @@ def config_readers(names: tuple[str, ...] | None = None) -> dict[str, Reader]:
         "plant info": lambda v, bad, out: ["plant", "info", "--config", bad],
         "plant sweep": command("plant", "sweep", "--config", BAD),
         "plant characterise": command("plant", "characterise", "--config", BAD),
+        "plant calibrate": command("plant", "calibrate", RUN, "--config", BAD),
         "sysid collect": command(
             *("sysid", "collect", "--config", BAD, "--samples", "60", "--validation-samples", "60"),
             *("--step-samples", "80"),
@@ -293,6 +304,7 @@ KINDS: dict[str, Kind] = {
         NpzKind("b1", "w2"),
         {
             "sysid validate": command("sysid", "validate", BAD, RUN),
+            "plant calibrate": command("plant", "calibrate", RUN, "--validation", RUN, "--model", BAD),
             "experts": command("experts", "--model", BAD, "--grid", "2"),
             "clone": command("clone", "--model", BAD, "--experts", EXPERTS, "--no-plant"),
             "train": command(*TRAIN_ON_MODEL[:-1], BAD),
@@ -346,6 +358,11 @@ KINDS: dict[str, Kind] = {
         "bench.json",
         JsonKind(("rate_hz",), ("workspace_mm", "x"), ("kind",)),
         config_readers(("sysid collect", "train", "study", "pipeline")),
+    ),
+    "bench config over ROS 2 (JSON)": json_kind(
+        "bench_ros2.json",
+        JsonKind(("ros",), ("workspace_mm", "x"), ("kind",)),
+        config_readers(("sysid collect", "train")),
     ),
     "SAC config (JSON)": json_kind(
         "sac.json", JsonKind(("learning_rate",)), {"train": command(*TRAIN_ON_MODEL, "--sac-config", BAD)}

@@ -31,6 +31,28 @@ def test_a_bench_config_round_trips_through_json_and_the_cli_loader(tmp_path):
     assert plant_config_from_dict(config.to_dict()) == config
 
 
+def test_a_bench_config_is_ros_1_unless_it_says_2():
+    """Existing bench files (no ``ros``) stay ROS 1; a ROS 2 one keeps its domain through JSON."""
+    assert plant_config_from_dict({"kind": "bench"}).ros == 1
+    ros2 = plant_config_from_dict({"kind": "bench", "ros": 2, "domain_id": 0})
+    assert (ros2.ros, ros2.domain_id, ros2.master_uri) == (2, 0, None)
+    assert plant_config_from_dict(ros2.to_dict()) == ros2
+    assert plant_config_from_dict({"kind": "bench", "ros": 2, "domain_id": 232}).domain_id == 232
+
+
+def test_serve_twin_refuses_the_other_ros_versions_connection(tmp_path, capsys):
+    from tdcr.cli import main
+
+    assert main(["bench", "serve-twin", "--domain-id", "3"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "error: serve-twin: --domain-id is ROS 2's; give --ros 2, or --master-uri for ROS 1"
+    )
+    assert main(["bench", "serve-twin", "--ros", "2", "--master-uri", "http://127.0.0.1:1"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "error: serve-twin: --master-uri is ROS 1's; give --ros 1, or --domain-id for ROS 2"
+    )
+
+
 def test_twin_configs_load_with_or_without_kind_and_build_the_twin():
     assert plant_config_from_dict({"seed": 2}) == TwinConfig(seed=2)
     assert plant_config_from_dict({"kind": "twin", "seed": 2}) == TwinConfig(seed=2)
@@ -69,6 +91,16 @@ def test_a_plant_choice_of_another_type_or_a_bench_for_the_twin_is_refused(tmp_p
         ({"kind": "bench", "watchdog_s": True}, "watchdog_s must be a finite number > 0"),
         ({"kind": "bench", "pose_source": "camera"}, "pose_source must be 'topic' or 'ndi'"),
         ({"kind": "bench", "registration": [[1, 0, 0]]}, "registration must be a 4×4 matrix"),
+        ({"kind": "bench", "ros": 3}, "ros must be 1 or 2 (the ROS version). Got 3"),
+        ({"kind": "bench", "ros": 2.0}, "ros must be 1 or 2 (the ROS version). Got 2.0"),
+        ({"kind": "bench", "ros": True}, "ros must be 1 or 2 (the ROS version). Got True"),
+        ({"kind": "bench", "ros": 2, "domain_id": 233}, "domain_id must be an integer from 0 to 232"),
+        ({"kind": "bench", "ros": 2, "domain_id": -1}, "domain_id must be an integer from 0 to 232"),
+        ({"kind": "bench", "domain_id": 5}, "domain_id is ROS 2's; a ROS 1 bench (ros: 1) has a master_uri"),
+        (
+            {"kind": "bench", "ros": 2, "master_uri": "http://127.0.0.1:11311"},
+            "master_uri is ROS 1's; a ROS 2 bench (ros: 2) has a domain_id",
+        ),
     ],
 )
 def test_bad_plant_configs_are_refused_naming_the_field(data, message):

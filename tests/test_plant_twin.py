@@ -7,15 +7,27 @@ import math
 
 import numpy as np
 import pytest
+from hinge_statics import moment_arm
 from scipy.optimize import brentq
 
-from tdcr.plant import MujocoTwin, TwinConfig, measure_workspace
+from tdcr.plant import MujocoTwin, TrackerConfig, TwinConfig, measure_workspace
 from tdcr.plant import characterise as ch
 from tdcr.plant.safety import safe_twin
 
 DEFAULT = TwinConfig()
 QUIET = dataclasses.replace(DEFAULT, tendon_friction_n=0.0, creep_stiffness_ratio=0.0)
 """No stiction, no creep: the elastic structure alone."""
+STATIC = dataclasses.replace(
+    QUIET,
+    gravity_m_s2=0.0,
+    transport_delay_s=0.0,
+    tracker=TrackerConfig(
+        position_noise_mm=0.0, dropout_max_probability=0.0, dropout_edge_probability=0.0, tension_noise_n=0.0
+    ),
+)
+"""No gravity, delay or tracker noise either: the hinge chain and its tendons alone."""
+SETTLED_M = 1e-6
+"""What is left of the settling after a 6 s hold from a reset (m): 0.001 mm."""
 
 
 def settled(config: TwinConfig, command: tuple[float, float], hold_s: float = 3.0) -> np.ndarray:
@@ -52,6 +64,62 @@ def test_workspace_matches_constant_curvature_geometry():
     theta = brentq(lambda t: length * (1 - math.cos(t)) / t - lateral[0], 1e-6, math.pi)
     predicted_rise = length - length * math.sin(theta) / theta
     assert lateral[2] + length == pytest.approx(predicted_rise, abs=2.0)
+
+
+def test_a_pull_bends_the_chain_onto_the_arc_its_hinges_discretise():
+    """Gravity, friction, creep, delay and noise off, a pull on A bends the backbone into one
+    curvature: every hinge turns by the same θ, the tip is where the closed form of a chain of
+    hinges at segment midpoints puts it, and κ = M/EI of the load cells' tensions is θ/l to
+    the kinked chords' moment arm.
+
+    Tolerances, derived:
+    * The chain is the trapezoidal rule of the arc of curvature θ/l and bend Θ = nθ, which sums
+      e^{iκs} to the arc's end times (θ/2)·cot(θ/2), exactly; the tip lies there to the
+      settling, SETTLED_M (+ the MJCF's 6 significant digits, 1e-7 m), and hinges that
+      differed by more than SETTLED_M/l would move it by more.
+    * Each hinge balances EI/l·θ against Σ T·moment_arm(a, θ) of the tendons (A at +r, D at
+      -r, B and C on the neutral axis): the θ that balances the measured tensions is the
+      twin's to SETTLED_M/l.
+    * The arc of κ = r(T_A − T_D)/EI: its end is a relative ε = θ/(κl) − 1 of a bend off,
+      which moves the tip by at most ε·Θ·L/2, plus the trapezoidal term chord·(1 − (θ/2)cot(θ/2)).
+      ε ≈ l·θ/4·ΣT / (r(T_A − T_D)): each chord passes its kinked hinge at a + l·θ/4 − a·θ²/8,
+      so the first-order ε holds to a relative a·θ/(2l) ≈ 1 % (3 % asserted).
+    """
+    twin = MujocoTwin(STATIC)
+    twin.reset()
+    reading = twin.hold((6.0, 0.0), 6.0)
+    tip = reading.position_mm[[0, 2]] / 1000.0
+    segment, length = STATIC.segment_length_m, STATIC.backbone_length_m
+    hinges = twin.data.qpos.reshape(-1, 2)
+    assert np.abs(hinges[:, 0]).max() < 1e-12  # planar: the x hinges stay at 0
+    turns = -hinges[:, 1]
+    assert np.ptp(turns) <= SETTLED_M / segment
+    theta = turns.mean()
+    bend = STATIC.n_segments * theta
+    arc = length / bend * np.array([1 - math.cos(bend), -math.sin(bend)])
+    assert np.linalg.norm(tip - arc * theta / 2 / math.tan(theta / 2)) <= SETTLED_M + 1e-7
+    # The moment balance of one hinge with the measured tensions.
+    tensions = reading.tendon_tension_n
+    offsets = STATIC.tendon_offset_m * np.array([1.0, 0.0, 0.0, -1.0])  # x offsets of A, B, C, D
+    stiffness = STATIC.joint_stiffness_nm_rad
+
+    def balance(turn: float) -> float:
+        return stiffness * turn - sum(
+            t * moment_arm(a, turn, segment / 2) for t, a in zip(tensions, offsets, strict=True)
+        )
+
+    assert brentq(balance, 0.0, 0.2) == pytest.approx(theta, abs=SETTLED_M / segment)
+    # The constant-curvature arc of the tensions.
+    moment = STATIC.tendon_offset_m * (tensions[0] - tensions[3])
+    kappa = moment / STATIC.bending_stiffness_nm2
+    epsilon = theta / (kappa * segment) - 1
+    first_order = segment * theta / 4 * tensions.sum() / moment
+    assert epsilon == pytest.approx(first_order, rel=0.03)
+    assert 0.005 < epsilon < 0.05
+    chord = 2 * math.sin(kappa * length / 2) / kappa
+    trapezoid = chord * (1 - kappa * segment / 2 / math.tan(kappa * segment / 2))
+    expected = np.array([1 - math.cos(kappa * length), -math.sin(kappa * length)]) / kappa
+    assert np.linalg.norm(tip - expected) <= trapezoid + epsilon * bend * length / 2 + SETTLED_M
 
 
 def test_released_tendon_goes_slack_and_pulled_one_carries_the_load():
@@ -271,20 +339,24 @@ def test_workspace_bounds_do_not_depend_on_the_order_of_the_points():
 
 
 PINNED_READINGS = {
-    # step: (time s, tip position mm, tensions A-D N, displacements A-D mm), measured at 5409f39
-    9: (4.25, [5.546649, 16.200595, -198.178839], [0.352631, 1.175503, 0.001584, -0.004925],
-        [1.42808, 4.534562, -4.534562, -1.42808]),
-    39: (5.0, [-37.714611, 33.946895, -189.22495], [-0.005327, 1.452851, -0.008186, 1.540381],
-         [-6.530279, 5.334172, -5.334172, 6.530279]),
-    79: (6.0, [-56.021296, 0.703959, -191.123099], [0.414946, 0.133372, 0.170952, -0.003198],
-         [-1.06782, 0.347318, -0.347318, 1.06782]),
+    # step: (time s, tip position mm, tensions A-D N, displacements A-D mm). Measured when the
+    # hinges moved from the segments' tops to their midpoints (the chain converges to the
+    # continuous rod, benchmarks/continuous_rod.py), the readings to their own time (kinematics
+    # after the step, not 2.5 ms before it) and the transport delay from 0.175 to 0.185 s (the
+    # 11-sample cross-correlation peak kept): issue 24 item 5.
+    9: (4.25, [4.526357, 13.128478, -198.672595], [0.336086, 1.119520, 0.001584, -0.004925],
+        [1.324080, 4.204331, -4.204331, -1.324080]),
+    39: (5.0, [-34.342394, 33.502100, -190.179085], [-0.005327, 1.382618, -0.008186, 1.467116],
+         [-6.279008, 5.369449, -5.369449, 6.279008]),
+    79: (6.0, [-52.182153, -3.280442, -192.042220], [0.329105, 0.158090, 0.133331, -0.003198],
+         [-1.274678, 0.255071, -0.255071, 1.274678]),
 }  # fmt: skip
 
 
 def test_single_section_twin_readings_are_pinned():
     """The default single-section twin's readings for a fixed seed and command sequence, to
     1e-6 (mm, N): multi-section support must not move them. A deliberate physics change
-    updates these numbers and says why in its commit (MuJoCo's results are deterministic
+    updates these numbers and says why, in PINNED_READINGS' comment (MuJoCo's results are deterministic
     for one build; the tolerance leaves room for another CPU's last bits, not for physics)."""
     twin = MujocoTwin(TwinConfig(seed=3))
     twin.reset()

@@ -31,7 +31,7 @@ import pytest
 import torch
 
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
-from tdcr.plant import endoscope_channels
+from tdcr.plant import TwinConfig, endoscope_channels
 from tdcr.policies.policy_file import PolicyFile, save_policy
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sac.replay import policy_transitions
@@ -108,6 +108,9 @@ SMOKES = {
     "benchmarks/action_chatter.py": "test_action_chatter",
     "benchmarks/bench_ros.py": "test_bench_ros",
     "benchmarks/beyond_study.py": "test_beyond_study",
+    "benchmarks/calibration.py": "test_calibration_benchmark",
+    "benchmarks/continuous_rod.py": "test_continuous_rod",
+    "benchmarks/dead_time_variant.py": "test_dead_time_variant",
     "benchmarks/env_speed.py": "test_env_speed",
     "benchmarks/experts_speed.py": "test_experts_speed",
     "benchmarks/learner_speed.py": "test_learner_speed",
@@ -121,6 +124,7 @@ SMOKES = {
     "benchmarks/soak.py": "test_soak",
     "benchmarks/study_executors.py": "test_study_executors",
     "scripts/ros-setup.sh": "test_ros_setup_in_a_fresh_venv",
+    "scripts/ros2-setup.sh": "test_ros2_setup_checks_this_venv",
 }
 """Script → the test here that runs it."""
 
@@ -156,15 +160,18 @@ def test_action_chatter(tmp_path):
 
 
 def test_bench_ros():
-    """Over a real roscore (the script starts its own): the served twin paces readings at 40 Hz."""
+    """The twin in-process, over a real roscore and over ROS 2 (the script starts its own graphs):
+    each paces readings at 40 Hz; in-process, nothing but a return stands between reading and caller."""
     result = last_json(run_script("benchmarks/bench_ros.py", "--samples", 40))
-    assert result["samples"] == 40
-    assert 30.0 < result["reading_rate_hz"] < 50.0
-    assert result["deadline_misses"] >= 0 and result["skipped_readings"] >= 0
-    wait = result["step_wait_ms"]
-    assert 0 < wait["median"] <= wait["p99"] <= wait["max"]
-    # square-wave commands inside ±8 mm with no rate limit: nothing for the layer to do
-    assert result["safety_interventions"] == {}
+    assert result["samples"] == 40 and set(result["transports"]) == {"twin", "ros1", "ros2"}
+    for run in result["transports"].values():
+        assert 30.0 < run["reading_rate_hz"] < 50.0
+        assert run["deadline_misses"] >= 0 and run["skipped_readings"] >= 0
+        for timing in (run["step_wait_ms"], run["added_latency_ms"]):
+            assert 0 < timing["median"] <= timing["p99"] <= timing["max"]
+        # square-wave commands inside ±8 mm with no rate limit: nothing for the layer to do
+        assert run["safety_interventions"] == {}
+    assert result["transports"]["twin"]["added_latency_ms"]["median"] < 1.0
 
 
 @pytest.fixture(scope="module")
@@ -234,6 +241,58 @@ def test_beyond_study_refuses_an_unknown_arm_before_any_work(tmp_path):
     assert completed.returncode == 1
     assert "--arms: unknown arm(s) nonsense; known: random, student" in completed.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_calibration_benchmark():
+    """One drawn twin, 4 s recorded, two free parameters: one line per twin, then the summary."""
+    free = ("transport_delay_s", "youngs_modulus_pa")
+    lines = run_script(
+        "benchmarks/calibration.py",
+        *("--twins", 1, "--samples", 160, "--validation-samples", 60, "--workers", 1, "--free", *free),
+    ).splitlines()
+    twin, summary = (json.loads(line) for line in lines)
+    assert set(twin["errors"]) == set(free) and twin["twin_runs"] > len(free)
+    assert summary["twins"] == 1 and summary["all_tolerances_met"] == int(twin["met"])
+    assert summary["max_abs_error"] == {name: abs(twin["errors"][name]) for name in free}
+    assert summary["wall_s_max"] == summary["wall_s_median"] == twin["wall_s"] and summary["cpu"]
+
+
+def test_continuous_rod():
+    """Issue 24's target: the twin's 8 mm tendon step within 2 % of the x span (max over 0–3 s)
+    of the converged continuous rod (80 elements; 160 differ from them by 0.02 mm). Statically
+    the chain at segment midpoints is the rod's trapezoidal rule, chord·θ²/12 ≈ 0.03 mm off,
+    0.02 % of span, beside the kinked chords' moment arm (0.04 % measured): within 0.2 %; its
+    first mode within 1 % (the 2.5 ms timestep's share: 0.3 % measured on the rod)."""
+    result = last_json(run_script("benchmarks/continuous_rod.py", "--json", "--elements", 80, "--steps", 8))
+    row = result["steps"]["8 mm"]
+    assert row["max_diff_percent_span"] < 2.0
+    assert abs(row["settled_diff_percent_span"]) < 0.2
+    assert row["first_mode_twin_hz"] == pytest.approx(row["first_mode_rod_hz"], rel=0.01)
+
+
+def test_dead_time_variant():
+    """Both twins measured by the fidelity report's analyses: the variant's fields are those of
+    examples/thesis_dead_time.json, and each twin reports its own delay and motor lag."""
+    result = last_json(
+        run_script(
+            "benchmarks/dead_time_variant.py",
+            "--json",
+            "--analyses",
+            "cross_correlation,step_response",
+            "--samples",
+            120,
+        )
+    )
+    variant = json.loads((ROOT / "examples" / "thesis_dead_time.json").read_text())
+    assert result["variant_fields"] == variant
+    default, thesis = result["twins"]["default"], result["twins"]["thesis_dead_time"]
+    assert default["transport_delay_s"] == TwinConfig().transport_delay_s
+    assert thesis["transport_delay_s"] == variant["transport_delay_s"]
+    assert thesis["motor_timeconst_s"] == variant["motor_timeconst_s"]
+    for twin in (default, thesis):
+        # the lag-wise normalisation of a 120-sample run can put |correlation| a little above 1
+        assert 0 <= twin["plant_lag_samples"] <= 40 and 0 < twin["peak_correlation"] < 1.1
+        assert math.isfinite(twin["overshoot_percent"])
 
 
 def test_env_speed():
@@ -529,6 +588,10 @@ def test_study_executors():
 
 
 # --- scripts -------------------------------------------------------------------------------------
+USE_ROS_1 = "from tdcr.plant.bench_wire import use_ros; use_ros(1)"
+"""ROS 1's rospy and messages first (ROS 2's share their names, scripts/ros2-setup.sh)."""
+
+
 def test_ros_setup_in_a_fresh_venv(tmp_path):
     """``scripts/ros-setup.sh`` on a throwaway venv that sees this venv's packages: it links
     exactly the ROS modules it lists, and numpy still comes from the venv, not Debian."""
@@ -554,10 +617,25 @@ def test_ros_setup_in_a_fresh_venv(tmp_path):
     assert all(path.readlink().parent == Path("/usr/lib/python3/dist-packages") for path in links.iterdir())
     assert (Path(site) / "tdcr-ros.pth").read_text().strip() == str(links)
     where = subprocess.run(
-        [python, "-c", "import numpy, rospy; print(numpy.__file__); print(rospy.__file__)"],
+        [python, "-c", f"{USE_ROS_1}; import numpy, rospy; print(numpy.__file__); print(rospy.__file__)"],
+        cwd=ROOT,
         capture_output=True,
         text=True,
         check=True,
         timeout=HANG_S,
     ).stdout.split()
     assert where[0].startswith(sysconfig.get_paths()["purelib"]) and where[1].startswith(str(links))
+
+
+def test_ros2_setup_checks_this_venv():
+    """``scripts/ros2-setup.sh``'s check on this venv (``make test`` installed the extra; the
+    check installs nothing): a ROS 2 node starts, its messages are ROS 2's, numpy is the venv's."""
+    completed = subprocess.run(
+        ["bash", "scripts/ros2-setup.sh", Path(sys.prefix), "--check-only"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=HANG_S,
+    )
+    assert completed.returncode == 0, completed.stderr
+    assert f"starts a node; numpy {np.__version__} from the venv" in completed.stdout

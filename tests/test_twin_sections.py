@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hinge_statics import chord, moment_arm
+from scipy import optimize
 
 from tdcr.plant import InvalidCommandError, MujocoTwin, TrackerConfig, TwinConfig
 from tdcr.plant import characterise as ch
@@ -99,19 +101,6 @@ def constant_curvature(curvatures: list[float], lengths: list[float]) -> np.ndar
     return np.array(ends)
 
 
-def hinge_chain(curvatures: list[float], config: TwinConfig) -> np.ndarray:
-    """Ends (x, z) of the twin's discretisation of those arcs: per section n segments of
-    length l, each turned by κ·l at its top hinge (the first hinge sits at the holder)."""
-    point, heading, ends = np.zeros(2), 0.0, []
-    for kappa, section in zip(curvatures, resolve_sections(config), strict=True):
-        step = section.segment_length_m
-        for _ in range(section.n_segments):
-            heading += kappa * step
-            point = point + step * _direction(heading)
-        ends.append(point)
-    return np.array(ends)
-
-
 def load_curvatures(config: TwinConfig, tensions: np.ndarray) -> list[float]:
     """Curvature of each section implied by the tendon load, M/EI, with M = r·Σ T·u_x over
     every tendon that passes the section (its own and the more distal sections')."""
@@ -129,29 +118,73 @@ def load_curvatures(config: TwinConfig, tensions: np.ndarray) -> list[float]:
     ]
 
 
-def predicted_bends(config: TwinConfig, command_mm: tuple[float, ...]) -> np.ndarray:
-    """Each section's bend toward +x (rad) from the commands alone, by tendon statics
-    (gravity off, small hinge angles): a tendon at hole direction u is shortened by r·u_x·Θ_s
-    by every section s it passes, its tension is max(0, T0 + k_t·(pull − shortening)), and
-    each section balances EI/L·Θ against r·Σ T·u_x of the tendons that pass it. Linear in the
-    bends for a given set of taut tendons: solved exactly, then again with the tendons that
-    came out slack dropped, until the set stays the same."""
+def _segment_half(config: TwinConfig) -> float:
+    lengths = {s.segment_length_m for s in resolve_sections(config)}
+    assert len(lengths) == 1, "the chain statics here assume one segment length"
+    return lengths.pop() / 2
+
+
+def hinge_chain(turns: np.ndarray, config: TwinConfig) -> np.ndarray:
+    """Ends (x, z) of each section of the twin's hinge chain (m) when every hinge of section k
+    turns by ``turns[k]`` toward +x: a hinge at the middle of each segment, so from the holder
+    half a segment straight, then per segment: turn, a whole segment, ..., and half a segment to
+    the tip (the section ends at its last spacer)."""
+    point, heading, ends = np.zeros(2), 0.0, []
+    half = _segment_half(config)
+    for turn, section in zip(turns, resolve_sections(config), strict=True):
+        for _ in range(section.n_segments):
+            point = point + half * _direction(heading)
+            heading += turn
+            point = point + half * _direction(heading)
+        ends.append(point)
+    return np.array(ends)
+
+
+def chain_statics(config: TwinConfig, command_mm: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The exact statics of the twin's hinge chain (gravity off, planar in x-z): each section's
+    hinge turn toward +x (rad) and every tendon's tension (N), from the commands alone.
+
+    Tendon j, ``a_j`` = r·u_x off the axis, passes every hinge of the sections up to its own;
+    its length changes by Σ_s n_s·(chord(a_j, θ_s) − l) and its tension is
+    max(0, T0 + k_t·(pull + that change)); each hinge of section s balances EI/l·θ_s against
+    Σ T_j·moment_arm(a_j, θ_s) of the tendons that pass it (one chord per hinge, so this is
+    the stationary point of the chain's energy). Solved by Newton iteration (SciPy's hybrid
+    method) from the straight chain."""
     sections, routes = resolve_sections(config), tendon_routes(config)
+    half = _segment_half(config)
     r, k_t, t0 = config.tendon_offset_m, config.tendon_stiffness_n_m, config.pretension_n
     pulls = pair_to_tendons(np.array(command_mm, dtype=float)) / 1000.0
-    # shortening = G @ bends; the tendons' moment on the sections = G.T @ tensions.
-    passes = np.array([[route.last_segment >= s.last_segment for s in sections] for route in routes])
-    g = r * np.array([route.direction[0] for route in routes])[:, None] * passes
-    stiffness = np.diag([s.bending_stiffness_nm2 / s.length_m for s in sections])
-    taut = np.ones(len(routes), dtype=bool)
-    for _ in range(len(routes) + 1):
-        active = g * taut[:, None]
-        bends = np.linalg.solve(stiffness + k_t * active.T @ g, active.T @ (t0 + k_t * pulls))
-        now_taut = t0 + k_t * (pulls - g @ bends) > 0
-        if np.array_equal(now_taut, taut):
-            return bends
-        taut = now_taut
-    raise AssertionError("the set of taut tendons did not settle")
+    offsets = [r * route.direction[0] for route in routes]
+    passes = [[route.last_segment >= s.last_segment for s in sections] for route in routes]
+
+    def tensions(turns: np.ndarray) -> np.ndarray:
+        change = [
+            sum(
+                s.n_segments * (chord(a, t, half) - 2 * half)
+                for s, t, p in zip(sections, turns, row, strict=True)
+                if p
+            )
+            for a, row in zip(offsets, passes, strict=True)
+        ]
+        return np.maximum(0.0, t0 + k_t * (pulls + np.array(change)))
+
+    def residual(turns: np.ndarray) -> np.ndarray:
+        tension = tensions(turns)
+        return np.array(
+            [
+                s.joint_stiffness_nm_rad * turns[k]
+                - sum(
+                    tension[j] * moment_arm(offsets[j], turns[k], half)
+                    for j in range(len(routes))
+                    if passes[j][k]
+                )
+                for k, s in enumerate(sections)
+            ]
+        )
+
+    turns = optimize.fsolve(residual, np.zeros(len(sections)), xtol=1e-13)
+    assert np.abs(residual(turns)).max() < 1e-12
+    return turns, tensions(turns)
 
 
 # --- 1. statics ---------------------------------------------------------------------------------
@@ -160,69 +193,68 @@ def predicted_bends(config: TwinConfig, command_mm: tuple[float, ...]) -> np.nda
 )
 def test_each_section_bends_with_the_constant_curvature_its_tendon_load_implies(command):
     """With gravity, friction, creep, delay and noise off, a constant pull per section gives
-    each section one curvature, κ = M/EI of the tendon tensions the load cells read.
+    each section one curvature: every hinge of a section turns alike, by what the exact
+    statics of the hinge chain give (:func:`chain_statics`), and the joint and tip lie near
+    the arcs of κ = M/EI of the tensions the load cells read.
 
     Tolerances, derived:
-    * The twin is a chain of n hinges per section, each at the top of its segment of length l
-      and turned by θ = κl. Its points are the arc's right-endpoint sums (tangent e(κs)):
-      chain − arc = (l/2)(e(Θ) − e(0)) + (l²κ/12)(e'(Θ) − e'(0)) + … (Euler–Maclaurin), of size
-      l·sin(Θ/2)·(1 + θ/6), and the chain's heading at the joint is the arc's, Θ₁: against
-      the arcs the joint may be off by that of section 1 (3.6 mm in the C-shape) and the tip by
-      the sum of both sections' (5.6 mm), plus the term below.
-    * A tendon's moment arm about a hinge turned by θ is not r but r·(1 − θ²/2 · l/(l − rθ))
-      (the chord between two holes): κ is a relative ε = θ²/2 · l/(l − rθ) smaller (0.28 % at
-      θ = 0.073). A relative curvature error ε moves the end of a chain of n hinges, length L,
-      turning by Θ, by at most ε·Θ·(1 + 1/n)·L/2 (|∂p/∂κ| ≤ l²·Σk = (1 + 1/n)·L²/2), and the
-      joint's heading error ε₁Θ₁ swings the distal section, length L₂, by ε₁Θ₁L₂ more: against
-      the hinge chain the joint is within ε₁Θ₁(1 + 1/n₁)L₁/2 and the tip within that +
-      ε₁Θ₁L₂ + ε₂Θ₂(1 + 1/n₂)L₂/2 (0.11 and 0.34 mm in the C-shape), each + 0.001 mm of
-      settling.
-    The hinges of a section turn alike: their angles differ by less than ε of their mean.
+    * Settling: a static position is left with SETTLED_M; a hinge that turned by more than
+      SETTLED_M/l from another would move the point a segment away by more, so the turns
+      agree with each other and with the chain statics to SETTLED_M/l, the tensions to the
+      path change that implies, k_t·n·r·SETTLED_M/l, and the points with the chain walked
+      with the solved turns to SETTLED_M (+ the MJCF's 6 significant digits, 1e-7 m).
+    * The arcs: a chain of hinges at segment midpoints turning by θ = κl is the trapezoidal
+      rule of the arc, which sums e^{iκs} to the arc's chord times (θ/2)·cot(θ/2), exactly: it
+      misses each section's end by chord·(1 − (θ/2)cot(θ/2)) ≈ chord·θ²/12.
+    * The twin's hinges turn by θ, not κl: a chord across a kinked hinge passes it at
+      a + l·θ/4 (:func:`moment_arm`), not at a = r·u_x, so every taut tendon adds T·l·θ/4 to
+      M = Σ T·a, a relative ε = θ/(κl) − 1 of a few % (more where the moments nearly cancel,
+      the S-shape's proximal section). A relative turn error ε moves a section's end by at most
+      ε·Θ·L/2 (Σ over its hinges of their distance to the end, n·L/2, times ε·θ) and turns
+      its end by ε·Θ, which swings the distal section, length L₂, by ε₁Θ₁L₂ more.
     """
     twin, points, tensions = settle(STATIC, command)
     kappas = load_curvatures(STATIC, tensions)
     sections = resolve_sections(STATIC)
     lengths = [s.length_m for s in sections]
-    turns = [abs(k) * length for k, length in zip(kappas, lengths, strict=True)]
-    hinge = [abs(k) * s.segment_length_m for k, s in zip(kappas, sections, strict=True)]
-    r = STATIC.tendon_offset_m
-    arm = [
-        t**2 / 2 * s.segment_length_m / (s.segment_length_m - r * t)
-        for t, s in zip(hinge, sections, strict=True)
-    ]
-    reach = [(1 + 1 / s.n_segments) * s.length_m / 2 for s in sections]  # |∂p/∂κ| / (κ·L) of a hinge chain
-    joint_arm = arm[0] * turns[0] * reach[0] + SETTLED_M
-    tip_arm = joint_arm + arm[0] * turns[0] * lengths[1] + arm[1] * turns[1] * reach[1] + SETTLED_M
-    # One curvature per section: every y hinge of a section turns by the same angle (x hinges not at all).
+    segment = sections[0].segment_length_m
     hinges = twin.data.qpos.reshape(-1, 2)
-    assert np.abs(hinges[:, 0]).max() < 1e-12
-    for section, epsilon in zip(sections, arm, strict=True):
-        angles = hinges[section.first_segment - 1 : section.last_segment, 1]
-        assert np.ptp(angles) <= epsilon * abs(angles.mean())
-    # The discretised arcs (exact for a hinge chain of these curvatures), to the moment-arm term ...
-    chain = hinge_chain(kappas, STATIC)
-    assert np.linalg.norm(points[0] - chain[0]) <= joint_arm
-    assert np.linalg.norm(points[1] - chain[1]) <= tip_arm
-    # ... and the arcs themselves, to the discretisation's term as well.
-    discretisation = [
-        s.segment_length_m * math.sin(t / 2) * (1 + h / 6)
-        for s, t, h in zip(sections, turns, hinge, strict=True)
-    ]
+    assert np.abs(hinges[:, 0]).max() < 1e-12  # planar: x hinges stay 0
+    turns = np.array([-hinges[s.first_segment - 1 : s.last_segment, 1] for s in sections])
+    # One turn per section, the one the chain statics give, with their tensions ...
+    assert np.ptp(turns, axis=1).max() <= SETTLED_M / segment
+    solved, solved_tensions = chain_statics(STATIC, command)
+    np.testing.assert_allclose(turns.mean(axis=1), solved, atol=SETTLED_M / segment)
+    path = STATIC.tendon_stiffness_n_m * STATIC.n_segments * STATIC.tendon_offset_m * SETTLED_M / segment
+    np.testing.assert_allclose(tensions, solved_tensions, atol=path)
+    # ... and the points of that chain.
+    chain = hinge_chain(solved, STATIC)
+    assert np.linalg.norm(points - chain, axis=1).max() <= SETTLED_M + 1e-7
+    # The arcs of κ = M/EI: the trapezoidal rule's term and the kinked chords' moment arm.
+    thetas = [abs(k) * segment for k in kappas]
+    chords = [2 * math.sin(abs(k) * length / 2) / abs(k) for k, length in zip(kappas, lengths, strict=True)]
+    discretisation = [c * (1 - t / 2 / math.tan(t / 2)) for c, t in zip(chords, thetas, strict=True)]
+    bends = [abs(k) * length for k, length in zip(kappas, lengths, strict=True)]
+    epsilon = [abs(t.mean() / (k * segment) - 1) for t, k in zip(turns, kappas, strict=True)]
+    assert min(epsilon) > 0.005 and max(epsilon) < 0.15  # a few %, as the moment arm predicts
+    joint_arm = epsilon[0] * bends[0] * lengths[0] / 2
+    tip_arm = joint_arm + epsilon[0] * bends[0] * lengths[1] + epsilon[1] * bends[1] * lengths[1] / 2
     arcs = constant_curvature(kappas, lengths)
-    assert np.linalg.norm(points[0] - arcs[0]) <= discretisation[0] + joint_arm
-    assert np.linalg.norm(points[1] - arcs[1]) <= sum(discretisation) + tip_arm
+    assert np.linalg.norm(points[0] - arcs[0]) <= discretisation[0] + joint_arm + SETTLED_M
+    assert np.linalg.norm(points[1] - arcs[1]) <= sum(discretisation) + tip_arm + SETTLED_M
 
 
 def test_a_distal_pull_bends_the_proximal_section_through_which_its_tendons_run():
     """Pulling the distal pair alone: its tendons pass the proximal section at the same offset,
     so their tension bends it too, held back by its own tendons (displacement-held at 0, the
-    one on the outside stretched by r·Θ₁). Tendon statics (:func:`predicted_bends`) give both
-    bends; the twin's agree within 1 % (the moment arm and path length of a hinge chain differ
-    from r and r·Θ by a relative θ²/2 · l/(l − rθ) ≤ 0.4 % at these bends)."""
+    one on the outside stretched by about r·Θ₁). The chain statics (:func:`chain_statics`)
+    give both bends from the commands alone; the twin's agree to its settling (SETTLED_M/l
+    per hinge, n·SETTLED_M/l per section)."""
     command = (0.0, 0.0, 8.0, -8.0)
     twin, points, _ = settle(STATIC, command)
-    measured, predicted = section_bends(twin), predicted_bends(STATIC, command)
-    np.testing.assert_allclose(measured, predicted, rtol=0.01)
+    measured = section_bends(twin)
+    predicted = chain_statics(STATIC, command)[0] * [s.n_segments for s in resolve_sections(STATIC)]
+    np.testing.assert_allclose(measured, predicted, atol=STATIC.n_segments * SETTLED_M / 0.01)
     # By the numbers: the proximal section bends by 45 % of the distal one, and the joint moves
     # sideways about a fifth as far as the tip does (0.22).
     assert 0.40 < measured[0] / measured[1] < 0.50
@@ -230,35 +262,42 @@ def test_a_distal_pull_bends_the_proximal_section_through_which_its_tendons_run(
 
 
 def test_a_proximal_pull_bends_the_held_distal_section_back_unless_its_pair_pays_out():
-    """Pulling A1 alone shortens the distal tendons' path on the +x side by r·cos45°·Θ₁ and
-    lengthens it on the -x side by as much; displacement-held at 0, the stretched ones pull the
-    distal section back toward -x (an S-shape, by as much as tendon statics predicts, within
-    1 %). Commanding the distal pair to pay that out, (c, -c) with c = r·cos45°·Θ₁, leaves
-    every distal tendon at the pretension: the distal section stays straight and turns rigidly
-    with the joint. Tolerances: a hinge chain's path is r·Θ to a relative θ₁²/6 ≈ 0.09 %
-    (θ₁ = 0.071 rad per hinge), so the pay-out leaves each distal tendon stretched by about
-    that much of c = 3 mm (1.2 mN at k_t = 450 N/m), which bends the distal section by
-    k_t·r²·L₂/EI ≈ 1.1 times that relative share of Θ₁: Θ₁ as predicted within 0.5 % (the
-    chord's moment arm, θ²/2 ≈ 0.3 %), |Θ₂| < 0.2 % of Θ₁, tensions within
-    5 mN of T0, the tip within 0.1 mm of the joint's tangent (L₂·|Θ₂|/2 ≈ 0.04 mm)."""
+    """Pulling A1 alone shortens the distal tendons' path on the +x side by about r·cos45°·Θ₁
+    and lengthens it on the -x side by about as much; displacement-held at 0, the stretched
+    ones pull the distal section back toward -x (an S-shape, by as much as the chain statics
+    give, to the settling). Commanding the distal pair to pay that out, (c, -c) with
+    c = r·cos45°·Θ₁, leaves the distal tendons at equal tensions: the distal section stays
+    straight and turns rigidly with the joint. Tolerances: across n kinked chords a tendon at
+    ±a is shortened by n·(aθ ± lθ²/8) (:func:`chord`), so after the pay-out both sides are
+    slack by n·l·θ₁²/8 and every distal tendon sits k_t·n·l·θ₁²/8 (≈ 18 mN) below T0 (as the
+    chain statics give, to the settling); equal, their moments on the straight distal hinges
+    cancel: |Θ₂| within the settling, the tip on the joint's tangent to 0.1 mm (the
+    proximal-section chords' θ² terms; L₂·|Θ₂| is far less)."""
     held = (8.0, 0.0, 0.0, 0.0)
+    counts = np.array([s.n_segments for s in resolve_sections(STATIC)])
+    settling = STATIC.n_segments * SETTLED_M / 0.01
     twin, _, _ = settle(STATIC, held)
     measured = section_bends(twin)
-    np.testing.assert_allclose(measured, predicted_bends(STATIC, held), rtol=0.01)
+    np.testing.assert_allclose(measured, chain_statics(STATIC, held)[0] * counts, atol=settling)
     assert measured[1] < -0.5 * measured[0] < 0  # bent back by more than half the proximal bend
     # The pay-out that keeps the distal tendons' length: a fixed point of c = r·cos45°·Θ₁(c).
     per_rad_mm = 1000.0 * STATIC.tendon_offset_m * math.cos(math.pi / 4)
     payout = 0.0
     for _ in range(50):
-        theta1 = predicted_bends(STATIC, (8.0, 0.0, payout, -payout))[0]
+        theta1 = chain_statics(STATIC, (8.0, 0.0, payout, -payout))[0][0] * counts[0]
         payout, previous = per_rad_mm * theta1, payout
         if abs(payout - previous) < 1e-9:
             break
-    twin, points, tensions = settle(STATIC, (8.0, 0.0, payout, -payout))
+    command = (8.0, 0.0, payout, -payout)
+    turns, solved_tensions = chain_statics(STATIC, command)
+    twin, points, tensions = settle(STATIC, command)
     bends = section_bends(twin)
-    assert bends[0] == pytest.approx(theta1, rel=0.005)
-    assert abs(bends[1]) < 0.002 * bends[0]
-    np.testing.assert_allclose(tensions[4:], STATIC.pretension_n, atol=0.005)
+    assert bends[0] == pytest.approx(theta1, abs=settling)
+    assert abs(bends[1]) < settling
+    slack_n = STATIC.tendon_stiffness_n_m * counts[0] * 2 * _segment_half(STATIC) * turns[0] ** 2 / 8
+    path = STATIC.tendon_stiffness_n_m * STATIC.n_segments * STATIC.tendon_offset_m * SETTLED_M / 0.01
+    np.testing.assert_allclose(tensions, solved_tensions, atol=path)
+    np.testing.assert_allclose(tensions[4:], STATIC.pretension_n - slack_n, atol=0.1 * slack_n)
     # Rigid: the tip lies on the joint's tangent, one distal length further.
     tangent = _direction(bends[0])
     np.testing.assert_allclose(points[1], points[0] + STATIC.sections[1].length_m * tangent, atol=1e-4)
@@ -395,9 +434,10 @@ def test_the_fidelity_analyses_and_the_sweep_run_on_four_motors(tmp_path):
 
 
 # --- 4. the single-section twin is untouched -----------------------------------------------------
-SINGLE_SECTION_MJCF_SHA256 = "bf89d3fcb82cda66c34f28574d51f18f9835e3c195571e8157389c195dc3feaa"
-"""Of ``build_mjcf(TwinConfig())`` before sections existed (8133913): the default twin's model
-is the same document, byte for byte."""
+SINGLE_SECTION_MJCF_SHA256 = "7b8ee9665d356a4cf46a336bf9a34b675ed94a4c2f367ca2540d7265fc0d4bc0"
+"""Of ``build_mjcf(TwinConfig())``: the default twin's model is this document, byte for byte.
+It was ``bf89d3fc…`` from before sections existed (8133913) until the hinges moved to the
+segment midpoints and the transport delay to 0.185 s (issue 24 item 5)."""
 
 
 def test_the_single_section_model_is_the_document_it_was():

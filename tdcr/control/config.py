@@ -20,7 +20,7 @@ class MpcConfig:
 
     horizon: int = 20
     """Commands optimised per solve (H; 20 = 0.5 s). It must reach well past the plant's dead
-    time (the twin: 0.175 s transport delay + one step of action delay = 8 steps): with H = 10
+    time (the twin: 0.185 s transport delay + one step of action delay ≈ 8.4 steps): with H = 10
     only the last steps see a command's effect and MPC on the twin goes unstable."""
     max_step_mm: float = 2.0
     """Largest change of a command per step (mm), the safety layer's default rate limit."""

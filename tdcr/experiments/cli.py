@@ -11,27 +11,15 @@ from tdcr.clitools import (
     OUT_DIR,
     config_option,
     emit,
+    executor_option,
     json_option,
     out_option,
     seed_option,
+    workers_option,
 )
 from tdcr.errors import TdcrError, about_file
 from tdcr.io import load_json_object
 from tdcr.plant.factory import plant_config_from, twin_config_from
-
-executor_option = click.option(
-    "--executor",
-    type=click.Choice(["local", "ray"]),
-    default="local",
-    show_default=True,
-    help="Trials in a local process pool, or on Ray.",
-)
-workers_option = click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Parallel trials (default: the cores there are).",
-)
 
 
 @click.command("pipeline")
@@ -43,7 +31,8 @@ workers_option = click.option(
 @workers_option
 @json_option
 def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> None:
-    """collect → repair → analyze → identify → validate → experts → clone → sim expert → study → report."""
+    """collect → repair → analyze → identify → validate → calibrate → experts → clone → sim expert →
+    study → report."""
     from tdcr.experiments.pipeline import PROFILES, run_pipeline
 
     twin = plant_config_from(config_path, seed)

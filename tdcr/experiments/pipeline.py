@@ -167,6 +167,13 @@ STAGES = [
         "identify", ("br_epochs", "lm_epochs"), ("repair",), ("sysid/model.npz",), sysid_stages.identify_stage
     ),
     Stage("validate", (), ("identify",), ("sysid/validation.json",), sysid_stages.validate_stage),
+    Stage(
+        "calibrate",
+        ("calibration_samples",),
+        ("repair", "identify"),
+        ("calibration/twin.json", "calibration/twin.calibration.json"),
+        sysid_stages.calibrate_stage,
+    ),
     Stage("plant", ("sweep_grid",), (), ("plant/characterisation.json", "plant/sweep.csv"), _plant),
     Stage("experts", ("expert_iterations",), ("identify", "plant"), ("experts/experts.npz",), _experts),
     Stage("clone", ("clone_epochs", "seeds"), ("experts",), ("clone/student-seed0.pt",), _clone),

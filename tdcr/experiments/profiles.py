@@ -51,6 +51,9 @@ class Profile:
     """Points per axis of the plant's steady-state sweep (fig. 3.10) for a two-motor robot;
     each point holds ≥ 3 s, in real time on a bench. A robot of n motors gets
     ⌈sweep_grid^(2/n)⌉ per axis (about as many points)."""
+    calibration_samples: int
+    """Samples of the identification run (its first ones) the twin is calibrated on
+    (``tdcr plant calibrate --samples``)."""
 
 
 PROFILES = {
@@ -74,6 +77,7 @@ PROFILES = {
         mpc_horizon=20,
         mpc_iterations=3,
         sweep_grid=5,
+        calibration_samples=1_200,
     ),
     "thesis": Profile(
         name="thesis",
@@ -95,6 +99,7 @@ PROFILES = {
         mpc_horizon=20,
         mpc_iterations=6,
         sweep_grid=5,
+        calibration_samples=6_000,
     ),
 }
 """``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers

@@ -76,6 +76,81 @@ def validate_stage(ctx: Context) -> dict:
     )
 
 
+SELF_CHECK_START = {
+    "transport_delay_s": 1.15,
+    "motor_timeconst_s": 1.2,
+    "youngs_modulus_pa": 1.1,
+    "damping_time_s": 1.25,
+    "tip_mass_kg": 1.2,
+    "tendon_friction_n": 1.25,
+    "pretension_n": 1.2,
+}
+"""On a twin the calibration starts from the twin's parameters scaled by these (away from
+the answer) and must find its way back: the stage is a self-check."""
+
+CALIBRATION_ON_ANOTHER_BENCH = (
+    "the pipeline calibrates a bench from the built-in twin's geometry (the thesis's endoscope), and "
+    "this bench has other channels: calibrate it with `tdcr plant calibrate --config` describing it"
+)
+
+
+def calibration_start(ctx: Context):
+    """Where the calibration starts and what it estimates: on a twin, :data:`SELF_CHECK_START`
+    away from it (parameters that are 0 there stay fixed: they cannot be searched as ratios);
+    on a bench, the built-in twin (the thesis's endoscope). ``None`` for a bench of other
+    channels."""
+    from tdcr.plant import TwinConfig
+    from tdcr.plant.factory import plant_channels
+    from tdcr.plant.sections import twin_channels
+    from tdcr.sysid.calibration import FREE_BY_DEFAULT
+    from tdcr.sysid.replay import with_parameters
+
+    if not isinstance(ctx.twin, TwinConfig):
+        same = plant_channels(ctx.twin) == twin_channels(TwinConfig())
+        return (TwinConfig(), FREE_BY_DEFAULT) if same else None
+    free = tuple(name for name in FREE_BY_DEFAULT if getattr(ctx.twin, name) > 0)
+    moved = {name: getattr(ctx.twin, name) * SELF_CHECK_START[name] for name in free}
+    return with_parameters(ctx.twin, moved), free
+
+
+def calibrate_stage(ctx: Context) -> dict:
+    """The twin calibrated from the identification run's first ``calibration_samples``,
+    compared with the NARX model on the validation run; on a twin, how well it recovered it
+    (``self_check`` in ``twin.calibration.json``)."""
+    from tdcr.io import write_json_atomic
+    from tdcr.plant import TwinConfig
+    from tdcr.sysid.calibrate import calibration_paths, run_calibrate
+    from tdcr.sysid.calibration import CalibrationSettings
+    from tdcr.sysid.identifiability import recovery
+
+    out = ctx.path("calibration/twin.json")
+    start = calibration_start(ctx)
+    if start is None:
+        skipped = {"skipped": CALIBRATION_ON_ANOTHER_BENCH}
+        for path in (out, calibration_paths(out)["summary"]):
+            write_json_atomic(path, skipped)
+        return skipped
+    config, free = start
+    summary = run_calibrate(
+        ctx.path("sysid/identification.parquet"),
+        out,
+        config,
+        CalibrationSettings(free=free, seed=ctx.seed),
+        ctx.path("sysid/validation.repaired.parquet"),
+        ctx.path("sysid/model.npz"),
+        executor=ctx.executor,
+        workers=ctx.workers,
+        force=True,
+        progress=False,
+        samples=ctx.profile.calibration_samples,
+    )
+    if isinstance(ctx.twin, TwinConfig):
+        table = recovery(ctx.twin, TwinConfig.load(out), list(free))
+        summary["self_check"] = {"met": all(row["met"] for row in table.values()), "recovery": table}
+        write_json_atomic(calibration_paths(out)["summary"], summary)
+    return summary
+
+
 def measured_lag_steps(ctx: Context) -> int:
     """The plant's lag from command to tip (samples): the ``analyze`` stage's cross-correlation
     peak of the first command to its main output (fig. 3.8; A→x for the endoscope), which

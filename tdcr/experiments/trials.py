@@ -5,26 +5,24 @@ own folder; a folder with ``trial.json`` (written last, atomically) is finished 
 on reruns. A trial records what defines it when it starts (``trial_spec.json``: its
 description and the SHA-256 of every file it reads), so a rerun with other options or
 rewritten inputs never passes an earlier trial's result off as its own. Executors: a
-local process pool (default) or Ray (``ray`` extra; ``address`` joins an existing cluster).
+local process pool (default) or Ray (:mod:`tdcr.executors`).
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
 from tdcr.errors import TdcrError, is_finite_number, is_integer, refuse_unknown_keys
+from tdcr.executors import check_executor, worker_pool
 from tdcr.io import file_digest, json_differences, load_json_object, with_defaults, write_json_atomic
 from tdcr.sac.callbacks import valid_evaluations
 
-EXECUTORS = ("local", "ray")
-"""Where trials run: a local process pool, or Ray."""
 TRIAL_RESULT = "trial.json"
 """Written last: its presence means the trial, final rollout included, is done. (Not
 ``result.json``, which training writes before the final rollout.)"""
@@ -216,12 +214,11 @@ def run_trials(
 ) -> list[dict[str, Any]]:
     """Run every unfinished trial; finished ones are read back. Results in input order.
 
-    An ``executor`` other than :data:`EXECUTORS` is refused before anything runs, and so is a
+    An ``executor`` other than :data:`tdcr.executors.EXECUTORS` is refused before anything runs, and so is a
     trial folder holding a trial started with other options or inputs (:func:`changed_trials`)
     unless ``replace_changed``, which deletes those folders and runs their trials again (the
     pipeline's choice: a stage reruns because what it reads changed)."""
-    if executor not in EXECUTORS:
-        raise TdcrError(f"executor must be one of {list(EXECUTORS)}. Got {executor!r}")
+    check_executor(executor)
     trials = list(trials)
     changed = changed_trials(trials)
     if not replace_changed:
@@ -237,43 +234,10 @@ def run_trials(
         else:
             pending.append(index)
     bar = tqdm(total=len(trials), initial=len(results), desc="trials", unit="trial", disable=not progress)
-    runner = {"local": _run_with_pool, "ray": _run_with_ray}[executor]
-    for index, result in runner([trials[i] for i in pending], pending, workers, address):
-        results[index] = result
-        bar.update(1)
+    if pending:
+        with worker_pool(executor, workers, address) as pool:
+            for position, result in pool.unordered(run_trial, [trials[i] for i in pending]):
+                results[pending[position]] = result
+                bar.update(1)
     bar.close()
     return [results[i] for i in range(len(trials))]
-
-
-def _run_with_pool(trials, indices, workers, address) -> Iterable[tuple[int, dict]]:
-    if not trials:
-        return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(run_trial, trial): index for trial, index in zip(trials, indices, strict=True)}
-        for future in as_completed(futures):
-            yield futures[future], future.result()
-
-
-def _run_with_ray(trials, indices, workers, address) -> Iterable[tuple[int, dict]]:
-    try:
-        import ray
-    except ImportError as error:
-        raise TdcrError("the Ray executor needs the 'ray' extra: pip install 'tdcr[ray]'") from error
-    if not trials:
-        return
-    started_here = not ray.is_initialized()
-    if started_here:  # a local instance binds to localhost; --address joins an existing cluster
-        local = (
-            {} if address else {"_node_ip_address": "127.0.0.1"}
-        )  # a local instance listens on localhost only
-        ray.init(address=address, num_cpus=workers, include_dashboard=False, log_to_driver=False, **local)
-    remote: Callable = ray.remote(num_cpus=1)(run_trial)
-    try:
-        refs = {remote.remote(trial): index for trial, index in zip(trials, indices, strict=True)}
-        waiting = list(refs)
-        while waiting:
-            ready, waiting = ray.wait(waiting, num_returns=1)
-            yield refs[ready[0]], ray.get(ready[0])
-    finally:
-        if started_here:
-            ray.shutdown()

@@ -1,6 +1,8 @@
-"""The real bench as a :class:`Plant`, over ROS 1 (rospy and a real master).
+"""The real bench as a :class:`Plant`, over ROS 1 (rospy and a master) or ROS 2 (rclpy).
 
-Topics, service and message types: the table in :mod:`tdcr.plant.bench_config`.
+Topics, service and message types: the table in :mod:`tdcr.plant.bench_config`; the bench
+config's ``ros`` picks the link that carries them (:class:`tdcr.plant.bench_ros1.Ros1Link`,
+:class:`tdcr.plant.bench_ros2.Ros2Link`). Everything below is the same for both.
 
 Synchronisation is the thesis's: the plant acts right after a tracker reading. ``step``
 publishes the command at once (it is in force during the next tracker period) and
@@ -10,19 +12,19 @@ in :attr:`BenchPlant.deadline_misses`, the readings it missed in ``skipped_readi
 
 Faults stop the bench (a zero command, which the firmware holds) and raise a
 :class:`PlantError` with what happened: no tracker reading or tendon state for
-``watchdog_s`` (:class:`BenchTimeoutError`), a ROS master that stops answering (checked
-every ``master_check_s`` by a monitor thread; topics keep flowing peer to peer without
-it, so this is checked explicitly) or a failed reset (:class:`BenchConnectionError`).
+``watchdog_s`` (:class:`BenchTimeoutError`), a ROS 1 master that stops answering (checked
+every ``master_check_s``) or a failed reset (:class:`BenchConnectionError`).
 The safety layer (:class:`tdcr.plant.safety.SafePlant`) goes in front like for any plant.
 
-rospy allows one node per process: every BenchPlant of a process shares it.
+One process speaks one ROS (:func:`tdcr.plant.bench_wire.use_ros`); rospy allows one node
+per process, so every ROS 1 BenchPlant of a process shares it, while each ROS 2 one has its
+own context and executor thread.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
-import os
 import threading
 import time
 from typing import Any
@@ -30,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from tdcr.plant.bench_config import BenchConfig, BenchConnectionError, BenchTimeoutError
+from tdcr.plant.bench_wire import command_message, pose_position_mm, stamp_seconds
 from tdcr.plant.interface import (
     Plant,
     PlantError,
@@ -38,49 +41,6 @@ from tdcr.plant.interface import (
     Reading,
     check_command,
 )
-
-_FLUSH_S = 0.1
-"""Time given to rospy's sending thread before the node goes away."""
-
-
-def start_ros_node(name: str, master_uri: str | None) -> str:
-    """Start this process's ROS node (once; later calls reuse it); returns the master URI."""
-    import rosgraph
-    import rospy
-
-    uri = master_uri or os.environ.get("ROS_MASTER_URI")
-    if not uri:
-        raise BenchConnectionError("no ROS master given: set the bench config's master_uri or ROS_MASTER_URI")
-    if not rosgraph.is_master_online(uri):
-        raise BenchConnectionError(f"no ROS master answers at {uri}: start roscore there, or fix the URI")
-    if rospy.core.is_initialized():
-        running = rosgraph.get_master_uri()
-        if running.rstrip("/") != uri.rstrip("/"):
-            raise BenchConnectionError(f"this process's ROS node uses the master {running}, not {uri}")
-        return uri
-    os.environ["ROS_MASTER_URI"] = uri
-    rospy.init_node(name, disable_signals=True)
-    return uri
-
-
-def command_message(command_mm: np.ndarray, config: BenchConfig) -> Any:
-    """The ``command`` message for one command per motor (mm): each tendon's displacement in
-    the config's tendon order (the endoscope: [A, B, -B, -A])."""
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-
-    message = Float64MultiArray()
-    n = len(config.tendons)
-    label = "tendon_displacement_mm_" + "".join(config.tendons)
-    message.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
-    message.data = [float(v) for v in config.tendon_displacements(command_mm)]
-    return message
-
-
-def pose_position_mm(message: Any) -> np.ndarray | None:
-    """Tip position (mm) of a ``tip_pose`` message, or None for an invalid (non-finite) sample."""
-    point = message.pose.position
-    position = np.array([point.x, point.y, point.z], dtype=float) * 1000.0
-    return position if np.all(np.isfinite(position)) else None
 
 
 class BenchPlant(Plant):
@@ -97,12 +57,6 @@ class BenchPlant(Plant):
     """
 
     def __init__(self, config: BenchConfig | None = None, pose_source: Any = None) -> None:
-        import rospy
-        from geometry_msgs.msg import PoseStamped
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
-        from std_srvs.srv import Trigger
-
         self.config = config or BenchConfig()
         self.clip_count = 0
         self.deadline_misses = 0
@@ -117,23 +71,30 @@ class BenchPlant(Plant):
         self._pose: tuple[float, np.ndarray | None] | None = None
         self._tendons: tuple[float, float, np.ndarray, np.ndarray] | None = None
         self._limits: PlantLimits | None = None
-        self._uri = start_ros_node(self.config.node_name, self.config.master_uri)
-        topics = self.config.topics
-        self._publisher = rospy.Publisher(topics["command"], Float64MultiArray, queue_size=1)
-        self._subscribers = [rospy.Subscriber(topics["tendon_state"], JointState, self._on_tendons)]
         if pose_source is None and self.config.pose_source == "ndi":
             from tdcr.plant.ndi import NdiPoseSource, open_tracker
 
             pose_source = NdiPoseSource(open_tracker(self.config), self.config)
         self._pose_source = pose_source
-        if pose_source is None:
-            self._subscribers.append(rospy.Subscriber(topics["tip_pose"], PoseStamped, self._on_pose))
-        self._reset_service = rospy.ServiceProxy(topics["reset_tension"], Trigger)
-        self._connect()
-        self._origin_s = self._wait_pose(0, self.config.connect_timeout_s, "first tracker reading")[0]
-        self._monitor = threading.Thread(target=self._watch_master, name="tdcr-master-watch", daemon=True)
-        self._monitor.start()
+        if self.config.ros == 1:
+            from tdcr.plant.bench_ros1 import Ros1Link as Link
+        else:
+            from tdcr.plant.bench_ros2 import Ros2Link as Link
+        on_pose = self._on_pose if pose_source is None else None
+        self._link = Link(self.config, self._on_tendons, on_pose, self._on_fault)
+        try:
+            self._connect()
+            self._origin_s = self._wait_pose(0, self.config.connect_timeout_s, "first tracker reading")[0]
+        except BaseException:
+            self._link.close()
+            raise
         atexit.register(self.close)  # a finished run leaves the bench at zero, not at its last command
+
+    @property
+    def origin_s(self) -> float:
+        """The stamp (s, the bench's clock) of the first tracker reading; readings' ``time_s``
+        count from it, so ``origin_s + reading.time_s`` is a reading's own stamp."""
+        return self._origin_s
 
     # --- protocol -----------------------------------------------------------------------
     @property
@@ -165,7 +126,7 @@ class BenchPlant(Plant):
         with self._arrived:
             after = self._pose_count
         zero = np.zeros(len(self.config.pairs))
-        self._publisher.publish(command_message(zero, self.config))
+        self._link.publish(command_message(zero, self.config))
         self._ready = True
         return self._read(after, zero, False)
 
@@ -184,23 +145,18 @@ class BenchPlant(Plant):
         if late > 0:
             self.deadline_misses += 1
             self.skipped_readings += late
-        self._publisher.publish(command_message(sent, self.config))
+        self._link.publish(command_message(sent, self.config))
         return self._read(after, sent, clipped)
 
     def close(self) -> None:
-        """Send the zero command, stop the monitor, unregister from the master (also at exit)."""
+        """Send the zero command and let it go out, then leave the ROS graph (also at exit)."""
         if self._closed.is_set():
             return
         self._closed.set()
         self._stop()
-        time.sleep(_FLUSH_S)  # rospy sends from a thread of its own: let the zero command go out
+        self._link.close()
         if self._pose_source is not None:
             self._pose_source.close()
-        if self._fault is not None:  # unregistering needs the master
-            return
-        for subscriber in self._subscribers:
-            subscriber.unregister()
-        self._publisher.unregister()
 
     # --- internals ------------------------------------------------------------------------
     _answered = 0
@@ -208,21 +164,9 @@ class BenchPlant(Plant):
 
     def _connect(self) -> None:
         """Wait for the bench: a subscriber of the command, the reset service, a tendon state."""
-        import rospy
-
         topics, timeout = self.config.topics, self.config.connect_timeout_s
         deadline = time.monotonic() + timeout
-        while self._publisher.get_num_connections() == 0:
-            if time.monotonic() > deadline:
-                raise BenchConnectionError(
-                    f"nothing subscribes to {topics['command']} after {timeout} s: is the bench node running?"
-                )
-            time.sleep(0.02)
-        try:
-            rospy.wait_for_service(topics["reset_tension"], timeout=max(0.1, deadline - time.monotonic()))
-        except rospy.ROSException as error:
-            service = topics["reset_tension"]
-            raise BenchConnectionError(f"the service {service} is not offered: {error}") from error
+        self._link.wait_for_bench(deadline)
         with self._arrived:
             left = max(0.1, deadline - time.monotonic())
             if not self._arrived.wait_for(lambda: self._tendons is not None, left):
@@ -230,7 +174,7 @@ class BenchPlant(Plant):
 
     def _on_pose(self, message: Any) -> None:
         with self._arrived:
-            self._pose = (message.header.stamp.to_sec(), pose_position_mm(message))
+            self._pose = (stamp_seconds(message.header.stamp), pose_position_mm(message))
             self._pose_count += 1
             self._arrived.notify_all()
 
@@ -246,24 +190,20 @@ class BenchPlant(Plant):
                 )
                 self._arrived.notify_all()
                 return
-            self._tendons = (message.header.stamp.to_sec(), time.monotonic(), displacement, tension)
+            self._tendons = (stamp_seconds(message.header.stamp), time.monotonic(), displacement, tension)
             self._arrived.notify_all()
 
-    def _watch_master(self) -> None:
-        import rosgraph
-
-        while not self._closed.wait(self.config.master_check_s):
-            if not rosgraph.is_master_online(self._uri):
-                with self._arrived:
-                    self._fault = f"the ROS master at {self._uri} stopped answering"
-                    self._arrived.notify_all()
-                return
+    def _on_fault(self, what: str) -> None:
+        """The link lost the bench (a dead ROS 1 master, a stopped executor): the next call raises."""
+        with self._arrived:
+            self._fault = what
+            self._arrived.notify_all()
 
     def _stop(self) -> None:
         """Best-effort safe stop: the zero command (peer-to-peer links outlive the master)."""
         self._ready = False
         with contextlib.suppress(Exception):  # a failing publish must not hide the fault being raised
-            self._publisher.publish(command_message(np.zeros(len(self.config.pairs)), self.config))
+            self._link.publish(command_message(np.zeros(len(self.config.pairs)), self.config))
 
     def _check_fault(self) -> None:
         if self._fault is not None:
@@ -271,26 +211,17 @@ class BenchPlant(Plant):
             raise BenchConnectionError(f"{self._fault}; the bench was sent the zero command and stopped")
 
     def _call_reset(self) -> tuple[bool, str]:
-        """The reset service's answer, waited for at most ``reset_timeout_s`` (rospy has no timeout)."""
-        answer: list[Any] = []
-
-        def call() -> None:
-            try:
-                answer.append(self._reset_service())
-            except Exception as error:  # reported below, in the caller's thread
-                answer.append(error)
-
-        worker = threading.Thread(target=call, name="tdcr-reset", daemon=True)
-        worker.start()
-        worker.join(self.config.reset_timeout_s)
+        """The reset service's answer, waited for at most ``reset_timeout_s``."""
+        try:
+            answer = self._link.call_reset(self.config.reset_timeout_s)
+        except Exception as error:
+            self._stop()
+            raise BenchConnectionError(f"the tension reset service failed: {error}") from error
         self._check_fault()
-        if not answer:
+        if answer is None:
             self._stop()
             raise BenchTimeoutError(f"the tension reset took longer than {self.config.reset_timeout_s} s")
-        if isinstance(answer[0], Exception):
-            self._stop()
-            raise BenchConnectionError(f"the tension reset service failed: {answer[0]}") from answer[0]
-        return bool(answer[0].success), str(answer[0].message)
+        return bool(answer.success), str(answer.message)
 
     def _wait_pose(self, after: int, timeout_s: float, what: str) -> tuple[float, np.ndarray | None]:
         """The newest tracker reading once one newer than number ``after`` has arrived."""

@@ -1,8 +1,10 @@
-"""Typed configuration of the real bench over ROS 1, and the one table of its topics.
+"""Typed configuration of the real bench over ROS 1 or ROS 2, and the one table of its topics.
 
 The bench of the thesis (§3.2): four DC motors with encoders and four load cells on a
 microcontroller that talks ROS to the laptop, and an NDI electromagnetic tracker (40 Hz).
-Every name below sits under :attr:`BenchConfig.namespace` (default ``/tdcr``):
+``ros`` picks ROS 1 (rospy and a master, the default) or ROS 2 (rclpy, DDS discovery in a
+domain); both speak the same names and types. Every name below sits under
+:attr:`BenchConfig.namespace` (default ``/tdcr``):
 
 ==================  ===========================  ==========  ==========================================
 name                type                         direction   content
@@ -19,6 +21,10 @@ name                type                         direction   content
 ``reset_tension``   std_srvs/Trigger             tdcr → MCU  tension-controlled reset to neutral; answers
                     (service)                                when done (success false: the reset failed)
 ==================  ===========================  ==========  ==========================================
+
+Over ROS 2 the sensor streams (``tendon_state``, ``tip_pose``) are read best-effort with a queue
+of one (the newest reading is the only one worth having) and the command is sent reliable,
+queue of one: a compatible match for a bench that publishes either way.
 
 ``tip_pose`` is not used when ``pose_source="ndi"``: tdcr then reads the tracker itself
 through scikit-surgerynditracker (:mod:`tdcr.plant.ndi`).
@@ -54,6 +60,12 @@ class BenchConnectionError(PlantError):
     """The ROS master or the bench cannot be reached, or stopped answering."""
 
 
+ROS_VERSIONS = (1, 2)
+"""The ROS versions the bench speaks."""
+DOMAIN_IDS = range(233)
+"""ROS 2 domain ids valid on Linux (DDS's port arithmetic ends at 232)."""
+
+
 TOPICS = {
     "command": "command",
     "tendon_state": "tendon_state",
@@ -86,12 +98,18 @@ class BenchConfig:
 
     seed: int = 0
     """Seed of the excitation signals and agents run on the bench (the bench has no generator)."""
+    ros: int = 1
+    """ROS version of the bench: 1 (rospy, a ROS master) or 2 (rclpy, a DDS domain)."""
     master_uri: str | None = None
-    """ROS master, e.g. ``http://127.0.0.1:11311``; None: the ``ROS_MASTER_URI`` environment variable."""
+    """ROS 1: the master, e.g. ``http://127.0.0.1:11311``; None: the ``ROS_MASTER_URI`` environment
+    variable."""
+    domain_id: int | None = None
+    """ROS 2: the DDS domain (0-232) of the bench; None: the ``ROS_DOMAIN_ID`` environment variable,
+    else 0. Discovery range (``ROS_AUTOMATIC_DISCOVERY_RANGE``) comes from the environment."""
     namespace: str = "/tdcr"
     """Namespace of the topics and the service (module table)."""
     node_name: str = "tdcr_bench"
-    """Name of tdcr's ROS node (one per process)."""
+    """Name of tdcr's ROS node (ROS 1: one per process)."""
     rate_hz: float = TRACKER_RATE_HZ
     """Tracker rate (Hz); the plant acts once per reading."""
     tendon_limit_mm: float = 8.0
@@ -121,7 +139,7 @@ class BenchConfig:
     watchdog_s: float = 0.5
     """No tracker reading or tendon state for this long: the bench is stopped (zero command)."""
     master_check_s: float = 0.5
-    """Interval at which the master is checked; a dead master stops the bench."""
+    """ROS 1: interval at which the master is checked; a dead master stops the bench."""
     reset_timeout_s: float = 30.0
     """Longest a tension reset may take."""
 
@@ -131,6 +149,7 @@ class BenchConfig:
             number = isinstance(value, int | float) and not isinstance(value, bool)
             if not (number and math.isfinite(value) and value > 0):
                 raise ConfigError(f"bench config: {name} must be a finite number > 0. Got {value!r}")
+        self._check_ros()
         if self.pose_source not in ("topic", "ndi"):
             raise ConfigError(f"bench config: pose_source must be 'topic' or 'ndi'. Got {self.pose_source!r}")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
@@ -153,6 +172,21 @@ class BenchConfig:
                     "bench config: workspace_mm must map x, y and z each to [min, max], finite numbers "
                     f"with min < max. Got {bounds!r}"
                 )
+
+    def _check_ros(self) -> None:
+        """``ros`` is 1 or 2, and only that version's connection field is set."""
+        if type(self.ros) is not int or self.ros not in ROS_VERSIONS:
+            raise ConfigError(f"bench config: ros must be 1 or 2 (the ROS version). Got {self.ros!r}")
+        if self.domain_id is not None and (
+            type(self.domain_id) is not int or self.domain_id not in DOMAIN_IDS
+        ):
+            raise ConfigError(
+                f"bench config: domain_id must be an integer from 0 to 232, or null. Got {self.domain_id!r}"
+            )
+        if self.ros == 1 and self.domain_id is not None:
+            raise ConfigError("bench config: domain_id is ROS 2's; a ROS 1 bench (ros: 1) has a master_uri")
+        if self.ros == 2 and self.master_uri is not None:
+            raise ConfigError("bench config: master_uri is ROS 1's; a ROS 2 bench (ros: 2) has a domain_id")
 
     @property
     def channels(self) -> Channels:

@@ -2,13 +2,15 @@
 
 ``tdcr bench serve-twin`` runs :func:`serve_twin`: a ROS node that steps the twin in real
 time at its tracker rate and speaks the interface of :mod:`tdcr.plant.bench_config`, so
-the whole chain (BenchPlant, safety layer, recordings, training) runs against a real ROS
-master with no hardware. Each period it waits for the period's end, steps the twin with
-the latest command received, and publishes ``tendon_state`` and then ``tip_pose`` (same
-stamp). The twin's tracker noise and dropouts appear as they would from the bench: noisy
-positions and invalid (NaN) samples. A ``reset_tension`` call runs the twin's
-tension-controlled reset, which takes its simulated time (``reset_tension_s +
-reset_settle_s``) in real time too, and answers when its first reading is out.
+the whole chain (BenchPlant, safety layer, recordings, training) runs against a real ROS 1
+master or ROS 2 graph with no hardware (the ROS-specific part: the node links of
+:mod:`tdcr.plant.bench_ros1` and :mod:`tdcr.plant.bench_ros2`). Each period it waits for
+the period's end, steps the twin with the latest command received, and publishes
+``tendon_state`` and then ``tip_pose`` (same stamp). The twin's tracker noise and dropouts
+appear as they would from the bench: noisy positions and invalid (NaN) samples. A
+``reset_tension`` call runs the twin's tension-controlled reset, which takes its simulated
+time (``reset_tension_s + reset_settle_s``) in real time too, and answers when its first
+reading is out.
 
 The optional log (CSV, one line per published reading, flushed as it goes) is for checks:
 the ROS stamp, ``reset`` or ``step``, the command in force and the published position.
@@ -23,8 +25,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from tdcr.plant.bench import start_ros_node
-from tdcr.plant.bench_config import BenchConfig, topic_names
+from tdcr.plant.bench_config import BenchConfig
+from tdcr.plant.bench_wire import stamp_seconds
 from tdcr.plant.config import TwinConfig
 from tdcr.plant.interface import Channels, Reading
 from tdcr.plant.twin import MujocoTwin
@@ -60,13 +62,16 @@ _REBASE_PERIODS = 4
 class TwinBenchNode:
     """The twin as a bench node (see the module docstring); :meth:`serve` runs it."""
 
-    def __init__(self, config: TwinConfig, namespace: str = "/tdcr", log_path: Path | None = None) -> None:
-        import rospy
-        from geometry_msgs.msg import PoseStamped
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
-        from std_srvs.srv import Trigger
-
+    def __init__(
+        self,
+        config: TwinConfig,
+        namespace: str = "/tdcr",
+        log_path: Path | None = None,
+        ros: int = 1,
+        connection: str | int | None = None,
+    ) -> None:
+        """``ros``: 1 or 2; ``connection``: the ROS 1 master URI or the ROS 2 domain id (None:
+        ``ROS_MASTER_URI`` or ``ROS_DOMAIN_ID``)."""
         self.twin = MujocoTwin(config)
         self.bench = twin_bench_config(self.twin.channels)
         """The tendon order and pairs this node speaks (a client's bench config must agree)."""
@@ -81,43 +86,38 @@ class TwinBenchNode:
         if log_path is not None:
             self._log = Path(log_path).open("w", buffering=1)  # noqa: SIM115  (open for the node's life)
             self._log.write(",".join(log_columns(self.twin.channels)) + "\n")
-        topics = topic_names(namespace)
-        self._topics = topics
-        self._tendon_publisher = rospy.Publisher(topics["tendon_state"], JointState, queue_size=10)
-        self._pose_publisher = rospy.Publisher(topics["tip_pose"], PoseStamped, queue_size=10)
-        self._subscriber = rospy.Subscriber(topics["command"], Float64MultiArray, self._on_command)
-        self._service = rospy.Service(topics["reset_tension"], Trigger, self._on_reset)
+        if ros == 1:
+            from tdcr.plant.bench_ros1 import Ros1NodeLink as Link
+        else:
+            from tdcr.plant.bench_ros2 import Ros2NodeLink as Link
+        self._link = Link(namespace, connection, self._on_command, self._on_reset)
 
     def _on_command(self, message: Any) -> None:
         """Keep a well-formed command (each pair pulled and released by as much, e.g.
         [A, B, -B, -A]); anything else is logged and ignored."""
-        import rospy
-
         values = np.asarray(message.data, dtype=float)
         tendons = self.bench.tendons
         well_formed = values.shape == (len(tendons),) and np.all(np.isfinite(values))
         command = values[[tendons.index(pulled) for pulled, _ in self.bench.pairs]] if well_formed else None
         if command is None or not np.allclose(self.bench.tendon_displacements(command), values):
-            rospy.logwarn(
+            self._link.warn(
                 f"ignored a command that is not one antagonistic pull per motor (mm): {values.tolist()}"
             )
             return
         self._command = command
 
-    def _on_reset(self, request: Any) -> Any:
-        from std_srvs.srv import TriggerResponse
-
+    def _on_reset(self) -> tuple[bool, str]:
+        """Have the serving loop run a tension reset; (success, message) once it has."""
         self._reset_done.clear()
         self._reset_requested.set()
         done = self._reset_done.wait(60.0)
-        return TriggerResponse(success=done, message="tension reset done" if done else "reset timed out")
+        return done, "tension reset done" if done else "reset timed out"
 
     def _publish(self, reading: Reading, event: str) -> None:
-        import rospy
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import JointState
 
-        stamp = rospy.Time.now()
+        stamp = self._link.now()
         tendons = JointState(name=list(self.bench.tendons))
         tendons.header.stamp = stamp
         tendons.position = (reading.tendon_displacement_mm / 1000.0).tolist()
@@ -129,20 +129,17 @@ class TwinBenchNode:
         position = np.full(3, np.nan) if tip is None else tip  # a pose is one 3-D point: the tip
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (position / 1000.0).tolist()
         pose.pose.orientation.w = 1.0 if reading.valid else float("nan")
-        self._tendon_publisher.publish(tendons)
-        self._pose_publisher.publish(pose)
+        self._link.publish(tendons, pose)
         if self._log is not None:
-            values = [stamp.to_sec(), event, *self._applied, *position]
+            values = [stamp_seconds(stamp), event, *self._applied, *position]
             self._log.write(",".join(str(v) for v in values) + "\n")
 
     def serve(self, stop: threading.Event) -> None:
         """Publish readings in real time until ``stop`` is set or ROS shuts down."""
-        import rospy
-
         self._applied = self._zero.copy()
         reading, event = self.twin.reset(), "reset"
         origin = time.monotonic() - self.twin.time_s
-        while not stop.is_set() and not rospy.is_shutdown():
+        while not stop.is_set() and self._link.running():
             due = origin + self.twin.time_s
             if event == "step":
                 due += self.period_s
@@ -169,10 +166,7 @@ class TwinBenchNode:
 
     def close(self) -> None:
         """Withdraw the topics and the service; close the log."""
-        self._service.shutdown()
-        self._subscriber.unregister()
-        self._tendon_publisher.unregister()
-        self._pose_publisher.unregister()
+        self._link.close()
         if self._log is not None:
             self._log.close()
 
@@ -181,13 +175,14 @@ def serve_twin(
     config: TwinConfig,
     stop: threading.Event,
     namespace: str = "/tdcr",
-    master_uri: str | None = None,
+    connection: str | int | None = None,
     log_path: Path | None = None,
     on_ready=None,
+    ros: int = 1,
 ) -> None:
-    """Run the twin as a bench node on the ROS master until ``stop`` is set."""
-    start_ros_node("tdcr_twin_bench", master_uri)
-    node = TwinBenchNode(config, namespace, log_path)
+    """Run the twin as a bench node until ``stop`` is set (``connection``: the ROS 1 master or
+    the ROS 2 domain id, see :class:`TwinBenchNode`)."""
+    node = TwinBenchNode(config, namespace, log_path, ros, connection)
     try:
         if on_ready is not None:
             on_ready(node)

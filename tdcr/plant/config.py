@@ -162,8 +162,14 @@ class TwinConfig:
     """Safe tendon tension reported in the limits (N); exceeding it is a fault to act on."""
     motor_timeconst_s: float = 0.06
     """First-order lag of the motor's displacement loop (s)."""
-    transport_delay_s: float = 0.175
-    """Dead time between a command and the motor acting on it (s): bus, ROS, firmware."""
+    transport_delay_s: float = 0.185
+    """Dead time between a command and the motor acting on it (s): bus, ROS, firmware.
+
+    Calibrated with the motor lag and the structure's own lag to the thesis's 11-sample
+    command→tip cross-correlation peak (fig. 3.8). It was 0.175 s until the hinges moved to
+    the segment midpoints and the readings to their own time (issue 24): the backbone's first
+    mode rose from 2.51 to 2.57 Hz and readings lost a stale 2.5 ms, which moved the peak to
+    10 samples (interpolated 10.24, A→x); 0.185 s puts it at 10.64 (the old twin: 10.52)."""
     tendon_limit_mm: float = 8.0
     """Largest displacement command per tendon pair, both directions (mm)."""
 

@@ -21,6 +21,9 @@ two motors per section, each driving one antagonistic pair of that section's ten
 same play and lag per tendon, the same tension reset of every tendon, and the tracker reading
 the tip and, with :attr:`TwinConfig.joint_sensor`, each section joint. Its widths are in
 :attr:`MujocoTwin.channels` (from :func:`~tdcr.plant.sections.twin_channels`).
+
+Long module: one class, the Plant protocol on MuJoCo, with the physics state it must save and
+restore exactly; the two functions after it only settle such a twin.
 """
 
 from __future__ import annotations
@@ -197,7 +200,7 @@ class MujocoTwin(Plant):
         qvel, act, warm start, controls, applied forces; ``mj_getState``), the model fields
         the twin changes at run time (creep reference, tension/displacement mode) and the
         divergence-warning counters. With :meth:`restore_physics_state`, a twin continues
-        bit for bit (the next ``mj_step`` recomputes everything derived)."""
+        bit for bit (everything derived is recomputed from it)."""
         state = np.empty(mujoco.mj_stateSize(self.model, _PHYSICS_STATE))
         mujoco.mj_getState(self.model, self.data, state, _PHYSICS_STATE)
         return {
@@ -220,6 +223,7 @@ class MujocoTwin(Plant):
             self.data.warning[w].number = int(number)
         for name in _MUTABLE_MODEL_FIELDS:
             getattr(self.model, name)[...] = state[name]
+        mujoco.mj_forward(self.model, self.data)  # positions and forces of the restored state
 
     # --- internals ------------------------------------------------------------------------
     def _step_for(self, command: object, duration_s: float) -> Reading:
@@ -253,8 +257,17 @@ class MujocoTwin(Plant):
         return self.data.ten_length.copy() - self.config.pretension_n / kp
 
     def _advance(self) -> None:
-        """One control period of physics, then the creep update; raise on divergence."""
+        """One control period of physics, then the creep update; raise on divergence.
+
+        After ``mj_step`` MuJoCo's derived quantities (site positions, velocities, tendon
+        lengths, actuator forces) are those of the start of the last substep, one physics
+        timestep older than the state; ``mj_forward`` recomputes them from the state, so a
+        reading's position, the tip velocity the tracker's dropout model sees and the tensions
+        belong to its ``time_s``. It writes no state (not the solver's warm start either): the
+        trajectory is what it was without it, bit for bit.
+        """
         mujoco.mj_step(self.model, self.data, nstep=self.config.substeps)
+        mujoco.mj_forward(self.model, self.data)
         diverged = [w for w in _DIVERGENCE_WARNINGS if self.data.warning[w].number > 0]
         if diverged:
             self._ready = False

@@ -90,6 +90,11 @@ def summarise(folder: Path) -> dict[str, Any]:
     }
     if zero_shot:
         summary["sim_experts_zero_shot_on_plant"] = zero_shot
+    if calibration := _load(folder, "calibration/twin.calibration.json"):
+        summary["calibration"] = {
+            "estimates": {name: row["estimate"] for name, row in calibration["estimates"].items()},
+            **{key: calibration[key] for key in ("validation", "self_check") if key in calibration},
+        }
     if mpc := _load(folder, "mpc/mpc.json"):
         summary["mpc_config"] = mpc["mpc_config"]
         summary["controllers"] = controllers_summary(mpc["controllers"])

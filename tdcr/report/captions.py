@@ -117,3 +117,22 @@ def controllers_line(controllers: dict, backend: str, reference: str) -> str:
         for name, runs in controllers.items()
         if reference in runs.get(backend, {})
     )
+
+
+def calibration_line(calibration: dict) -> str:
+    """Free-run RMSE of the starting and calibrated twins and the NARX model on the validation
+    run, and whether the self-check (on a twin) recovered it."""
+    validation = calibration.get("validation", {})
+    parts = []
+    for key, label in (
+        ("starting_twin_rmse_mm", "starting twin"),
+        ("calibrated_twin_rmse_mm", "calibrated twin"),
+        ("narx_rmse_mm", "NARX"),
+    ):
+        if key in validation:
+            parts.append(
+                f"{label} RMSE " + ", ".join(f"{a} {fmt(v, 2)}" for a, v in validation[key].items()) + " mm"
+            )
+    if "self_check" in calibration:
+        parts.append("self-check " + ("met" if calibration["self_check"]["met"] else "missed"))
+    return "; ".join(parts) or "—"

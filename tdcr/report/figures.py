@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 from tdcr.report.captions import (
     best_rollout_line,
+    calibration_line,
     controllers_line,
     fmt,
     local_best_line,
@@ -269,6 +270,13 @@ def figures(summary: dict) -> list[Figure]:
             + "; max "
             + ", ".join(f"{a} {fmt(v)} %" for a, v in max_pct.items())
             + " of the range",
+        ),
+        Figure(
+            "twin",
+            "calibration/twin.calibration.png",
+            "The twin calibrated from the identification run, replaying the validation run",
+            "not in the thesis (it has no twin of its bench)",
+            calibration_line(summary.get("calibration", {})),
         ),
         Figure(
             "twin",

@@ -10,14 +10,17 @@ from tdcr.clitools import (
     EXISTING_FILE,
     config_option,
     emit,
+    executor_option,
     force_option,
     json_option,
     out_option,
     prepare_output,
     refuse_existing,
     seed_option,
+    workers_option,
 )
 from tdcr.plant.factory import plant_config_from
+from tdcr.sysid.calibration import FREE_BY_DEFAULT, FREEABLE, CalibrationSettings
 from tdcr.sysid.workflow import (
     run_analyze,
     run_choose_delays,
@@ -262,3 +265,84 @@ def validate_command(model, run, step, out, force, as_json) -> None:
     """Free-run the model over a separate run: RMSE, max error as % of range, bias; plots."""
     refuse_existing(out, force, "validation.json", "validation.png")
     emit(run_validate(model, run, step, out), as_json)
+
+
+@click.command("calibrate")
+@click.argument("recording", type=EXISTING_FILE)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("runs/calibration/twin.json"),
+    show_default=True,
+    help="The calibrated twin config; its report goes beside it (<stem>.calibration.json, .png).",
+)
+@click.option("--validation", type=EXISTING_FILE, default=None, help="A separate run to compare on.")
+@click.option(
+    "--model", type=EXISTING_FILE, default=None, help="A NARX model file to compare on the validation run."
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=EXISTING_FILE,
+    default=None,
+    help="The starting twin config (geometry and every fixed parameter); default: the built-in twin.",
+)
+@click.option(
+    "--free",
+    multiple=True,
+    type=click.Choice(FREEABLE),
+    help=f"A parameter to estimate (repeat; default: {', '.join(FREE_BY_DEFAULT)}).",
+)
+@click.option("--fix", multiple=True, type=click.Choice(FREEABLE), help="Keep this parameter at its start.")
+@click.option(
+    "--iterations",
+    type=click.IntRange(min=1),
+    default=CalibrationSettings.iterations,
+    show_default=True,
+    help="Most twin runs of the least squares' own steps (Jacobians come on top).",
+)
+@click.option(
+    "--tension-weight",
+    type=click.FloatRange(min=0),
+    default=CalibrationSettings.tension_weight,
+    show_default=True,
+    help="Weight of the tension residual relative to the positions' (0: positions only).",
+)
+@click.option(
+    "--samples", type=click.IntRange(min=1), default=None, help="Calibrate on the run's first N samples."
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")
+@executor_option
+@workers_option
+@click.option("--address", default=None, help="A Ray cluster to join (with --executor ray).")
+@force_option
+@json_option
+def calibrate_command(
+    recording, out, validation, model, config_path, free, fix, iterations, tension_weight, samples, seed,
+    executor, workers, address, force, as_json,
+) -> None:  # fmt: skip
+    """Fit the twin's physical parameters to RECORDING (a `sysid collect` Parquet): delay, motor
+    lag, stiffness, damping, tip mass, friction, pretension, each with a bootstrap interval."""
+    from tdcr.plant.factory import twin_config_from
+    from tdcr.sysid.calibrate import run_calibrate
+
+    start = twin_config_from(config_path, needs="a calibration starts from a twin config")
+    chosen = tuple(name for name in (free or FREE_BY_DEFAULT) if name not in fix)
+    settings = CalibrationSettings(
+        free=chosen, iterations=iterations, tension_weight=tension_weight, seed=seed
+    )
+    summary = run_calibrate(
+        recording,
+        out,
+        start,
+        settings,
+        validation,
+        model,
+        executor=executor,
+        workers=workers,
+        address=address,
+        force=force,
+        progress=not as_json,
+        samples=samples,
+    )
+    emit(summary, as_json)
