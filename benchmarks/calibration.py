@@ -1,7 +1,7 @@
 """Identifiability and speed of ``tdcr plant calibrate``: twins drawn around the defaults.
 
 Each of ``--twins`` twins has the calibrated parameters drawn (seeded) from
-:data:`tdcr.sysid.calibration.DRAW_FACTORS` around the defaults, records a square-wave
+:data:`tdcr.sysid.identifiability.DRAW_FACTORS` around the defaults, records a square-wave
 identification run of ``--samples`` and a validation run, and is calibrated from the
 defaults. Prints one JSON line per twin (each parameter's error against its tolerance, the
 free-run RMSE on the validation run, wall time, twin runs) and a summary: how many twins met
@@ -28,7 +28,7 @@ from tdcr.sysid.calibrate import run_calibrate
 from tdcr.sysid.calibration import FREE_BY_DEFAULT, CalibrationSettings
 from tdcr.sysid.collect import collect_run
 from tdcr.sysid.excitation import ExcitationConfig
-from tdcr.sysid.identifiability import drawn_twin, recovery
+from tdcr.sysid.identifiability import TOLERANCES, drawn_twin, recovery
 
 
 def one_twin(index: int, args: argparse.Namespace, folder: Path) -> dict:
@@ -65,7 +65,7 @@ def main() -> None:
     parser.add_argument("--validation-samples", type=int, default=800)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--free", nargs="+", default=list(FREE_BY_DEFAULT))
+    parser.add_argument("--free", nargs="+", default=list(FREE_BY_DEFAULT), choices=list(TOLERANCES))
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as folder:

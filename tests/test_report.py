@@ -102,6 +102,20 @@ MPC_RUN = {
 """mpc/mpc.json as the pipeline's mpc stage writes it (MPC beside the student)."""
 
 
+CALIBRATION = {
+    "estimates": {
+        "transport_delay_s": {"start": 0.2, "estimate": 0.185, "std": 1e-4, "low": 0.18, "high": 0.19}
+    },
+    "validation": {
+        "starting_twin_rmse_mm": {"x": 6.45, "y": 7.31, "z": 3.19},
+        "calibrated_twin_rmse_mm": {"x": 0.101, "y": 0.1, "z": 0.103},
+        "narx_rmse_mm": {"x": 3.43, "y": 3.49, "z": 1.61},
+    },
+    "self_check": {"met": True, "recovery": {}},
+}
+"""calibration/twin.calibration.json as the pipeline's calibrate stage writes it (shortened)."""
+
+
 @pytest.fixture
 def pipeline(tmp_path):
     """A pipeline folder with every stage's JSON and a placeholder image per figure."""
@@ -170,6 +184,7 @@ def pipeline(tmp_path):
     write(tmp_path, "sim_expert/sim_expert.json", sim_expert(1, 33.1))
     write(tmp_path, "robust_sim_expert/sim_expert.json", sim_expert(2, 21.7))
     write(tmp_path, "mpc/mpc.json", MPC_RUN)
+    write(tmp_path, "calibration/twin.calibration.json", CALIBRATION)
     for figure in figures({}):
         image = tmp_path / figure.file
         image.parent.mkdir(parents=True, exist_ok=True)
@@ -188,7 +203,7 @@ def test_every_figure_is_in_the_report_with_the_thesis_statement_and_our_numbers
     listed = figures(summary)
     shown = captions((pipeline / "report.html").read_text())
     assert summary["missing_figures"] == []
-    assert len(shown) == len(listed) == 27
+    assert len(shown) == len(listed) == 28
     for figure in listed:
         caption = shown[figure.title]
         assert caption.startswith(f"Fig. {figure.thesis_id}: {figure.title}.")
@@ -199,6 +214,13 @@ def test_every_figure_is_in_the_report_with_the_thesis_statement_and_our_numbers
     for thesis_id in ("4.10", "4.11", "4.12", "4.13", "4.14", "4.15", "4.16", "4.17", "4.17+", "B.1"):
         thesis = by_id[thesis_id].split(" Ours: ")[0]
         assert re.search(r"§\d|App\. B", thesis), thesis  # where in the thesis it says so
+
+    calibrated = shown["The twin calibrated from the identification run, replaying the validation run"]
+    assert calibrated.endswith(
+        "Ours: starting twin RMSE x 6.45, y 7.31, z 3.19 mm; calibrated twin RMSE x 0.10, y 0.10, z 0.10 mm; "
+        "NARX RMSE x 3.43, y 3.49, z 1.61 mm; self-check met."
+    ), calibrated
+    assert summary["calibration"]["estimates"] == {"transport_delay_s": 0.185}
 
     expert = summary["sim_expert"]
     step, skew = expert["rollouts"]["step"], expert["rollouts"]["skew"]
