@@ -171,3 +171,25 @@ def test_one_process_speaks_one_ros(tmp_path, version, message_module):
     assert refusal.startswith(f"BenchConnectionError this process already uses ROS {version}'s ")
     assert "std_msgs" in refusal
     assert refusal.endswith(f": one process speaks one ROS, run ROS {3 - version} in another")
+
+
+A_LINK_THAT_FAILS = """
+from tdcr.plant.bench_ros2 import Ros2Session
+session = Ros2Session("tdcr_failing_link", None, print)
+try:
+    with session.closed_on_failure():
+        raise ValueError("a topic name ROS 2 refuses")
+except ValueError:
+    pass
+print(session.context.ok(), session.executor.get_nodes())
+"""
+
+
+def test_a_link_that_fails_while_making_its_topics_leaves_no_node_behind(tmp_path, domain):
+    """The session is closed when making a link's topics fails: its context is shut down and its
+    executor holds no node."""
+    process = subprocess.run(
+        [sys.executable, "-c", A_LINK_THAT_FAILS], env=domain.env, capture_output=True, text=True, timeout=120
+    )
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.split() == ["False", "[]"]

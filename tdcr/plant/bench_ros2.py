@@ -95,9 +95,20 @@ class Ros2Session:
     def close(self) -> None:
         """Stop the executor, destroy the node, shut the context down."""
         self.executor.shutdown(timeout_sec=1.0)
-        self._thread.join(timeout=1.0)
+        if self._thread.ident is not None:  # started
+            self._thread.join(timeout=1.0)
         self.node.destroy_node()
         self.context.try_shutdown()
+
+    @contextlib.contextmanager
+    def closed_on_failure(self) -> Iterator[None]:
+        """Close the session when making its node's topics and services fails, so a failed
+        link leaves no node or context behind."""
+        try:
+            yield
+        except BaseException:
+            self.close()
+            raise
 
 
 class Ros2Link:
@@ -119,13 +130,14 @@ class Ros2Link:
         from std_srvs.srv import Trigger
 
         node, topics = self._session.node, config.topics
-        self._publisher = node.create_publisher(Float64MultiArray, topics["command"], command_qos())
-        node.create_subscription(JointState, topics["tendon_state"], on_tendons, sensor_qos())
-        if on_pose is not None:
-            node.create_subscription(PoseStamped, topics["tip_pose"], on_pose, sensor_qos())
-        self._client = node.create_client(Trigger, topics["reset_tension"])
-        self._request = Trigger.Request
-        self._session.start()
+        with self._session.closed_on_failure():
+            self._publisher = node.create_publisher(Float64MultiArray, topics["command"], command_qos())
+            node.create_subscription(JointState, topics["tendon_state"], on_tendons, sensor_qos())
+            if on_pose is not None:
+                node.create_subscription(PoseStamped, topics["tip_pose"], on_pose, sensor_qos())
+            self._client = node.create_client(Trigger, topics["reset_tension"])
+            self._request = Trigger.Request
+            self._session.start()
 
     def wait_for_bench(self, deadline: float) -> None:
         """Wait for a subscriber of the command and the reset service (DDS discovery)."""
@@ -192,11 +204,12 @@ class Ros2NodeLink:
 
         node, topics = self._session.node, topic_names(namespace)
         self._node = node
-        self._tendon_publisher = node.create_publisher(JointState, topics["tendon_state"], sensor_qos())
-        self._pose_publisher = node.create_publisher(PoseStamped, topics["tip_pose"], sensor_qos())
-        node.create_subscription(Float64MultiArray, topics["command"], on_command, command_qos())
-        node.create_service(Trigger, topics["reset_tension"], reset)
-        self._session.start()
+        with self._session.closed_on_failure():
+            self._tendon_publisher = node.create_publisher(JointState, topics["tendon_state"], sensor_qos())
+            self._pose_publisher = node.create_publisher(PoseStamped, topics["tip_pose"], sensor_qos())
+            node.create_subscription(Float64MultiArray, topics["command"], on_command, command_qos())
+            node.create_service(Trigger, topics["reset_tension"], reset)
+            self._session.start()
 
     def now(self) -> Any:
         """The stamp for a message published now."""
