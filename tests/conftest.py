@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -100,3 +103,18 @@ def write_recording(
         columns[column][row] = np.nan
     recording.write(path)
     return path
+
+
+PROCESS_HANG_S = 1800.0
+"""Only a hang takes this long: tests wait for events, never for a speed."""
+
+
+def wait_for_event(event: Callable[[], bool], process: subprocess.Popen, poll_s: float = 0.2) -> None:
+    """Wait until ``event()`` holds while ``process`` runs (e.g. a checkpoint or a journal entry
+    to kill it at); fail if ``process`` ends first or after :data:`PROCESS_HANG_S` (a hang)."""
+    waited = 0.0
+    while not event():
+        assert process.poll() is None, f"the run ended (status {process.returncode}) before the event"
+        assert waited < PROCESS_HANG_S, f"no event after {PROCESS_HANG_S} s: hung"
+        time.sleep(poll_s)
+        waited += poll_s

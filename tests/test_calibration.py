@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import wait_for_event
 
 from tdcr.cli import main
 from tdcr.errors import TdcrError
@@ -82,10 +83,7 @@ def test_a_killed_calibration_resumes_from_its_journal_to_the_same_result(tmp_pa
     journal = calibration_paths(out)["journal"]
     command = [sys.executable, "-m", "tdcr.cli", *calibrate_args(recording, out)]
     process = subprocess.Popen(command, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL)
-    deadline = time.monotonic() + 300  # only catches a hang
-    while len(list(journal.glob("*.npz"))) < 4:
-        assert process.poll() is None and time.monotonic() < deadline, "the calibration ended before the kill"
-        time.sleep(0.05)
+    wait_for_event(lambda: len(list(journal.glob("*.npz"))) >= 4, process, poll_s=0.01)
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
     assert not out.exists()

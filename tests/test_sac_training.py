@@ -7,12 +7,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import PROCESS_HANG_S, wait_for_event
 from stable_baselines3.common.monitor import Monitor
 
 from tdcr.envs import ENV_ID, LocalTask, NarxBackend, ReachEnv
@@ -111,20 +111,6 @@ def test_policy_warmup_acts_with_the_policy_before_learning_starts(warmup):
         assert actions.min() < 0 < actions.max()
 
 
-HANG_S = 1800.0
-"""Only a hang takes this long: tests wait for events, never for a speed."""
-
-
-def wait_for(event, process: subprocess.Popen, poll_s: float = 0.2) -> None:
-    """Wait until ``event()`` holds; fail if ``process`` ends first or after :data:`HANG_S`."""
-    waited = 0.0
-    while not event():
-        assert process.poll() is None, f"the run ended (status {process.returncode}) before the event"
-        assert waited < HANG_S, f"no event after {HANG_S} s: hung"
-        time.sleep(poll_s)
-        waited += poll_s
-
-
 @pytest.mark.slow
 def test_killed_training_resumes_from_its_checkpoint(tmp_path):
     model_path = tmp_path / "linear.npz"
@@ -155,13 +141,13 @@ def test_killed_training_resumes_from_its_checkpoint(tmp_path):
     ]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     state = out / "checkpoint" / "state.json"
-    wait_for(lambda: state.exists() and json.loads(state.read_text())["num_timesteps"] >= 800, process)
+    wait_for_event(lambda: state.exists() and json.loads(state.read_text())["num_timesteps"] >= 800, process)
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
     saved = json.loads(state.read_text())
     assert 800 <= saved["num_timesteps"] < 2000
     assert not (out / "policy.pt").exists()
-    resumed = subprocess.run([*command, "--resume"], capture_output=True, text=True, timeout=HANG_S)
+    resumed = subprocess.run([*command, "--resume"], capture_output=True, text=True, timeout=PROCESS_HANG_S)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     result = json.loads((out / "result.json").read_text())
     assert result["num_timesteps"] == 2000

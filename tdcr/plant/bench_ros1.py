@@ -22,7 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from tdcr.plant.bench_config import BenchConfig, BenchConnectionError, topic_names
-from tdcr.plant.bench_wire import use_ros
+from tdcr.plant.bench_wire import use_ros, wait_for_subscriber
 
 _FLUSH_S = 0.1
 """Time given to rospy's sending thread before the node goes away."""
@@ -89,12 +89,8 @@ class Ros1Link:
         import rospy
 
         topics, timeout = self.config.topics, self.config.connect_timeout_s
-        while self._publisher.get_num_connections() == 0:
-            if time.monotonic() > deadline:
-                raise BenchConnectionError(
-                    f"nothing subscribes to {topics['command']} after {timeout} s: is the bench node running?"
-                )
-            time.sleep(0.02)
+        nobody = f"nothing subscribes to {topics['command']} after {timeout} s: is the bench node running?"
+        wait_for_subscriber(self._publisher.get_num_connections, deadline, nobody)
         try:
             rospy.wait_for_service(topics["reset_tension"], timeout=max(0.1, deadline - time.monotonic()))
         except rospy.ROSException as error:

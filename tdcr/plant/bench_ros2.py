@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from tdcr.plant.bench_config import BenchConfig, BenchConnectionError, topic_names
-from tdcr.plant.bench_wire import use_ros
+from tdcr.plant.bench_wire import use_ros, wait_for_subscriber
 
 FLUSH_S = 0.5
 """Longest wait for the bench to acknowledge the last (zero) command before the node goes away."""
@@ -144,13 +144,11 @@ class Ros2Link:
         import time
 
         topics, timeout = self.config.topics, self.config.connect_timeout_s
-        while self._publisher.get_subscription_count() == 0:
-            if time.monotonic() > deadline:
-                raise BenchConnectionError(
-                    f"nothing subscribes to {topics['command']} after {timeout} s in ROS 2 domain "
-                    f"{self._session.context.get_domain_id()}: is the bench node running?"
-                )
-            time.sleep(0.02)
+        nobody = (
+            f"nothing subscribes to {topics['command']} after {timeout} s in ROS 2 domain "
+            f"{self._session.context.get_domain_id()}: is the bench node running?"
+        )
+        wait_for_subscriber(self._publisher.get_subscription_count, deadline, nobody)
         if not self._client.wait_for_service(timeout_sec=max(0.1, deadline - time.monotonic())):
             raise BenchConnectionError(
                 f"the service {topics['reset_tension']} is not offered after {timeout} s"

@@ -18,6 +18,8 @@ from __future__ import annotations
 import importlib
 import os
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -101,3 +103,13 @@ def pose_position_mm(message: Any) -> np.ndarray | None:
     point = message.pose.position
     position = np.array([point.x, point.y, point.z], dtype=float) * 1000.0
     return position if np.all(np.isfinite(position)) else None
+
+
+def wait_for_subscriber(subscribers: Callable[[], int], deadline: float, nobody: str) -> None:
+    """Poll ``subscribers()`` (of the command topic) until the bench node subscribes; past
+    ``deadline`` (``time.monotonic()``, the config's connect timeout) raise
+    :class:`BenchConnectionError` with the message ``nobody``."""
+    while subscribers() == 0:
+        if time.monotonic() > deadline:
+            raise BenchConnectionError(nobody)
+        time.sleep(0.02)
