@@ -68,6 +68,7 @@ nav:
   - Learners: learners.md
   - Model-predictive control: mpc.md
   - Experiments: experiments.md
+  - How much identification: identification-length.md
   - File formats: file-formats.md
   - "Bad input: what is checked": bad-input.md
   - Benchmarks: benchmarks.md

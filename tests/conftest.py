@@ -118,3 +118,32 @@ def wait_for_event(event: Callable[[], bool], process: subprocess.Popen, poll_s:
         assert waited < PROCESS_HANG_S, f"no event after {PROCESS_HANG_S} s: hung"
         time.sleep(poll_s)
         waited += poll_s
+
+
+def write_finished_cells(folder: Path, config, figures: Callable[[dict], dict]) -> list[dict]:
+    """An identification-length study in ``folder`` whose cells are all finished: each cell's
+    ``cell_spec.json`` and a ``cell.json`` with ``figures(cell)``'s MPC figures (the keys of
+    :data:`tdcr.experiments.identification_length.MPC_FIGURES`, ``lag_bound_rms_mm``) and a
+    stable model, as :func:`~tdcr.experiments.identification_length.run_cell` writes them."""
+    from tdcr.experiments.identification_length import cell_specs
+    from tdcr.experiments.length_cells import CELL_RESULT, CELL_SPEC, cell_record
+    from tdcr.io import write_json_atomic
+
+    cells = cell_specs(config, folder)
+    for cell in cells:
+        cell_folder = Path(cell["folder"])
+        cell_folder.mkdir(parents=True)
+        write_json_atomic(cell_folder / CELL_SPEC, cell_record(cell))
+        narx = {"x": 1.0, "y": 2.0, "z": 2.0}
+        result = {
+            **{key: cell[key] for key in ("length", "excitation", "seed")},
+            "narx": {
+                "free_run_rmse_mm": narx,
+                "free_run_max_error_percent_of_range": {"x": 5.0, "y": 10.0, "z": 8.0},
+                "one_step_rmse_mm": narx,
+                "diverged": False,
+            },
+            "mpc": {"solve_p99_ms": 5.0, "safety_interventions": 0, **figures(cell)},
+        }
+        write_json_atomic(cell_folder / CELL_RESULT, result)
+    return cells

@@ -269,6 +269,7 @@ TINY = replace(
     mpc_horizon=10,
     mpc_iterations=1,
     calibration_samples=200,
+    length_study_lengths=(300,),
 )
 """Every stage at a size that checks the plumbing, not the results."""
 TWO_SECTIONS = Path(__file__).resolve().parents[1] / "examples" / "two_section.json"
@@ -408,8 +409,8 @@ def test_the_mpc_stage_reruns_when_its_budget_changes_and_resumes_otherwise(tmp_
     run_stages(stages, tmp_path, quick, twin, log=lambda _: None)
     assert ran == []
     run_stages(stages, tmp_path, replace(quick, mpc_horizon=30), twin, log=lambda _: None)
-    assert ran == ["mpc", "beyond", "report"]
+    assert ran == ["mpc", "beyond", "identification_length", "report"]
     ran.clear()
     (tmp_path / "mpc" / "mpc.json").unlink()
     run_stages(stages, tmp_path, replace(quick, mpc_horizon=30), twin, log=lambda _: None)
-    assert ran == ["mpc", "beyond", "report"]
+    assert ran == ["mpc", "beyond", "identification_length", "report"]

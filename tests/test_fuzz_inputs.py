@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
-from conftest import CHECKPOINTED_RUN, LOCAL_GOAL, write_recording
+from conftest import CHECKPOINTED_RUN, LOCAL_GOAL, write_finished_cells, write_recording
 from fuzzing import (
     BYTE_MUTATIONS,
     CSV_MUTATIONS,
@@ -39,6 +39,7 @@ from fuzzing import (
 
 from tdcr.cli import main
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.experiments.length_cells import MPC_FIGURES, LengthStudyConfig
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
 from tdcr.policies.demonstrations import Demonstrations
 from tdcr.policies.policy_file import save_actor_of
@@ -123,6 +124,8 @@ def make_valid_files(folder: Path) -> None:
     assert run_cli([*train, "--out", folder / "run"]) == 0
     study = ["study", "local", "--episodes", "1", "--evaluations", "2", "--workers", "1"]
     assert run_cli([*study, "--out", folder / "study"]) == 0
+    lengths = LengthStudyConfig(lengths=(500,), excitations=("square",), seeds=1)
+    write_finished_cells(folder / "lengths", lengths, lambda cell: dict.fromkeys(MPC_FIGURES, 1.0))
     stage = {"fingerprint": "0" * 16, "seconds": 1.0, "finished": 1.0}
     (folder / "pipeline").mkdir()
     write_json(folder / "pipeline" / "pipeline.json", {"profile": "quick", "stages": {"plant": stage}})
@@ -185,6 +188,16 @@ MODEL, EXPERTS, POLICY, RUN = (
 GUIDED = ("--warm-start", ValidFile("guide.json"), "--guide", BAD)
 TRAIN_ON_MODEL = ("train", "--steps", "50", "--evaluations", "2", *GOAL, "--model", MODEL)
 STUDY = ("study", "local", "--episodes", "1", "--evaluations", "2", "--workers", "1")
+LENGTH_STUDY = (
+    "study",
+    "identification-length",
+    "--lengths",
+    "500",
+    "--excitations",
+    "square",
+    "--seeds",
+    "1",
+)
 
 
 def recording_readers(raw: bool) -> dict[str, Reader]:
@@ -231,6 +244,7 @@ def config_readers(names: tuple[str, ...] | None = None) -> dict[str, Reader]:
         ),
         "mpc evaluate": command("mpc", "evaluate", "--model", MODEL, "--backend", "plant", "--config", BAD),
         "study": command(*STUDY, "--config", BAD),
+        "study identification-length": command(*LENGTH_STUDY, "--config", BAD),
         "pipeline": command("pipeline", "--config", BAD),
     }
     return {name: readers[name] for name in names or readers}
@@ -250,6 +264,24 @@ def resume(v: Valid, bad: Path, out: Path) -> list:
 def study_rerun(v: Valid, bad: Path, out: Path) -> list:
     """The study copied beside ``out``, run again."""
     return [*STUDY, "--out", out.parent / "study"]
+
+
+LENGTH_STUDY = (
+    "study",
+    "identification-length",
+    "--lengths",
+    "500",
+    "--excitations",
+    "square",
+    "--seeds",
+    "1",
+)
+CELL = "lengths/cells/square-500-seed0"
+
+
+def length_study_rerun(v: Valid, bad: Path, out: Path) -> list:
+    """The identification-length study copied beside ``out``, run again."""
+    return [*LENGTH_STUDY, "--out", out.parent / "lengths"]
 
 
 def with_rows(table: pa.Table, count: int) -> pa.Table:
@@ -402,6 +434,24 @@ KINDS: dict[str, Kind] = {
         JsonKind(("evaluations", 0, "score_mm"), None, ("evaluations",)),
         {"study": study_rerun},
         ("study",),
+    ),
+    "study.json (identification-length --learning)": json_kind(
+        "study/study.json",
+        JsonKind(("curves", "random", "scores_mm", 0, 0), ("curves", "random", "steps"), ("curves",)),
+        {"study identification-length": lambda v, bad, out: [*LENGTH_STUDY, "--learning", bad, "--out", out]},
+        ("study",),
+    ),
+    "cell_spec.json (identification-length rerun)": json_kind(
+        f"{CELL}/cell_spec.json",
+        JsonKind(("validation_samples",), None, ("twin",)),
+        {"study identification-length": length_study_rerun},
+        ("lengths",),
+    ),
+    "cell.json (identification-length rerun)": json_kind(
+        f"{CELL}/cell.json",
+        JsonKind(("mpc", "local_steady_state_error_mm"), None, ("mpc",)),
+        {"study identification-length": length_study_rerun},
+        ("lengths",),
     ),
     "pipeline.json (pipeline rerun)": json_kind(
         "pipeline/pipeline.json",

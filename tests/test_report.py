@@ -102,6 +102,25 @@ MPC_RUN = {
 """mpc/mpc.json as the pipeline's mpc stage writes it (MPC beside the student)."""
 
 
+def length_row(length: int, local: float, skew: float, met: int) -> dict:
+    """A row of the identification-length study's summary (3 seeds)."""
+    return {
+        "length": length,
+        "excitation": "square",
+        "seeds": 3,
+        "mpc_local_steady_state_error_mm": {"mean": local, "ci95": [local, local]},
+        "mpc_skew_rms_error_mm": {"mean": skew, "ci95": [skew, skew]},
+        "lag_bound_rms_mm": 3.48,
+        "seeds_meeting_targets": met,
+    }
+
+
+LENGTHS = {
+    "cost": "identification samples",
+    "rows": [length_row(500, 2.4, 6.1, 0), length_row(2000, 0.21, 4.02, 3)],
+}
+
+
 CALIBRATION = {
     "estimates": {
         "transport_delay_s": {"start": 0.2, "estimate": 0.185, "std": 1e-4, "low": 0.18, "high": 0.19}
@@ -185,6 +204,7 @@ def pipeline(tmp_path):
     write(tmp_path, "robust_sim_expert/sim_expert.json", sim_expert(2, 21.7))
     write(tmp_path, "mpc/mpc.json", MPC_RUN)
     write(tmp_path, "calibration/twin.calibration.json", CALIBRATION)
+    write(tmp_path, "identification_length/identification_length.json", LENGTHS)
     for figure in figures({}):
         image = tmp_path / figure.file
         image.parent.mkdir(parents=True, exist_ok=True)
@@ -203,7 +223,7 @@ def test_every_figure_is_in_the_report_with_the_thesis_statement_and_our_numbers
     listed = figures(summary)
     shown = captions((pipeline / "report.html").read_text())
     assert summary["missing_figures"] == []
-    assert len(shown) == len(listed) == 28
+    assert len(shown) == len(listed) == 29
     for figure in listed:
         caption = shown[figure.title]
         assert caption.startswith(f"Fig. {figure.thesis_id}: {figure.title}.")
@@ -315,3 +335,13 @@ def test_the_report_leaves_the_controller_table_out_without_the_mpc_stage(pipeli
     summary = build_report(pipeline)
     assert "controllers" not in summary
     assert "Controllers on the evaluation protocol" not in (pipeline / "report.html").read_text()
+
+
+def test_the_identification_length_caption_gives_each_length_and_where_the_targets_hold(pipeline):
+    build_report(pipeline)
+    caption = captions((pipeline / "report.html").read_text())[
+        "Controller error against total plant samples (identification + learning)"
+    ]
+    assert "500 square: local 2.40 mm, skew RMS 6.10 mm" in caption
+    assert "2000 square: local 0.21 mm, skew RMS 4.02 mm" in caption
+    assert caption.endswith("skew ≤ lag bound + 0.7 mm: 2000 square.")

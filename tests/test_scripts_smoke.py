@@ -106,6 +106,7 @@ def linear_model_path(tmp_path_factory) -> Path:
 # --- the inventory -----------------------------------------------------------------------------
 SMOKES = {
     "benchmarks/action_chatter.py": "test_action_chatter",
+    "benchmarks/adaptation.py": "test_adaptation",
     "benchmarks/bench_ros.py": "test_bench_ros",
     "benchmarks/beyond_study.py": "test_beyond_study",
     "benchmarks/calibration.py": "test_calibration_benchmark",
@@ -241,6 +242,28 @@ def test_beyond_study_refuses_an_unknown_arm_before_any_work(tmp_path):
     assert completed.returncode == 1
     assert "--arms: unknown arm(s) nonsense; known: random, student" in completed.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_adaptation(linear_model_path):
+    """One change (a tip payload) after 2 slots, 2 slots after it, frozen and adaptive MPC on a
+    linear model: one record per arm with a score per goal slot (2 of the 4 slots) and the
+    change scheduled at the first slot after ``--before`` on the twin's clock."""
+    result = last_json(
+        run_script(
+            "benchmarks/adaptation.py",
+            *("--model", linear_model_path, "--events", "tip_payload", "--prior", "100"),
+            *("--before", 2, "--after", 2, "--horizon", 5, "--iterations", 1),
+        )
+    )
+    runs = result["events"]["tip_payload"]
+    assert set(runs) == {"mpc", "adaptive-100"}
+    for (run,) in runs.values():
+        assert len(run["goal_slot_errors_mm"]) == 2
+        assert run["after_max_mm"] == pytest.approx(run["goal_slot_errors_mm"][1], abs=5e-4)
+        assert math.isfinite(run["solve_p99_ms"])
+    assert runs["adaptive-100"][0]["refits"]["refits"] == 0  # 800 steps: the 1,600-sample window never fills
+    # the twin's clock at the first closed-loop step (after assembly and a reset) + 2 slots of 5 s
+    assert result["change_at_s"] == pytest.approx(10.0 + 2 * 5.0)
 
 
 def test_calibration_benchmark():

@@ -301,6 +301,19 @@ class MpcController:
         budget = self.config.budget_s
         return budget is not None and self.clock() - started + ahead_s > budget
 
+    def use_model(self, model: NarxModel) -> None:
+        """Predict with ``model`` from the next solve on (a refit of the same structure and
+        normalisation: adaptive MPC, :mod:`tdcr.control.adaptive`); the warm start and the
+        disturbance estimate carry over."""
+        same = model.structure == self.model.structure and all(
+            np.array_equal(getattr(model.normaliser, name), getattr(self.model.normaliser, name))
+            for name in ("u_min", "u_max", "y_min", "y_max")
+        )
+        if not same:
+            raise ValueError("a model MPC switches to must have its model's structure and normalisation")
+        self.model = model
+        self._simulators = {}
+
     # --- the policy -----------------------------------------------------------------------------
     @property
     def plan_mm(self) -> np.ndarray | None:

@@ -44,7 +44,10 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
 
 
 @click.command("study")
-@click.argument("name", type=click.Choice(["sample-complexity", "local", "global", "hysteresis"]))
+@click.argument(
+    "name",
+    type=click.Choice(["sample-complexity", "local", "global", "hysteresis", "identification-length"]),
+)
 @click.option(
     "--init",
     "inits",
@@ -67,6 +70,34 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
 )
 @click.option("--evaluations", type=click.IntRange(min=2), default=None, help="Default: 13 (20 for global).")
 @click.option("--eval-early", type=click.FloatRange(min=1.0), default=2.0, show_default=True)
+@click.option(
+    "--lengths",
+    default=None,
+    metavar="N,N,...",
+    help="identification-length: identification run lengths in samples "
+    "(default: 500,1000,2000,4000,6000,12000,36000).",
+)
+@click.option(
+    "--excitations",
+    default=None,
+    metavar="KIND,...",
+    help="identification-length: square and/or multisine (default: both).",
+)
+@click.option(
+    "--sim-expert-steps",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="identification-length: model steps of each cell's APG sim expert (quick: 2500000); 0: none.",
+)
+@click.option(
+    "--learning",
+    "learning",
+    multiple=True,
+    metavar="STUDY.json[=SAMPLES]",
+    help="identification-length: a SAC study's curves on the same axes; SAMPLES: the identification "
+    "its warm-started arms cost (default: its pipeline's).",
+)
 @click.option("--out", type=OUT_DIR, default=None)
 @config_option
 @executor_option
@@ -80,17 +111,32 @@ def study(
     episodes,
     evaluations,
     eval_early,
+    lengths,
+    excitations,
+    sim_expert_steps,
+    learning,
     out,
     config_path,
     executor,
     workers,
     as_json,
 ) -> None:
-    """Experiments on the plant: the sample-complexity study (fig. 4.13), local, global, hysteresis."""
+    """Experiments on the plant: the sample-complexity study (fig. 4.13), local, global, hysteresis,
+    and the identification-length study (controller error against total plant samples)."""
     from tdcr.experiments.named import named_study_config, run_hysteresis
     from tdcr.experiments.study import run_study, trial_specs
 
     out = out or Path("runs/study") / name
+    length_options = {"--lengths": lengths, "--excitations": excitations, "--learning": learning}
+    length_options["--sim-expert-steps"] = sim_expert_steps
+    if name == "identification-length":
+        refuse_options(
+            name, {"--init": inits, "--arms": arms_path, "--episodes": episodes, "--evaluations": evaluations}
+        )
+        emit(identification_length(config_path, lengths, excitations, seeds, sim_expert_steps, learning, out,
+                                   executor, workers), as_json)  # fmt: skip
+        return
+    refuse_options(name, length_options)
     if name == "hysteresis":
         emit(run_hysteresis(twin_config_from(config_path), out), as_json)
         return
@@ -106,6 +152,42 @@ def study(
     with about_file(arms_path):  # the arms' settings merged with the study's, checked now
         trial_specs(config, out)
     emit(run_study(config, out, executor, workers), as_json)
+
+
+def refuse_options(name: str, options: dict) -> None:
+    """Refuse options given that study ``name`` does not take (one line, exit 2)."""
+    given_here = [option for option, value in options.items() if value]
+    if given_here:
+        raise click.UsageError(f"{', '.join(given_here)}: not an option of the {name} study")
+
+
+def identification_length(config_path, lengths, excitations, seeds, sim_expert_steps, learning, out, executor,
+                          workers) -> dict:  # fmt: skip
+    """``tdcr study identification-length``: the study's grid from the options, checked before
+    anything runs."""
+    from tdcr.experiments.identification_length import run_length_study
+    from tdcr.experiments.length_cells import LengthStudyConfig
+    from tdcr.experiments.length_plots import parse_learning
+
+    grid = {"seeds": seeds or 3, "sim_expert_steps": sim_expert_steps}
+    if lengths:
+        grid["lengths"] = tuple(_whole_numbers(lengths, "--lengths"))
+    if excitations:
+        grid["excitations"] = tuple(e.strip() for e in excitations.split(","))
+    config = LengthStudyConfig(**grid, twin=plant_config_from(config_path).to_dict())
+    studies = [parse_learning(item) for item in learning]
+    return {
+        key: value
+        for key, value in run_length_study(config, out, studies, executor, workers).items()
+        if key in ("rows", "plot")
+    }
+
+
+def _whole_numbers(text: str, option: str) -> list[int]:
+    try:
+        return [int(part) for part in text.split(",")]
+    except ValueError:
+        raise click.BadParameter(f"comma-separated whole numbers. Got {text!r}", param_hint=option) from None
 
 
 def read_arms(path: Path) -> dict:

@@ -1,8 +1,9 @@
 """The main job: every stage from an empty folder to the report, each skipped when done.
 
 The stage table (:data:`STAGES`) and the stages of the model-based controllers are defined
-here (the twin's fidelity report, experts, students, sim experts, MPC beside them); the
-identification stages are :mod:`tdcr.experiments.sysid_stages`, the stages on the plant
+here (the twin's fidelity report, experts, students, MPC beside them); the sim experts are
+:mod:`tdcr.experiments.model_stages`, the identification stages
+:mod:`tdcr.experiments.sysid_stages`, the stages on the plant
 :mod:`tdcr.experiments.plant_stages`; the budgets are :mod:`tdcr.experiments.profiles`;
 the runner that fingerprints the stages and resumes a killed run is
 :mod:`tdcr.experiments.runner`.
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tdcr.experiments import plant_stages, sysid_stages
+from tdcr.experiments import model_stages, plant_stages, sysid_stages
 from tdcr.experiments.profiles import PROFILES, Profile
 from tdcr.experiments.runner import Context, Stage, fingerprint, run_stages
 from tdcr.io import write_json_atomic
@@ -81,53 +82,6 @@ def _clone(ctx: Context) -> dict:
     return {"transitions": run.transitions, "students": run.summaries, "evaluation": run.evaluation}
 
 
-def _sim_expert(ctx: Context) -> dict:
-    """The sim expert by analytic policy gradients through the model."""
-    from tdcr.apg.config import ApgConfig
-    from tdcr.apg.sim_expert import train_apg_sim_expert
-    from tdcr.policies.setup import RunSpec
-
-    spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
-    return train_apg_sim_expert(
-        spec,
-        ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations),
-        ctx.path("sim_expert"),
-        ctx.seed,
-        ctx.twin,
-        "Sim expert",
-        sysid_stages.measured_lag_steps(ctx),
-    )
-
-
-def _robust_sim_expert(ctx: Context) -> dict:
-    """The robust sim expert: analytic policy gradients on the randomised ensemble."""
-    from tdcr.apg.config import ApgConfig
-    from tdcr.apg.sim_expert import train_apg_sim_expert
-    from tdcr.policies.setup import RunSpec
-
-    spec = RunSpec(
-        backend="model",
-        model_path=str(ctx.path("sysid/model.npz")),
-        ensemble_paths=(
-            str(ctx.path("ensemble/model-seed1.npz")),
-            str(ctx.path("ensemble/model-multisine.npz")),
-        ),
-        randomise_delay_steps=2,
-        randomise_gain=0.1,
-        randomisation_seed=ctx.seed,
-        task="global",
-    )
-    return train_apg_sim_expert(
-        spec,
-        ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations),
-        ctx.path("robust_sim_expert"),
-        ctx.seed,
-        ctx.twin,
-        "Robust sim expert",
-        sysid_stages.measured_lag_steps(ctx),
-    )
-
-
 def _mpc(ctx: Context) -> dict:
     """MPC on the identified model beside the student (seed 0) and the sim experts, on the
     evaluation protocol, on the model and on the twin (the report's controller table), and
@@ -154,19 +108,7 @@ def _report(ctx: Context) -> dict:
 
 
 STAGES = [
-    Stage(
-        "collect",
-        ("identification_samples", "validation_samples"),
-        (),
-        ("sysid/identification.parquet",),
-        sysid_stages.collect_stage,
-    ),
-    Stage("repair", (), ("collect",), ("sysid/identification.repaired.parquet",), sysid_stages.repair_stage),
-    Stage("analyze", (), ("repair",), ("sysid/correlation.json",), sysid_stages.analyze_stage),
-    Stage(
-        "identify", ("br_epochs", "lm_epochs"), ("repair",), ("sysid/model.npz",), sysid_stages.identify_stage
-    ),
-    Stage("validate", (), ("identify",), ("sysid/validation.json",), sysid_stages.validate_stage),
+    *sysid_stages.IDENTIFICATION_STAGES,
     Stage(
         "calibrate",
         ("calibration_samples",),
@@ -182,7 +124,7 @@ STAGES = [
         ("sim_expert_steps", "sim_expert_evaluations"),
         ("identify", "analyze"),
         ("sim_expert/best_policy.pt", "sim_expert/sim_expert.json", "sim_expert/rollouts.parquet"),
-        _sim_expert,
+        model_stages.sim_expert_stage,
     ),
     Stage(
         "study",
@@ -203,7 +145,7 @@ STAGES = [
         ("sim_expert_steps", "sim_expert_evaluations"),
         ("identify", "analyze", "ensemble"),
         ("robust_sim_expert/best_policy.pt", "robust_sim_expert/sim_expert.json"),
-        _robust_sim_expert,
+        model_stages.robust_sim_expert_stage,
     ),
     Stage(
         "mpc",
@@ -241,9 +183,27 @@ STAGES = [
         plant_stages.global_stage,
     ),
     Stage(
+        "identification_length",
+        (
+            "length_study_lengths",
+            "length_study_excitations",
+            "length_study_seeds",
+            "validation_samples",
+            "br_epochs",
+            "lm_epochs",
+            "mpc_horizon",
+            "mpc_iterations",
+            "identification_samples",
+        ),
+        ("local", "beyond"),
+        ("identification_length/identification_length.json", "identification_length/total_samples.png"),
+        plant_stages.identification_length_stage,
+    ),
+    Stage(
         "report",
         (),
         (
+            "identification_length",
             "validate",
             "study",
             "local",

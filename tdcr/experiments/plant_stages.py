@@ -1,6 +1,6 @@
 """The pipeline's stages on the plant: the sample-complexity study (fig. 4.13), the local and
 global policies from scratch (figs. 4.15–4.17), the warm starts beyond the thesis, and the
-open-loop robustness runs (figs. 4.6, 4.7). Each takes the runner's
+open-loop robustness runs (figs. 4.6, 4.7), and the identification-length study. Each takes the runner's
 :class:`~tdcr.experiments.runner.Context` and reads its upstream stages' files."""
 
 from __future__ import annotations
@@ -98,3 +98,28 @@ def global_stage(ctx: Context) -> dict:
         reward_axes="xz",
     )
     return run_study(config, ctx.path("global"), ctx.executor, ctx.workers, replace_changed=True)
+
+
+def identification_length_stage(ctx: Context) -> dict:
+    """The identification-length study at the profile's grid, with the local policy from
+    scratch and the beyond-the-thesis arms (warm-started from this run's
+    ``identification_samples``) on the same axes of total plant samples."""
+    from tdcr.experiments.identification_length import run_length_study
+    from tdcr.experiments.length_cells import LengthStudyConfig
+
+    p = ctx.profile
+    config = LengthStudyConfig(
+        lengths=p.length_study_lengths,
+        excitations=p.length_study_excitations,
+        seeds=p.length_study_seeds,
+        validation_samples=p.validation_samples,
+        br_epochs=p.br_epochs,
+        lm_epochs=p.lm_epochs,
+        mpc_horizon=p.mpc_horizon,
+        mpc_iterations=p.mpc_iterations,
+        twin=ctx.twin.to_dict(),
+    )
+    learning = [(ctx.path("local/study.json"), 0), (ctx.path("beyond/study.json"), p.identification_samples)]
+    return run_length_study(
+        config, ctx.path("identification_length"), learning, ctx.executor, ctx.workers, False, True
+    )

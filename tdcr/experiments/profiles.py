@@ -54,6 +54,13 @@ class Profile:
     calibration_samples: int
     """Samples of the identification run (its first ones) the twin is calibrated on
     (``tdcr plant calibrate --samples``)."""
+    length_study_lengths: tuple[int, ...]
+    """Identification lengths of the pipeline's identification-length study (samples; each
+    its own identification of the plant, with the profile's NARX and MPC budgets)."""
+    length_study_excitations: tuple[str, ...]
+    """Excitations of the identification-length study (square, multisine)."""
+    length_study_seeds: int
+    """Excitation seeds per length and excitation of the identification-length study."""
 
 
 PROFILES = {
@@ -78,6 +85,9 @@ PROFILES = {
         mpc_iterations=3,
         sweep_grid=5,
         calibration_samples=1_200,
+        length_study_lengths=(1_000, 2_000, 4_000),
+        length_study_excitations=("square",),
+        length_study_seeds=1,
     ),
     "thesis": Profile(
         name="thesis",
@@ -100,6 +110,9 @@ PROFILES = {
         mpc_iterations=6,
         sweep_grid=5,
         calibration_samples=6_000,
+        length_study_lengths=(500, 1_000, 2_000, 4_000, 6_000, 12_000, 36_000),
+        length_study_excitations=("square", "multisine"),
+        length_study_seeds=3,
     ),
 }
 """``quick`` finishes in minutes and draws every figure; ``thesis`` uses the thesis's numbers

@@ -5,7 +5,7 @@ ensemble of further models for the robust sim expert. Each takes the runner's
 
 from __future__ import annotations
 
-from tdcr.experiments.runner import Context
+from tdcr.experiments.runner import Context, Stage
 
 STEP_RUN_SAMPLES = 200
 """Samples of the step run that compares model and plant (fig. 4.4): 5 s at 40 Hz."""
@@ -17,7 +17,8 @@ CORRELATION_MAX_LAG = 40
 """Lags (samples) of the correlation analysis (fig. 3.8; as ``tdcr sysid analyze``)."""
 
 
-def collect_stage(ctx: Context) -> dict:
+def collect_stage(ctx: Context, excitation: str = "square") -> dict:
+    """The identification, validation and step runs (the first two of ``excitation``)."""
     from tdcr.sysid.workflow import run_collect
 
     p = ctx.profile
@@ -27,7 +28,7 @@ def collect_stage(ctx: Context) -> dict:
         samples=p.identification_samples,
         validation_samples=p.validation_samples,
         step_samples=STEP_RUN_SAMPLES,
-        excitation="square",
+        excitation=excitation,
         seed=ctx.seed,
         force=True,
     )
@@ -74,6 +75,23 @@ def validate_stage(ctx: Context) -> dict:
         ctx.path("sysid/step.repaired.parquet"),
         ctx.path("sysid"),
     )
+
+
+IDENTIFICATION_STAGES = [
+    Stage(
+        "collect",
+        ("identification_samples", "validation_samples"),
+        (),
+        ("sysid/identification.parquet",),
+        collect_stage,
+    ),
+    Stage("repair", (), ("collect",), ("sysid/identification.repaired.parquet",), repair_stage),
+    Stage("analyze", (), ("repair",), ("sysid/correlation.json",), analyze_stage),
+    Stage("identify", ("br_epochs", "lm_epochs"), ("repair",), ("sysid/model.npz",), identify_stage),
+    Stage("validate", (), ("identify",), ("sysid/validation.json",), validate_stage),
+]
+"""The pipeline's first stages, from an empty folder to a validated model (the
+identification-length study's cells run them too)."""
 
 
 SELF_CHECK_START = {

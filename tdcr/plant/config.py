@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from tdcr.errors import TdcrError, check_field_types, refuse_unknown_keys
+from tdcr.plant.events import TwinEvent, events_from
 
 TRACKER_RATE_HZ = 40.0
 """The thesis's tracker rate (Hz): one tip reading every 25 ms, and one control step per
@@ -146,6 +147,9 @@ class TwinConfig:
     joint_sensor: bool = False
     """A second tracker sensor at each section joint (needs two or more sections): its
     x, y, z follow the tip's in every reading (``x_joint``, ``y_joint``, ``z_joint``)."""
+    events: tuple[TwinEvent, ...] = ()
+    """Changes scheduled on the twin's clock (:mod:`tdcr.plant.events`: a tip payload, a
+    tendon's stiffness or slack, a long bent hold); ``()``: the twin never changes."""
 
     # --- tendons and low-level displacement control --------------------------------------
     tendon_offset_m: float = 0.006
@@ -278,11 +282,11 @@ class TwinConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON form of the configuration (tuples become lists). ``sections`` and
-        ``joint_sensor`` are left out at their defaults, so a single-section twin's form is
+        """Plain-JSON form of the configuration (tuples become lists). ``sections``,
+        ``joint_sensor`` and ``events`` are left out at their defaults, so a single-section twin's form is
         what it was before sections existed (run fingerprints hash it)."""
         data = json.loads(json.dumps(dataclasses.asdict(self)))
-        for name, default in (("sections", []), ("joint_sensor", False)):
+        for name, default in (("sections", []), ("joint_sensor", False), ("events", [])):
             if data[name] == default:
                 del data[name]
         return data
@@ -300,6 +304,8 @@ class TwinConfig:
             values["tip_load_n"] = tuple(values["tip_load_n"])
         if "sections" in values:
             values["sections"] = _sections_from(values["sections"], source)
+        if "events" in values:
+            values["events"] = events_from(values["events"], source, ConfigError)
         try:
             return cls(**values, tracker=TrackerConfig(**tracker_data))
         except TypeError as error:
@@ -421,6 +427,10 @@ def _validate(config: TwinConfig) -> None:
     if tracker.dropout_accel_width_m_s2 <= 0 or tracker.dropout_edge_radius_mm <= 0:
         raise ConfigError("tracker widths/radii must be > 0")
     _validate_sections(config)
+    if not isinstance(config.events, tuple) or not all(isinstance(e, TwinEvent) for e in config.events):
+        raise ConfigError(f"events must be a tuple of TwinEvent. Got {config.events!r}")
+    for event in config.events:
+        event.check(ConfigError)
 
 
 def _validate_sections(config: TwinConfig) -> None:

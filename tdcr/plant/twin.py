@@ -30,11 +30,13 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import replace
 
 import mujoco
 import numpy as np
 
-from tdcr.plant.config import TwinConfig
+from tdcr.plant.config import ConfigError, TwinConfig
+from tdcr.plant.events import TwinEvent
 from tdcr.plant.interface import (
     Plant,
     PlantDivergenceError,
@@ -55,7 +57,7 @@ _DIVERGENCE_WARNINGS = (
 
 _PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 """What a checkpoint saves of MuJoCo's data: everything ``mj_step`` integrates from."""
-_MUTABLE_MODEL_FIELDS = ("qpos_spring", "actuator_gainprm", "actuator_biasprm")
+_MUTABLE_MODEL_FIELDS = ("qpos_spring", "actuator_gainprm", "actuator_biasprm", "body_mass")
 """Model fields the twin writes at run time (creep reference; tension vs displacement mode)."""
 
 _HOLD_SETTLE_S = 3.0
@@ -91,6 +93,11 @@ class MujocoTwin(Plant):
         self._tip_body = self.model.body(f"seg{self.config.n_segments}").id
         self._elastic_stiffness = self.config.joint_stiffness_nm_rad
         self._creep_ratio = self.config.creep_stiffness_ratio
+        unknown = {e.tendon for e in self.config.events if e.tendon} - set(self.channels.tendons)
+        if unknown:
+            raise ConfigError(
+                f"events name tendons {sorted(unknown)}; this twin's are {list(self.channels.tendons)}"
+            )
         self._start(np.random.default_rng(self.config.seed))
 
     def _start(self, tracker_rng: np.random.Generator) -> None:
@@ -104,6 +111,8 @@ class MujocoTwin(Plant):
         self.last_acceleration_m_s2 = 0.0
         """Mean tip acceleration over the last sample interval (what the tracker saw)."""
         self._ready = False
+        self._tendon_kp = np.full(self._n_tendons, self.config.tendon_stiffness_n_m)
+        self._pending_events = sorted(self.config.events, key=lambda event: event.at_s)
         self._apply_tip_load()
 
     # --- protocol -----------------------------------------------------------------------
@@ -142,6 +151,8 @@ class MujocoTwin(Plant):
         section), advance 1/rate s, return the reading."""
         if not self._ready:
             raise PlantNotReadyError("call reset() before step(): the plant has no displacement zero")
+        while self._pending_events and self.time_s >= self._pending_events[0].at_s:
+            self.apply_event(self._pending_events.pop(0))
         sent, clipped = check_command(command, self.config.tendon_limit_mm, self.strict, self.channels)
         self.clip_count += int(clipped)
         motor = pair_to_tendons(sent)
@@ -172,6 +183,23 @@ class MujocoTwin(Plant):
             self.time_s += chunk_s - resettle_s
             reading = self._step_for(command, resettle_s)
         return reading
+
+    def apply_event(self, event: TwinEvent) -> None:
+        """Make ``event`` happen now (:mod:`tdcr.plant.events`; scheduled ones happen by
+        themselves in :meth:`step`)."""
+        if event.kind == "tip_payload":
+            self.model.body_mass[self._tip_body] += event.value
+        elif event.kind == "bent_hold":
+            self.hold(event.command_mm, event.value)
+        else:
+            tendon = self.channels.tendons.index(event.tendon)
+            if event.kind == "tendon_slack":
+                self._zero_length_m[tendon] += event.value / 1000.0
+            else:
+                self._tendon_kp[tendon] *= event.value
+                if self.model.actuator_gainprm[tendon, 0] > 0:  # displacement control: the new gain now
+                    self.model.actuator_gainprm[tendon, 0] = self._tendon_kp[tendon]
+                    self.model.actuator_biasprm[tendon, 1] = -self._tendon_kp[tendon]
 
     # --- initial state ----------------------------------------------------------------------
     restorable = True
@@ -241,20 +269,21 @@ class MujocoTwin(Plant):
 
     def _set_tension_mode(self, tension: bool) -> None:
         """Switch the low-level loop between tension control and displacement control."""
-        kp, kv = self.config.tendon_stiffness_n_m, self.config.tendon_damping_n_s_m
+        kp, kv = self._tendon_kp, self.config.tendon_damping_n_s_m
         drives = slice(0, self._n_tendons)
         if tension:
             self.model.actuator_gainprm[drives, 0] = 0.0
             self.model.actuator_biasprm[drives, :3] = [-self.config.pretension_n, 0.0, -kv]
         else:
             self.model.actuator_gainprm[drives, 0] = kp
-            self.model.actuator_biasprm[drives, :3] = [0.0, -kp, -kv]
+            self.model.actuator_biasprm[drives, 0] = 0.0
+            self.model.actuator_biasprm[drives, 1] = -kp
+            self.model.actuator_biasprm[drives, 2] = -kv
             self.data.act[:] = np.tile(self._zero_length_m, 2)
 
     def _tension_equivalent_ctrl(self) -> np.ndarray:
         """Motor set-points that would pull each tendon with the pretension where it is now."""
-        kp = self.config.tendon_stiffness_n_m
-        return self.data.ten_length.copy() - self.config.pretension_n / kp
+        return self.data.ten_length.copy() - self.config.pretension_n / self._tendon_kp
 
     def _advance(self) -> None:
         """One control period of physics, then the creep update; raise on divergence.
@@ -356,6 +385,7 @@ def measure_workspace(config: TwinConfig) -> dict[str, tuple[float, float]]:
     fresh twin (:func:`settled_positions_mm`): the bounds do not depend on the order of the
     points. Cached per config."""
     grid = workspace_commands(config)
-    stacked = np.array([settled_positions_mm(config, command) for command in grid])
+    nominal = replace(config, events=())  # the robot's workspace, before anything happens to it
+    stacked = np.array([settled_positions_mm(nominal, command) for command in grid])
     names = twin_channels(config).output_names
     return {name: (float(stacked[:, i].min()), float(stacked[:, i].max())) for i, name in enumerate(names)}

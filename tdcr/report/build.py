@@ -95,6 +95,8 @@ def summarise(folder: Path) -> dict[str, Any]:
             "estimates": {name: row["estimate"] for name, row in calibration["estimates"].items()},
             **{key: calibration[key] for key in ("validation", "self_check") if key in calibration},
         }
+    if lengths := _load(folder, "identification_length/identification_length.json"):
+        summary["identification_length"] = {"rows": lengths["rows"], "cost": lengths["cost"]}
     if mpc := _load(folder, "mpc/mpc.json"):
         summary["mpc_config"] = mpc["mpc_config"]
         summary["controllers"] = controllers_summary(mpc["controllers"])

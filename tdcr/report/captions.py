@@ -136,3 +136,25 @@ def calibration_line(calibration: dict) -> str:
     if "self_check" in calibration:
         parts.append("self-check " + ("met" if calibration["self_check"]["met"] else "missed"))
     return "; ".join(parts) or "—"
+
+
+def identification_length_line(rows: list[dict]) -> str:
+    """MPC's local steady-state error and skew-sine RMS on the plant per identification length
+    (mean over seeds), and the lengths where every seed met issue 28's targets."""
+    if not rows:
+        return "—"
+    parts = [
+        f"{row['length']} {row['excitation']}: local "
+        f"{fmt(row['mpc_local_steady_state_error_mm']['mean'], 2)} mm, "
+        f"skew RMS {fmt(row['mpc_skew_rms_error_mm']['mean'], 2)} mm"
+        for row in rows
+    ]
+    met = [
+        f"{row['length']} {row['excitation']}" for row in rows if row["seeds_meeting_targets"] == row["seeds"]
+    ]
+    bound = rows[-1]["lag_bound_rms_mm"]
+    return (
+        "; ".join(parts)
+        + f" (lag bound {fmt(bound, 2)} mm); every seed within local ≤ 1 mm and skew ≤ lag bound + 0.7 mm: "
+        + (", ".join(met) or "none")
+    )

@@ -13,6 +13,7 @@ from tdcr.report.captions import (
     calibration_line,
     controllers_line,
     fmt,
+    identification_length_line,
     local_best_line,
     shown_line,
     tracking,
@@ -277,6 +278,13 @@ def figures(summary: dict) -> list[Figure]:
             "The twin calibrated from the identification run, replaying the validation run",
             "not in the thesis (it has no twin of its bench)",
             calibration_line(summary.get("calibration", {})),
+        ),
+        Figure(
+            "samples",
+            "identification_length/total_samples.png",
+            "Controller error against total plant samples (identification + learning)",
+            "36,000 identification + 60,000 SAC samples to stay below 5 mm on the local task (fig. 4.13)",
+            identification_length_line(summary.get("identification_length", {}).get("rows", [])),
         ),
         Figure(
             "twin",

@@ -28,6 +28,17 @@ def plot_reconstruction_check(check: ReconstructionCheck, path: Path) -> Path:
     return save_figure(figure, path)
 
 
+def within_view(values: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """``values`` clipped to the measured range widened by that range on each side: a model whose
+    free run diverges (a short identification's may) runs along the frame instead of breaking
+    the axes with numbers near overflow."""
+    finite = measured[np.isfinite(measured)]
+    low, high = (finite.min(), finite.max()) if finite.size else (-1.0, 1.0)
+    span = max(high - low, 1.0)
+    with np.errstate(invalid="ignore"):
+        return np.clip(np.nan_to_num(values, nan=high + span), low - span, high + span)
+
+
 def plot_validation(result: Validation, path: Path) -> Path:
     """Measured vs free-run predicted outputs over the validation run (fig. 4.3), one panel each."""
     outputs = result.channels.outputs
@@ -35,7 +46,8 @@ def plot_validation(result: Validation, path: Path) -> Path:
     axes = axes[:, 0]
     for i, (ax, channel) in enumerate(zip(axes, outputs, strict=True)):
         ax.plot(result.time_s, result.measured_mm[:, i], lw=0.8, label="measured")
-        ax.plot(result.time_s, result.predicted_mm[:, i], lw=0.8, label="NARX free run")
+        ax.plot(result.time_s, within_view(result.predicted_mm[:, i], result.measured_mm[:, i]), lw=0.8,
+                label="NARX free run")  # fmt: skip
         repaired = result.repaired
         ax.scatter(
             result.time_s[repaired], result.measured_mm[repaired, i], s=4, color="C3", label="repaired"
@@ -57,7 +69,7 @@ def plot_validation_errors(result: Validation, path: Path) -> Path:
     times = result.time_s[result.seeds :]
     figures = result.metrics()
     for i, (ax, channel) in enumerate(zip(axes, outputs, strict=True)):
-        ax.plot(times, errors[:, i], lw=0.7)
+        ax.plot(times, within_view(errors[:, i], result.measured_mm[result.seeds :, i]), lw=0.7)
         ax.axhline(0, color="k", lw=0.5)
         ax.set_ylabel(_label(f"error {channel.name}", channel.unit))
         ax.set_title(
