@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -114,14 +115,13 @@ def main() -> None:
         np.array([goal if k % 2 == 0 else neutral for k in range(slots)]), STEPS_PER_GOAL, 0
     )
     at_s = start_s + args.before * STEPS_PER_GOAL / TwinConfig().control_rate_hz  # the first slot after
-    results = {
-        name: {
-            arm: [run_arm(model, TwinConfig(seed=seed, events=(change(name, at_s),)), arm, reference, args)
-                  for seed in range(args.seeds)]
-            for arm in arms
-        }
-        for name in names
-    }  # fmt: skip
+    runs = [(name, arm, seed) for name in names for arm in arms for seed in range(args.seeds)]
+    results: dict = {}
+    for number, (name, arm, seed) in enumerate(runs, start=1):
+        twin = TwinConfig(seed=seed, events=(change(name, at_s),))
+        figures = run_arm(model, twin, arm, reference, args)
+        results.setdefault(name, {}).setdefault(arm, []).append(figures)
+        print(f"[{number}/{len(runs)}] {name} {arm} seed {seed}: {figures['wall_s']:.0f} s", file=sys.stderr)
     machine = {
         "cpu": platform.processor() or platform.machine(),
         "cores": os.cpu_count(),

@@ -266,16 +266,6 @@ def study_rerun(v: Valid, bad: Path, out: Path) -> list:
     return [*STUDY, "--out", out.parent / "study"]
 
 
-LENGTH_STUDY = (
-    "study",
-    "identification-length",
-    "--lengths",
-    "500",
-    "--excitations",
-    "square",
-    "--seeds",
-    "1",
-)
 CELL = "lengths/cells/square-500-seed0"
 
 

@@ -160,3 +160,26 @@ def test_a_short_study_on_the_twin_identifies_better_from_more_samples(tmp_path,
     finished = {p: p.stat().st_mtime_ns for p in out.rglob(CELL_RESULT)}
     assert main(args) == 0
     assert {p: p.stat().st_mtime_ns for p in out.rglob(CELL_RESULT)} == finished
+
+
+def test_a_cell_the_plant_stops_is_a_result_the_summary_lists_and_a_rerun_reads_back(tmp_path):
+    """A twin whose tendons may carry at most 0.2 N (pretension 0.15 N): the excitation's first
+    pulls exceed it, the safety layer stops the plant, and the recording cannot go on. The
+    cell records why instead of failing the study; the summary leaves it out of the figures
+    and lists it; the figure is still drawn; a rerun reads it back without running it."""
+    from tdcr.experiments.length_cells import run_cell
+    from tdcr.plant import TwinConfig
+
+    weak = TwinConfig(tension_limit_n=0.2).to_dict()
+    config = LengthStudyConfig(
+        lengths=(300,), excitations=("square",), seeds=1, twin=weak, validation_samples=200
+    )
+    (cell,) = cell_specs(config, tmp_path)
+    result = run_cell(cell)
+    assert set(result) == {"length", "excitation", "seed", "failed"} and "safety layer" in result["failed"]
+    payload = run_length_study(config, tmp_path, progress=False)
+    (row,) = payload["rows"]
+    assert row["seeds"] == 0 and row["failed"] == {"0": result["failed"]}
+    assert "mpc_local_steady_state_error_mm" not in row and np.isnan(row["lag_bound_rms_mm"])
+    assert (tmp_path / "total_samples.png").exists()
+    assert json.loads((Path(cell["folder"]) / CELL_RESULT).read_text()) == result

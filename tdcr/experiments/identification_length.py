@@ -116,17 +116,27 @@ def run_cells(
 
 def summarise_cells(results: list[dict[str, Any]], config: LengthStudyConfig) -> list[dict[str, Any]]:
     """Per (excitation, length): each figure's mean over the seeds with its 95 % bootstrap CI (the
-    model's over the seeds whose free run did not diverge, ``narx_diverged`` counts the others),
+    model's over the seeds whose free run did not diverge, ``narx_diverged`` counts the others;
+    a cell the plant stopped is left out and listed in ``failed`` with its reason),
     and how many seeds met issue 28's targets: local ≤ 1 mm and skew RMS ≤ the lag bound + 0.7 mm,
     the bound of the shortest plant lag the longest identifications measure (the strictest: a
     multisine run's correlation peak sits a sample later than a square wave's)."""
     rng = np.random.default_rng(0)
-    longest = [r["mpc"]["lag_bound_rms_mm"] for r in results if r["length"] == max(config.lengths)]
-    bound = float(min(longest))  # the shortest lag the longest runs measure: the strictest bound
+    ran = [r for r in results if "failed" not in r]
+    longest = max((r["length"] for r in ran), default=None)
+    # the shortest lag the longest runs measure: the strictest bound (NaN where no cell ran)
+    bound = float(min((r["mpc"]["lag_bound_rms_mm"] for r in ran if r["length"] == longest), default=np.nan))
     rows = []
     for excitation in config.excitations:
         for length in config.lengths:
-            cells = [r for r in results if r["length"] == length and r["excitation"] == excitation]
+            here = [r for r in results if r["length"] == length and r["excitation"] == excitation]
+            cells = [r for r in here if "failed" not in r]
+            row: dict[str, Any] = {"length": length, "excitation": excitation, "seeds": len(cells)}
+            row["failed"] = {str(r["seed"]): r["failed"] for r in here if "failed" in r}
+            row["lag_bound_rms_mm"] = bound
+            if not cells:
+                rows.append(row)
+                continue
             figures = {f"mpc_{k}": [c["mpc"][k] for c in cells] for k in MPC_FIGURES}
             stable = [c["narx"] for c in cells if not c["narx"]["diverged"]]
             if stable:
@@ -140,11 +150,9 @@ def summarise_cells(results: list[dict[str, Any]], config: LengthStudyConfig) ->
             if all("sim_expert" in c for c in cells):
                 for key in ("step_steady_state_error_mm", "skew_rms_error_mm"):
                     figures[f"sim_expert_{key}"] = [c["sim_expert"][key] for c in cells]
-            row: dict[str, Any] = {"length": length, "excitation": excitation, "seeds": len(cells)}
             for name, values in figures.items():
                 row[name] = {"mean": float(np.mean(values)), "ci95": list(bootstrap_ci(values, np.mean, rng))}
             row["narx_diverged"] = len(cells) - len(stable)
-            row["lag_bound_rms_mm"] = bound
             row["seeds_meeting_targets"] = sum(
                 c["mpc"]["local_steady_state_error_mm"] <= 1.0
                 and c["mpc"]["skew_rms_error_mm"] <= bound + 0.7

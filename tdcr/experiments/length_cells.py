@@ -23,9 +23,10 @@ from tdcr.errors import TdcrError, refuse_unknown_keys
 from tdcr.experiments import sysid_stages
 from tdcr.experiments.profiles import PROFILES, Profile
 from tdcr.experiments.runner import Context, Stage, run_stages
-from tdcr.io import load_json_object, write_json_atomic
+from tdcr.io import first_line, load_json_object, write_json_atomic
 from tdcr.plant import TwinConfig
 from tdcr.plant.factory import PlantConfig, plant_config_from_dict
+from tdcr.plant.interface import PlantError
 
 THESIS_LENGTHS = (500, 1_000, 2_000, 4_000, 6_000, 12_000, 36_000)
 """Identification lengths of the study (40 Hz: 12.5 s to the thesis's 15 min)."""
@@ -35,6 +36,18 @@ CELL_RESULT = "cell.json"
 """Written last: its presence means the cell is done."""
 CELL_SPEC = "cell_spec.json"
 """Written when a cell starts: what defines it (a rerun with other options is refused)."""
+
+
+PROFILE_BUDGETS = (
+    "validation_samples",
+    "br_epochs",
+    "lm_epochs",
+    "mpc_horizon",
+    "mpc_iterations",
+    "sim_expert_steps",
+    "sim_expert_evaluations",
+)
+"""The study's settings that are a pipeline profile's budgets of the same name."""
 
 
 @dataclass(frozen=True)
@@ -83,17 +96,23 @@ class LengthStudyConfig:
 
     def profile(self, length: int) -> Profile:
         """The pipeline profile a cell of ``length`` samples runs its stages with."""
+        budgets = {name: getattr(self, name) for name in PROFILE_BUDGETS}
         return replace(
             PROFILES["quick"],
             name=f"identification-length-{length}",
             identification_samples=length,
-            validation_samples=self.validation_samples,
-            br_epochs=self.br_epochs,
-            lm_epochs=self.lm_epochs,
-            mpc_horizon=self.mpc_horizon,
-            mpc_iterations=self.mpc_iterations,
-            sim_expert_steps=self.sim_expert_steps,
-            sim_expert_evaluations=self.sim_expert_evaluations,
+            **budgets,
+        )
+
+    @classmethod
+    def from_profile(cls, profile: Profile, twin: PlantConfig) -> LengthStudyConfig:
+        """A pipeline profile's study: its ``length_study_*`` grid and its own budgets, on ``twin``."""
+        return cls(
+            lengths=profile.length_study_lengths,
+            excitations=profile.length_study_excitations,
+            seeds=profile.length_study_seeds,
+            twin=twin.to_dict(),
+            **{name: getattr(profile, name) for name in PROFILE_BUDGETS if name not in ("sim_expert_steps",)},
         )
 
     def to_dict(self) -> dict:
@@ -171,7 +190,10 @@ def cell_stages(cell: dict[str, Any]) -> list[Stage]:
 
 def run_cell(cell: dict[str, Any]) -> dict[str, Any]:
     """Identify, validate and control the plant as ``cell`` says; returns (and writes last)
-    ``cell.json``: the NARX validation errors, MPC's and the sim expert's on the plant."""
+    ``cell.json``: the NARX validation errors, MPC's and the sim expert's on the plant; or,
+    where the plant stopped the cell (:class:`~tdcr.plant.interface.PlantError`: the safety
+    layer's stop in a recording, a divergence), ``failed`` with the reason (a rerun reads it
+    back; delete the cell's folder to try again)."""
     import torch
 
     torch.set_num_threads(1)
@@ -184,13 +206,17 @@ def run_cell(cell: dict[str, Any]) -> dict[str, Any]:
         {k: v for k, v in cell.items() if k in LengthStudyConfig.__dataclass_fields__}
     )
     profile = config.profile(cell["length"])
-    run_stages(cell_stages(cell), folder, profile, config.plant, seed=cell["seed"], log=lambda _: None)
+    identity = {key: cell[key] for key in ("length", "excitation", "seed")}
+    try:
+        run_stages(cell_stages(cell), folder, profile, config.plant, seed=cell["seed"], log=lambda _: None)
+    except PlantError as error:  # the plant stopped this cell (a safe stop, a divergence): a result too
+        failed = {**identity, "failed": first_line(error)}
+        write_json_atomic(folder / CELL_RESULT, failed)
+        return failed
     validation = load_json_object(folder / "sysid/validation.json")
     mpc = load_json_object(folder / "mpc/mpc.json")
     result = {
-        "length": cell["length"],
-        "excitation": cell["excitation"],
-        "seed": cell["seed"],
+        **identity,
         "narx": narx_figures(validation),
         "mpc": {
             "local_steady_state_error_mm": mpc["local"]["score_mm"],
@@ -224,7 +250,7 @@ def narx_figures(validation: dict) -> dict:
     return {**figures, "diverged": diverged}
 
 
-CELL_RESULT_KEYS = ("length", "excitation", "seed", "narx", "mpc", "sim_expert")
+CELL_RESULT_KEYS = ("length", "excitation", "seed", "narx", "mpc", "sim_expert", "failed")
 
 
 def read_cell_result(path: Path, cell: dict[str, Any]) -> dict[str, Any]:
@@ -233,6 +259,12 @@ def read_cell_result(path: Path, cell: dict[str, Any]) -> dict[str, Any]:
     refuse_unknown_keys(result, CELL_RESULT_KEYS, f"{path}: unknown entries")
     mpc = result.get("mpc")
     fits = all(result.get(k) == cell[k] for k in ("length", "excitation", "seed"))
+    if (
+        fits
+        and isinstance(result.get("failed"), str)
+        and set(result) == {"length", "excitation", "seed", "failed"}
+    ):
+        return result
     fits = fits and isinstance(result.get("narx"), dict) and isinstance(result["narx"].get("diverged"), bool)
     fits = fits and isinstance(mpc, dict)
     fits = fits and all(isinstance(mpc.get(k), int | float) and np.isfinite(mpc[k]) for k in MPC_FIGURES)

@@ -117,14 +117,15 @@ def plot_total_samples(rows: list[dict], curves: dict[str, dict], path: Path) ->
     left, right = axes
     for excitation in dict.fromkeys(row["excitation"] for row in rows):
         mine = [row for row in rows if row["excitation"] == excitation]
-        lengths = np.array([row["length"] for row in mine], dtype=float)
         for ax, key, label in (
             (left, "mpc_local_steady_state_error_mm", f"MPC, {excitation} identification"),
             (right, "mpc_skew_rms_error_mm", f"MPC, {excitation}"),
             (right, "sim_expert_skew_rms_error_mm", f"APG sim expert, {excitation}"),
         ):
-            if all(key in row for row in mine):
-                _with_interval(ax, lengths, [row[key] for row in mine], label)
+            shown = [row for row in mine if key in row]  # a length whose every cell failed has none
+            if shown:
+                lengths = np.array([row["length"] for row in shown], dtype=float)
+                _with_interval(ax, lengths, [row[key] for row in shown], label)
     for label, curve in curves.items():
         total = np.asarray(curve["total_samples"])
         shown = total > 0
@@ -133,7 +134,7 @@ def plot_total_samples(rows: list[dict], curves: dict[str, dict], path: Path) ->
         THESIS_POINT["samples"], THESIS_POINT["error_mm"], "kv", ms=8, label="thesis: 36k + 60k, < 5 mm"
     )
     left.axhline(LOCAL_TARGET_MM, color="k", ls=":", lw=0.8, label=f"{LOCAL_TARGET_MM:g} mm")
-    bound = float(np.median([row["lag_bound_rms_mm"] for row in rows]))
+    bound = rows[0]["lag_bound_rms_mm"]
     right.axhline(bound + 0.7, color="k", ls=":", lw=0.8, label=f"lag bound + 0.7 = {bound + 0.7:.2f} mm")
     left.set(ylabel="local task, steady-state error (mm)", yscale="log", title="Error vs total plant samples")
     right.set(ylabel="skew-sine RMS on the plant (mm)", title="Tracking a moving reference")

@@ -12,26 +12,14 @@ from tdcr.experiments.runner import Context
 def sim_expert_stage(ctx: Context) -> dict:
     """The sim expert by analytic policy gradients through the model (the identification-length
     study's cells run it too)."""
-    from tdcr.apg.config import ApgConfig
-    from tdcr.apg.sim_expert import train_apg_sim_expert
     from tdcr.policies.setup import RunSpec
 
     spec = RunSpec(backend="model", model_path=str(ctx.path("sysid/model.npz")), task="global")
-    return train_apg_sim_expert(
-        spec,
-        ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations),
-        ctx.path("sim_expert"),
-        ctx.seed,
-        ctx.twin,
-        "Sim expert",
-        sysid_stages.measured_lag_steps(ctx),
-    )
+    return _apg_sim_expert(ctx, spec, "sim_expert", "Sim expert")
 
 
 def robust_sim_expert_stage(ctx: Context) -> dict:
     """The robust sim expert: analytic policy gradients on the randomised ensemble."""
-    from tdcr.apg.config import ApgConfig
-    from tdcr.apg.sim_expert import train_apg_sim_expert
     from tdcr.policies.setup import RunSpec
 
     spec = RunSpec(
@@ -46,12 +34,16 @@ def robust_sim_expert_stage(ctx: Context) -> dict:
         randomisation_seed=ctx.seed,
         task="global",
     )
+    return _apg_sim_expert(ctx, spec, "robust_sim_expert", "Robust sim expert")
+
+
+def _apg_sim_expert(ctx: Context, spec, folder: str, title: str) -> dict:
+    """A sim expert on ``spec`` with the profile's APG budget, in ``folder``, its lag bound the
+    plant's measured lag."""
+    from tdcr.apg.config import ApgConfig
+    from tdcr.apg.sim_expert import train_apg_sim_expert
+
+    budget = ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations)
     return train_apg_sim_expert(
-        spec,
-        ApgConfig.for_budget(ctx.profile.sim_expert_steps, ctx.profile.sim_expert_evaluations),
-        ctx.path("robust_sim_expert"),
-        ctx.seed,
-        ctx.twin,
-        "Robust sim expert",
-        sysid_stages.measured_lag_steps(ctx),
+        spec, budget, ctx.path(folder), ctx.seed, ctx.twin, title, sysid_stages.measured_lag_steps(ctx)
     )

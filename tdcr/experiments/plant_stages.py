@@ -108,17 +108,7 @@ def identification_length_stage(ctx: Context) -> dict:
     from tdcr.experiments.length_cells import LengthStudyConfig
 
     p = ctx.profile
-    config = LengthStudyConfig(
-        lengths=p.length_study_lengths,
-        excitations=p.length_study_excitations,
-        seeds=p.length_study_seeds,
-        validation_samples=p.validation_samples,
-        br_epochs=p.br_epochs,
-        lm_epochs=p.lm_epochs,
-        mpc_horizon=p.mpc_horizon,
-        mpc_iterations=p.mpc_iterations,
-        twin=ctx.twin.to_dict(),
-    )
+    config = LengthStudyConfig.from_profile(p, ctx.twin)  # no sim experts: the pipeline trains its own
     learning = [(ctx.path("local/study.json"), 0), (ctx.path("beyond/study.json"), p.identification_samples)]
     return run_length_study(
         config, ctx.path("identification_length"), learning, ctx.executor, ctx.workers, False, True

@@ -148,9 +148,12 @@ def identification_length_line(rows: list[dict]) -> str:
         f"{fmt(row['mpc_local_steady_state_error_mm']['mean'], 2)} mm, "
         f"skew RMS {fmt(row['mpc_skew_rms_error_mm']['mean'], 2)} mm"
         for row in rows
+        if "mpc_local_steady_state_error_mm" in row  # not a length whose every cell the plant stopped
     ]
     met = [
-        f"{row['length']} {row['excitation']}" for row in rows if row["seeds_meeting_targets"] == row["seeds"]
+        f"{row['length']} {row['excitation']}"
+        for row in rows
+        if row["seeds"] and row.get("seeds_meeting_targets") == row["seeds"] and not row.get("failed")
     ]
     bound = rows[-1]["lag_bound_rms_mm"]
     return (
