@@ -42,9 +42,9 @@ class AdaptationConfig:
     """LM epochs of a refit."""
     prior_weight: float = 100.0
     """λ of the prior centred on the current weights (normalised units; 0: plain LM). On the
-    built-in twin λ = 1 let closed-loop data (little excitation, under feedback) pull a model
-    the guard accepted to 24 mm from the local goal; 100 kept MPC where it was
-    (docs/mpc.md, adaptive MPC)."""
+    built-in twin λ = 1 let closed-loop data (little excitation, under feedback) pull models
+    the guard accepted 27–66 mm off the local goal; with 100, one change of four still cost
+    14.6 mm for a while (docs/mpc.md, adaptive MPC)."""
     held_out: float = 0.25
     """Fraction of the window, its most recent samples, the guard compares the models on."""
     background: bool = True
