@@ -96,15 +96,16 @@ TWO_SECTIONS = (SectionConfig(0.1, 10), SectionConfig(0.1, 10, tendon_angle_deg=
 
 
 def test_a_file_without_sections_means_what_it_meant(tmp_path):
-    """Files written before sections existed: any subset of the old fields, no ``sections``
-    key. They load as the single-section twin, and the default's JSON form is the old one."""
+    """Files written before sections (and events) existed: any subset of the old fields, no
+    ``sections`` key. They load as the single-section twin without events, and the default's
+    JSON form is the old one."""
     path = tmp_path / "old.json"
     path.write_text(json.dumps({"seed": 4, "youngs_modulus_pa": 25e6, "tracker": {"position_noise_mm": 0.2}}))
     config = TwinConfig.load(path)
     assert config == TwinConfig(seed=4, youngs_modulus_pa=25e6, tracker=TrackerConfig(position_noise_mm=0.2))
-    assert config.sections == () and config.joint_sensor is False
-    assert "sections" not in config.to_dict() and "joint_sensor" not in config.to_dict()
-    old_fields = {f.name for f in dataclasses.fields(TwinConfig)} - {"sections", "joint_sensor"}
+    assert config.sections == () and config.joint_sensor is False and config.events == ()
+    assert not {"sections", "joint_sensor", "events"} & set(config.to_dict())
+    old_fields = {f.name for f in dataclasses.fields(TwinConfig)} - {"sections", "joint_sensor", "events"}
     assert set(TwinConfig().to_dict()) == old_fields
 
 
