@@ -236,3 +236,16 @@ def test_serve_twin_speaks_the_pairs_of_the_twin_it_serves():
     two = twin_bench_config(twin_channels(TwinConfig.load(TWO_SECTIONS)))
     assert two.pairs == (("A1", "D1"), ("B1", "C1"), ("A2", "D2"), ("B2", "C2"))
     assert two.tendons == ("A1", "B1", "C1", "D1", "A2", "B2", "C2", "D2")
+
+
+def test_the_identification_length_study_refuses_parallel_cells_on_a_bench(tmp_path, capsys):
+    """A bench is one robot: the study's cells would drive it at once on Ray, so that is
+    refused before anything is written (on the local executor they run one after another)."""
+    from tdcr.cli import main
+
+    config = tmp_path / "bench.json"
+    config.write_text(json.dumps({"kind": "bench"}))
+    args = ["study", "identification-length", "--config", str(config), "--executor", "ray"]
+    assert main([*args, "--out", str(tmp_path / "lengths")]) == 2
+    assert "a bench is one robot" in capsys.readouterr().err
+    assert not (tmp_path / "lengths").exists()

@@ -37,6 +37,7 @@ from tdcr.experiments.length_cells import (
     read_cell_result,
     run_cell,
 )
+from tdcr.experiments.runner import workers_for
 from tdcr.experiments.statistics import bootstrap_ci
 from tdcr.io import json_differences, load_json_object, write_json_atomic
 
@@ -180,6 +181,7 @@ def run_length_study(
     ``replace_changed`` (the pipeline's choice) deleted and run again."""
     from tdcr.experiments.length_plots import learning_curves, plot_total_samples
 
+    workers = workers_for(config.plant, executor, workers)  # a bench's cells one after another
     folder = Path(folder)
     cells = cell_specs(config, folder)
     if not replace_changed:

@@ -89,6 +89,19 @@ def read_pipeline_state(path: Path) -> dict[str, Any]:
     return state
 
 
+def workers_for(plant: PlantConfig, executor: str, workers: int | None) -> int | None:
+    """How many jobs may drive ``plant`` at once: ``workers`` on a twin (each job builds its
+    own); one on a bench, which is one robot (another executor than the local one refused)."""
+    if isinstance(plant, TwinConfig):
+        return workers
+    if executor != "local":
+        raise ConfigError(
+            f"a bench is one robot: its trials run one after another here, not on {executor!r}; "
+            "drop --executor (docs/bench.md)"
+        )
+    return 1
+
+
 def run_stages(
     stages: list[Stage],
     folder: Path,
@@ -101,13 +114,7 @@ def run_stages(
 ) -> dict:
     """Run every one of ``stages`` (in order) that is not already done; returns the state of all
     stages (``stages``), the names of those that ran now (``ran``) and the seconds it took."""
-    if not isinstance(twin, TwinConfig):
-        if executor != "local":
-            raise ConfigError(
-                f"a bench is one robot: its trials run one after another here, not on {executor!r}; "
-                "drop --executor (docs/bench.md)"
-            )
-        workers = 1
+    workers = workers_for(twin, executor, workers)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     state_path = folder / "pipeline.json"
