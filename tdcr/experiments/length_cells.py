@@ -145,8 +145,9 @@ def mpc_cell_stage(ctx: Context) -> dict:
     the 12-goal step and skew-sine protocol, beside the lag bound of the plant's measured lag."""
     from tdcr.apg.sim_expert import lag_bound
     from tdcr.control import MpcConfig
-    from tdcr.policies.mpc import CONTROLLER_FILE, evaluate_mpc, export_mpc, stem_of
+    from tdcr.policies.mpc import CONTROLLER_FILE, evaluate_mpc, export_mpc
     from tdcr.policies.policy_file import load_controller
+    from tdcr.policies.protocol import protocol_reference
     from tdcr.policies.setup import RunSpec, assemble
 
     model, twin = ctx.path("sysid/model.npz"), ctx.twin.to_dict()
@@ -154,8 +155,7 @@ def mpc_cell_stage(ctx: Context) -> dict:
     controller = export_mpc(model, config, ctx.path("mpc") / CONTROLLER_FILE, "plant", twin)
     local = assemble(RunSpec(backend="plant", model_path=str(model), twin_config=twin, task="local"))
     protocol = evaluate_mpc(model, config, "plant", twin, ctx.path("mpc"), record=False)
-    # the skew-sine reference MPC just followed (its saved rollout), not a second plant assembled for it
-    skew = np.load(ctx.path("mpc") / f"{stem_of('mpc', 'plant')('skew')}.npz")["reference_mm"]
+    skew = protocol_reference(assemble(RunSpec(backend="plant", twin_config=twin, task="global")), "skew")
     lag = sysid_stages.measured_lag_steps(ctx)
     payload = {
         "local": local.evaluator(load_controller(controller)),
