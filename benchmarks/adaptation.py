@@ -6,12 +6,21 @@ slots, one scheduled event (:mod:`tdcr.plant.events`) changes the twin; ``--afte
 follow. Per arm (``mpc``: the controller of ``--model`` as it is; ``adaptive``: the same
 controller refitting its model on the closed loop, :mod:`tdcr.control.adaptive`, at each
 ``--prior`` λ) the script prints, for the goal slots, the steady-state error (last 1 s of the
-slot, the local task's score), the largest after the change, the first closed-loop step
+slot, the local task's score), the largest after the change, the largest steady-state
+command after it (a fraction of the tendon limit: 1 is a goal out of the tendons' reach,
+which no controller reaches), the first closed-loop step
 after the change from which every goal slot stays ≤ 1 mm, the solve-time p99, the refits
-and the safety interventions, and the machine.
+and the safety interventions, and the machine. Per change it also prints the reach floor: the
+closest a held command brings the changed twin's tip to the goal (Nelder–Mead over the
+commands from the best points of a ``--reach-grid`` grid, ``--reach-evaluations`` holds per
+start, each ``--reach-settle-s`` from a tension reset of a fresh twin with the change already
+made, its tip averaged over the last 2 s): about
+the steady-state error under which no controller gets (the closed loop approaches the goal
+along another path, so stiction and hysteresis can leave it a little off this).
 
     python benchmarks/adaptation.py --model runs/sysid/model.npz [--events all]
         [--prior 1,100] [--seeds 1] [--before 6] [--after 24] [--horizon 20] [--iterations 3]
+        [--reach-evaluations 40] [--reach-grid 7] [--reach-settle-s 20]
 """
 
 from __future__ import annotations
@@ -26,12 +35,15 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import minimize
 
 from tdcr.control import MpcConfig
 from tdcr.control.adaptive import AdaptationConfig, AdaptiveMpc
 from tdcr.envs.evaluation import STEPS_PER_GOAL, rollout
 from tdcr.plant import TwinConfig
 from tdcr.plant.events import TwinEvent
+from tdcr.plant.sections import twin_channels
+from tdcr.plant.twin import MujocoTwin
 from tdcr.policies.mpc import controller_for
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sysid.narx import NarxModel
@@ -48,7 +60,10 @@ SETTLED_MM = 1.0
 
 
 def change(name: str, at_s: float) -> TwinEvent:
-    kind, value, tendon = EVENTS[name]
+    """The event ``name`` (a key of :data:`EVENTS`, or ``key=value`` for another size) at ``at_s``."""
+    key, _, size = name.partition("=")
+    kind, value, tendon = EVENTS[key]
+    value = float(size) if size else value
     return TwinEvent(at_s, kind, value, tendon, (8.0, 0.0) if kind == "bent_hold" else ())
 
 
@@ -59,6 +74,55 @@ def closed_loop_start(twin: TwinConfig) -> tuple[np.ndarray, np.ndarray, float]:
     goal = np.array(probe.description["goal_mm"])
     neutral = probe.backend.reset(None).position_mm[: len(goal)]
     return goal, neutral, probe.backend.plant.plant.time_s
+
+
+def settled_tracked_mm(
+    twin: TwinConfig, command_mm: tuple[float, ...], settle_s: float, average_s: float
+) -> np.ndarray:
+    """The true tracked coordinates (the tip's first) of a fresh twin of ``twin`` holding
+    ``command_mm`` from a tension reset: their mean over the last ``average_s`` of ``settle_s``
+    simulated in full (with a payload the
+    twin rings for 10–15 s at about 2 s a period, longer than the 3 s in which
+    :func:`tdcr.plant.twin.settled_positions_mm` simulates it, so that one cannot be used)."""
+    plant = MujocoTwin(twin)
+    plant.reset()
+    steps, averaged = round(settle_s * twin.control_rate_hz), round(average_s * twin.control_rate_hz)
+    tracked = []
+    for step in range(steps):
+        plant.step(command_mm)
+        if step >= steps - averaged:
+            tracked.append(plant.tracked_position_mm())
+    return np.mean(tracked, axis=0)
+
+
+def reach_floor(twin: TwinConfig, goal: np.ndarray, args: argparse.Namespace, starts: int = 3) -> dict:
+    """The held command (a fraction of the tendon limit per motor) whose settled tip
+    (:func:`settled_tracked_mm`) is closest to ``goal`` on ``twin``, and that distance (mm):
+    Nelder–Mead within the tendon limits (``--reach-evaluations`` holds at most each) from the
+    ``starts`` best points of a grid of ``--reach-grid`` points per motor. The distance has
+    local minima (the reachable tip positions are a curved surface), hence the several starts;
+    the floor found is an upper bound of the true one."""
+    limit = twin.tendon_limit_mm
+
+    def distance(fraction: np.ndarray) -> float:
+        command = tuple(float(v) * limit for v in fraction)
+        settled = settled_tracked_mm(twin, command, args.reach_settle_s, 2.0)
+        return float(np.linalg.norm(settled[: len(goal)] - goal))
+
+    axes = [np.linspace(-1.0, 1.0, args.reach_grid)] * twin_channels(twin).n_commands
+    points = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, len(axes))
+    ranked = np.argsort([distance(point) for point in points])
+    options = {"maxfev": args.reach_evaluations, "xatol": 1e-3, "fatol": 1e-3}
+    searches = [
+        minimize(distance, points[k], method="Nelder-Mead", bounds=[(-1.0, 1.0)] * len(axes), options=options)
+        for k in ranked[:starts]
+    ]
+    best = min(searches, key=lambda found: found.fun)
+    return {
+        "floor_mm": float(best.fun),
+        "command": [float(v) for v in best.x],
+        "holds": len(points) + sum(found.nfev for found in searches),
+    }
 
 
 def run_arm(model: NarxModel, twin: TwinConfig, arm: str, reference: np.ndarray, args) -> dict:
@@ -75,6 +139,7 @@ def run_arm(model: NarxModel, twin: TwinConfig, arm: str, reference: np.ndarray,
     started = time.perf_counter()
     result = rollout(policy, assembled.backend, reference, assembled.reward_weights)
     errors = result.errors_mm.reshape(slots, STEPS_PER_GOAL)[:, -40:].mean(axis=1)
+    commands = np.abs(result.actions).reshape(slots, STEPS_PER_GOAL, -1)[:, -40:].max(axis=(1, 2))
     goal_slots = list(range(0, slots, 2))
     after = [k for k in goal_slots if k >= args.before]
     settled = next(
@@ -84,6 +149,7 @@ def run_arm(model: NarxModel, twin: TwinConfig, arm: str, reference: np.ndarray,
         "goal_slot_errors_mm": [round(float(errors[k]), 3) for k in goal_slots],
         "before_max_mm": float(max(errors[k] for k in goal_slots if k < args.before)),
         "after_max_mm": float(max(errors[k] for k in after)),
+        "after_command_max": float(max(commands[k] for k in after)),
         "settled_from_step": None if settled is None else (settled - args.before) * STEPS_PER_GOAL,
         "solve_p99_ms": float(np.percentile(controller.stats.solve_s, 99) * 1e3),
         "safety_interventions": dict(assembled.backend.plant.interventions),
@@ -98,13 +164,22 @@ def run_arm(model: NarxModel, twin: TwinConfig, arm: str, reference: np.ndarray,
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, required=True)
-    parser.add_argument("--events", default="all", help=f"comma-separated, of {list(EVENTS)}, or all")
+    parser.add_argument(
+        "--events",
+        default="all",
+        help=f"comma-separated, of {list(EVENTS)} (NAME=SIZE for another size), or all",
+    )
     parser.add_argument("--prior", default="1,100", help="λ of each adaptive arm")
     parser.add_argument("--seeds", type=int, default=1, help="twin seeds (its tracker noise)")
     parser.add_argument("--before", type=int, default=6, help="slots of 5 s before the change")
     parser.add_argument("--after", type=int, default=24, help="slots of 5 s after it")
     parser.add_argument("--horizon", type=int, default=20)
     parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument(
+        "--reach-evaluations", type=int, default=40, help="holds of each reach floor's search"
+    )
+    parser.add_argument("--reach-grid", type=int, default=7, help="grid points per motor of its starts")
+    parser.add_argument("--reach-settle-s", type=float, default=20.0, help="each of its holds (s)")
     args = parser.parse_args()
     model = NarxModel.load(args.model)
     names = list(EVENTS) if args.events == "all" else args.events.split(",")
@@ -129,7 +204,18 @@ def main() -> None:
     }
     print(
         json.dumps(
-            {"model": str(args.model), "change_at_s": at_s, "machine": machine, "events": results}, indent=1
+            {
+                "model": str(args.model),
+                "goal_mm": goal.tolist(),
+                "change_at_s": at_s,
+                "changes": {name: change(name, at_s).to_dict() for name in names},
+                "reach": {
+                    name: reach_floor(TwinConfig(events=(change(name, 0.0),)), goal, args) for name in names
+                },
+                "machine": machine,
+                "events": results,
+            },
+            indent=1,
         )
     )
 

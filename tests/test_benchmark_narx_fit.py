@@ -29,7 +29,9 @@ def test_the_narx_fit_benchmark_prints_old_and_new_side_by_side(tmp_path):
         assert row, f"no timing row {label!r} in:\n{out}"
         old, new, ratio = map(float, row.groups())
         assert old > 0 and new > 0 and ratio > 0
-        assert ratio == pytest.approx(old / new, rel=0.02, abs=0.01)  # rounded to 2 decimals
+        # all three rounded to 2 decimals: the unrounded old and new lie within 0.005 of the
+        # printed ones, so their quotient between these bounds, the printed ratio within 0.005 of it
+        assert (old - 0.005) / (new + 0.005) - 0.005 <= ratio <= (old + 0.005) / (new - 0.005) + 0.005
     rmse = {
         name: [
             float(value)

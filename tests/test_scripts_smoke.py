@@ -29,9 +29,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import benchmark_module
 
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
 from tdcr.plant import TwinConfig, endoscope_channels
+from tdcr.plant.events import TwinEvent
+from tdcr.plant.twin import settled_positions_mm
 from tdcr.policies.policy_file import PolicyFile, save_policy
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sac.replay import policy_transitions
@@ -245,25 +248,53 @@ def test_beyond_study_refuses_an_unknown_arm_before_any_work(tmp_path):
 
 
 def test_adaptation(linear_model_path):
-    """One change (a tip payload) after 2 slots, 2 slots after it, frozen and adaptive MPC on a
-    linear model: one record per arm with a score per goal slot (2 of the 4 slots) and the
-    change scheduled at the first slot after ``--before`` on the twin's clock."""
+    """One change (a 12 g tip payload, sized on the command line) after 2 slots, 2 slots after
+    it, frozen and adaptive MPC on a linear model: one record per arm with a score per goal slot
+    (2 of the 4 slots), the steady command a fraction of the tendon limit, and the change
+    scheduled at the first slot after ``--before`` on the twin's clock."""
     result = last_json(
         run_script(
             "benchmarks/adaptation.py",
-            *("--model", linear_model_path, "--events", "tip_payload", "--prior", "100"),
+            *("--model", linear_model_path, "--events", "tip_payload=0.012", "--prior", "100"),
             *("--before", 2, "--after", 2, "--horizon", 5, "--iterations", 1),
+            *("--reach-grid", 3, "--reach-evaluations", 3, "--reach-settle-s", 4),
         )
     )
-    runs = result["events"]["tip_payload"]
+    runs = result["events"]["tip_payload=0.012"]
     assert set(runs) == {"mpc", "adaptive-100"}
     for (run,) in runs.values():
         assert len(run["goal_slot_errors_mm"]) == 2
         assert run["after_max_mm"] == pytest.approx(run["goal_slot_errors_mm"][1], abs=5e-4)
-        assert math.isfinite(run["solve_p99_ms"])
+        assert math.isfinite(run["solve_p99_ms"]) and 0.0 < run["after_command_max"] <= 1.0
     assert runs["adaptive-100"][0]["refits"]["refits"] == 0  # 800 steps: the 1,600-sample window never fills
     # the twin's clock at the first closed-loop step (after assembly and a reset) + 2 slots of 5 s
     assert result["change_at_s"] == pytest.approx(10.0 + 2 * 5.0)
+    assert result["changes"]["tip_payload=0.012"] | {"at_s": None} == {
+        "at_s": None,
+        "kind": "tip_payload",
+        "value": 0.012,
+        "tendon": "",
+        "command_mm": [],
+    }
+    # the reach floor: the goal's distance from the settled tip of the command it reports, on
+    # the twin with the payload, no farther than from any of the 3 × 3 grid's points it started
+    # from; 9 grid holds and at most 3 per Nelder–Mead start (3 of them)
+    reach, goal = result["reach"]["tip_payload=0.012"], np.array(result["goal_mm"])
+    loaded = TwinConfig(events=(TwinEvent(0.0, "tip_payload", 0.012),))
+    settled_tracked_mm = benchmark_module("adaptation").settled_tracked_mm
+    # over 3 s and averaged over its last step it is the library's 3 s settled position, bit for bit
+    assert np.array_equal(
+        settled_tracked_mm(loaded, (4.0, 4.0), 3.0, 1 / loaded.control_rate_hz),
+        settled_positions_mm(loaded, (4.0, 4.0)),
+    )
+
+    def distance(fraction) -> float:
+        command = tuple(loaded.tendon_limit_mm * v for v in fraction)
+        return float(np.linalg.norm(settled_tracked_mm(loaded, command, 4.0, 2.0)[:3] - goal))
+
+    assert reach["floor_mm"] == pytest.approx(distance(reach["command"]), abs=1e-9)
+    assert reach["floor_mm"] <= min(distance((u, v)) for u in (-1, 0, 1) for v in (-1, 0, 1)) + 1e-9
+    assert 9 < reach["holds"] <= 9 + 3 * 3
 
 
 def test_calibration_benchmark():
