@@ -43,7 +43,7 @@ from tdcr.envs.evaluation import STEPS_PER_GOAL, rollout
 from tdcr.plant import TwinConfig
 from tdcr.plant.events import TwinEvent
 from tdcr.plant.sections import twin_channels
-from tdcr.plant.twin import MujocoTwin
+from tdcr.plant.twin import settled_positions_mm
 from tdcr.policies.mpc import controller_for
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sysid.narx import NarxModel
@@ -76,28 +76,10 @@ def closed_loop_start(twin: TwinConfig) -> tuple[np.ndarray, np.ndarray, float]:
     return goal, neutral, probe.backend.plant.plant.time_s
 
 
-def settled_tracked_mm(
-    twin: TwinConfig, command_mm: tuple[float, ...], settle_s: float, average_s: float
-) -> np.ndarray:
-    """The true tracked coordinates (the tip's first) of a fresh twin of ``twin`` holding
-    ``command_mm`` from a tension reset: their mean over the last ``average_s`` of ``settle_s``
-    simulated in full (with a payload the
-    twin rings for 10–15 s at about 2 s a period, longer than the 3 s in which
-    :func:`tdcr.plant.twin.settled_positions_mm` simulates it, so that one cannot be used)."""
-    plant = MujocoTwin(twin)
-    plant.reset()
-    steps, averaged = round(settle_s * twin.control_rate_hz), round(average_s * twin.control_rate_hz)
-    tracked = []
-    for step in range(steps):
-        plant.step(command_mm)
-        if step >= steps - averaged:
-            tracked.append(plant.tracked_position_mm())
-    return np.mean(tracked, axis=0)
-
-
 def reach_floor(twin: TwinConfig, goal: np.ndarray, args: argparse.Namespace, starts: int = 3) -> dict:
     """The held command (a fraction of the tendon limit per motor) whose settled tip
-    (:func:`settled_tracked_mm`) is closest to ``goal`` on ``twin``, and that distance (mm):
+    (:func:`tdcr.plant.twin.settled_positions_mm` over ``--reach-settle-s``, averaged over its
+    last 2 s) is closest to ``goal`` on ``twin``, and that distance (mm):
     Nelder–Mead within the tendon limits (``--reach-evaluations`` holds at most each) from the
     ``starts`` best points of a grid of ``--reach-grid`` points per motor. The distance has
     local minima (the reachable tip positions are a curved surface), hence the several starts;
@@ -106,7 +88,7 @@ def reach_floor(twin: TwinConfig, goal: np.ndarray, args: argparse.Namespace, st
 
     def distance(fraction: np.ndarray) -> float:
         command = tuple(float(v) * limit for v in fraction)
-        settled = settled_tracked_mm(twin, command, args.reach_settle_s, 2.0)
+        settled = settled_positions_mm(twin, command, args.reach_settle_s, average_s=2.0)
         return float(np.linalg.norm(settled[: len(goal)] - goal))
 
     axes = [np.linspace(-1.0, 1.0, args.reach_grid)] * twin_channels(twin).n_commands

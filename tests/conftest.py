@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import time
 from collections.abc import Callable
@@ -15,17 +14,6 @@ from tdcr.plant import Plant, PlantLimits, Reading, endoscope_channels
 from tdcr.sysid.narx import NarxModel
 from tdcr.sysid.recording import Recording, base_metadata
 from tdcr.sysid.synthetic import linear_narx
-
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
-
-def benchmark_module(name: str):
-    """``benchmarks/<name>.py`` imported as a module (the scripts are not a package)."""
-    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 CHECKPOINTED_RUN = ["--steps", "120", "--evaluations", "2", "--checkpoint-every", "100"]
 """``tdcr train`` options of a run short enough for a test that checkpoints once (step 100)."""

@@ -4,14 +4,15 @@ warm-start hooks on top of it, and resume bit for bit."""
 from __future__ import annotations
 
 import functools
+import importlib.util
 import shutil
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import benchmark_module
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
@@ -29,6 +30,7 @@ GOAL = np.array([35.0, -17.5, -180.0])
 FILLED = 150
 """Plant steps taken before the compared updates (no update before them)."""
 NO_WARM = WarmStartConfig()
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
 def local_env() -> gym.Env:
@@ -229,7 +231,10 @@ def test_the_fused_learner_refuses_crossq():
 @pytest.fixture(scope="module")
 def learner_speed():
     """``benchmarks/learner_speed.py`` as a module."""
-    return benchmark_module("learner_speed")
+    spec = importlib.util.spec_from_file_location("learner_speed", BENCHMARKS / "learner_speed.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_the_benchmarks_flop_count_of_one_update_matches_a_hand_count(learner_speed):

@@ -29,7 +29,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import benchmark_module
 
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
 from tdcr.plant import TwinConfig, endoscope_channels
@@ -281,16 +280,10 @@ def test_adaptation(linear_model_path):
     # from; 9 grid holds and at most 3 per Nelder–Mead start (3 of them)
     reach, goal = result["reach"]["tip_payload=0.012"], np.array(result["goal_mm"])
     loaded = TwinConfig(events=(TwinEvent(0.0, "tip_payload", 0.012),))
-    settled_tracked_mm = benchmark_module("adaptation").settled_tracked_mm
-    # over 3 s and averaged over its last step it is the library's 3 s settled position, bit for bit
-    assert np.array_equal(
-        settled_tracked_mm(loaded, (4.0, 4.0), 3.0, 1 / loaded.control_rate_hz),
-        settled_positions_mm(loaded, (4.0, 4.0)),
-    )
 
     def distance(fraction) -> float:
         command = tuple(loaded.tendon_limit_mm * v for v in fraction)
-        return float(np.linalg.norm(settled_tracked_mm(loaded, command, 4.0, 2.0)[:3] - goal))
+        return float(np.linalg.norm(settled_positions_mm(loaded, command, 4.0, average_s=2.0)[:3] - goal))
 
     assert reach["floor_mm"] == pytest.approx(distance(reach["command"]), abs=1e-9)
     assert reach["floor_mm"] <= min(distance((u, v)) for u in (-1, 0, 1) for v in (-1, 0, 1)) + 1e-9

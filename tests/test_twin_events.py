@@ -11,7 +11,7 @@ import pytest
 
 from tdcr.plant import ConfigError, TwinConfig
 from tdcr.plant.events import TwinEvent
-from tdcr.plant.twin import MujocoTwin
+from tdcr.plant.twin import MujocoTwin, settled_positions_mm
 
 QUIET = dataclasses.replace(
     TwinConfig(),
@@ -68,6 +68,22 @@ def test_a_tip_payload_pulls_a_bent_tip_back_toward_the_vertical_the_more_the_he
     before = twin.model.body_mass.copy()
     twin.reset()
     assert twin.model.body_mass.sum() - before.sum() == pytest.approx(0.003)
+
+
+def test_a_loaded_tip_rings_past_the_default_hold_and_a_long_averaged_hold_reads_its_rest():
+    """20 g at the tip rings at about 2 s a period for 10–15 s (docs/twin.md): the default 3 s
+    reading of the settled position is still mid-swing (measured 9 mm from the rest at 0.67 of
+    the limit on both motors), while 20 s simulated in full and averaged over the last 2 s (one
+    period) is within 0.1 mm of 30 s. The default is one reset and a 3 s hold, bit for bit."""
+    loaded = TwinConfig(events=(TwinEvent(0.0, "tip_payload", 0.02),))
+    command = (5.36, 5.36)
+    rest = settled_positions_mm(loaded, command, 30.0, average_s=2.0)
+    np.testing.assert_allclose(settled_positions_mm(loaded, command, 20.0, average_s=2.0), rest, atol=0.1)
+    assert np.linalg.norm(settled_positions_mm(loaded, command)[:3] - rest[:3]) > 3.0
+    twin = MujocoTwin(loaded)
+    twin.reset()
+    twin.hold(command, 3.0)
+    assert np.array_equal(settled_positions_mm(loaded, command), twin.tracked_position_mm())
 
 
 def test_events_happen_on_schedule_stay_through_a_reset_and_restore_undoes_them():

@@ -359,11 +359,13 @@ class MujocoTwin(Plant):
 
 
 def settled_positions_mm(
-    config: TwinConfig, command_mm: tuple[float, ...], hold_s: float = 3.0
+    config: TwinConfig, command_mm: tuple[float, ...], hold_s: float = 3.0, average_s: float = 0.0
 ) -> np.ndarray:
     """True tracked coordinates (mm; the tip's x, y, z first, then a joint sensor's) of a
-    fresh twin of ``config`` after a tension reset and a ``hold_s`` hold of ``command_mm``
-    (ringing must die out before a steady state is read).
+    fresh twin of ``config`` after a tension reset and a ``hold_s`` hold of ``command_mm``,
+    simulated in full (ringing must die out before a steady state is read; with a payload at
+    the tip that takes 10–15 s, see docs/twin.md), averaged over its last ``average_s`` (0: the
+    last reading).
 
     A fresh twin per call: with stiction and creep the result would otherwise depend on
     what the twin did before. (The twin's own metadata: it drives the raw twin, not the
@@ -372,8 +374,13 @@ def settled_positions_mm(
     """
     twin = MujocoTwin(config)
     twin.reset()
-    twin.hold(command_mm, hold_s)
-    return twin.tracked_position_mm()
+    steps, averaged = twin._control_steps(hold_s), twin._control_steps(average_s)
+    tracked = []
+    for step in range(steps):
+        twin.step(command_mm)
+        if step >= steps - averaged:
+            tracked.append(twin.tracked_position_mm())
+    return np.mean(tracked, axis=0)
 
 
 @functools.lru_cache(maxsize=16)
