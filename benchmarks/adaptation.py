@@ -35,15 +35,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize
 
 from tdcr.control import MpcConfig
 from tdcr.control.adaptive import AdaptationConfig, AdaptiveMpc
 from tdcr.envs.evaluation import STEPS_PER_GOAL, rollout
 from tdcr.plant import TwinConfig
 from tdcr.plant.events import TwinEvent
-from tdcr.plant.sections import twin_channels
-from tdcr.plant.twin import settled_positions_mm
+from tdcr.plant.reach import reach_floor
 from tdcr.policies.mpc import controller_for
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sysid.narx import NarxModel
@@ -76,35 +74,11 @@ def closed_loop_start(twin: TwinConfig) -> tuple[np.ndarray, np.ndarray, float]:
     return goal, neutral, probe.backend.plant.plant.time_s
 
 
-def reach_floor(twin: TwinConfig, goal: np.ndarray, args: argparse.Namespace, starts: int = 3) -> dict:
-    """The held command (a fraction of the tendon limit per motor) whose settled tip
-    (:func:`tdcr.plant.twin.settled_positions_mm` over ``--reach-settle-s``, averaged over its
-    last 2 s) is closest to ``goal`` on ``twin``, and that distance (mm):
-    Nelder–Mead within the tendon limits (``--reach-evaluations`` holds at most each) from the
-    ``starts`` best points of a grid of ``--reach-grid`` points per motor. The distance has
-    local minima (the reachable tip positions are a curved surface), hence the several starts;
-    the floor found is an upper bound of the true one."""
-    limit = twin.tendon_limit_mm
-
-    def distance(fraction: np.ndarray) -> float:
-        command = tuple(float(v) * limit for v in fraction)
-        settled = settled_positions_mm(twin, command, args.reach_settle_s, average_s=2.0)
-        return float(np.linalg.norm(settled[: len(goal)] - goal))
-
-    axes = [np.linspace(-1.0, 1.0, args.reach_grid)] * twin_channels(twin).n_commands
-    points = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, len(axes))
-    ranked = np.argsort([distance(point) for point in points])
-    options = {"maxfev": args.reach_evaluations, "xatol": 1e-3, "fatol": 1e-3}
-    searches = [
-        minimize(distance, points[k], method="Nelder-Mead", bounds=[(-1.0, 1.0)] * len(axes), options=options)
-        for k in ranked[:starts]
-    ]
-    best = min(searches, key=lambda found: found.fun)
-    return {
-        "floor_mm": float(best.fun),
-        "command": [float(v) for v in best.x],
-        "holds": len(points) + sum(found.nfev for found in searches),
-    }
+def changed_reach_floor(name: str, goal: np.ndarray, args: argparse.Namespace) -> dict:
+    """The reach floor (:func:`tdcr.plant.reach.reach_floor`) of ``goal`` on the twin with the
+    change ``name`` already made: holds of ``--reach-settle-s`` averaged over their last 2 s."""
+    twin = TwinConfig(events=(change(name, 0.0),))
+    return reach_floor(twin, goal, args.reach_settle_s, 2.0, args.reach_grid, args.reach_evaluations)
 
 
 def run_arm(model: NarxModel, twin: TwinConfig, arm: str, reference: np.ndarray, args) -> dict:
@@ -191,9 +165,7 @@ def main() -> None:
                 "goal_mm": goal.tolist(),
                 "change_at_s": at_s,
                 "changes": {name: change(name, at_s).to_dict() for name in names},
-                "reach": {
-                    name: reach_floor(TwinConfig(events=(change(name, 0.0),)), goal, args) for name in names
-                },
+                "reach": {name: changed_reach_floor(name, goal, args) for name in names},
                 "machine": machine,
                 "events": results,
             },

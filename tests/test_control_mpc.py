@@ -14,8 +14,9 @@ from hypothesis import strategies as st
 from tdcr.cli import main
 from tdcr.control import MpcConfig, MpcController
 from tdcr.control.frames import FrameLayout
-from tdcr.control.mpc import sequence_from_increments
+from tdcr.control.mpc import sequence_from_increments, smooth_goal_velocity
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
+from tdcr.envs.evaluation import rollout
 from tdcr.plant import endoscope_channels
 from tdcr.sysid.narx import NarxModel, NarxStructure, NarxWeights
 from tdcr.sysid.synthetic import linear_narx
@@ -91,6 +92,59 @@ def test_offset_free_tracking_removes_a_constant_plant_bias():
     # Without the estimate the controller trusts the model's prediction; the error stays of
     # the order of the plant's static offset (3.2 mm here).
     assert np.mean(without[-40:]) > 0.3 * np.linalg.norm(offset_mm)
+
+
+def test_smooth_goal_velocity_is_the_last_change_of_a_smoothly_moving_goal_only():
+    """Goals newest first: a ramp of 0.3 mm a step gives its step; a jump from a held goal, a
+    held goal, one that wanders by float32 rounding (1e-5 mm) and a ramp that just stopped
+    give 0; one whose change changed by 5 % is smooth."""
+    v = np.array([0.3, -0.1, 0.0])
+    goals = np.array(
+        [
+            [2 * v, v, 0 * v],  # ramp
+            [[5.0, 0, 0], [0, 0, 0], [0, 0, 0]],  # jump
+            [v, v, v],  # held
+            [v + 2e-5, v + 1e-5, v],  # held, read back from float32 frames
+            [2 * v, 2 * v, v],  # stopped
+            [2.05 * v, v, 0 * v],  # the change grew by 5 %
+        ]
+    )
+    velocity = smooth_goal_velocity(goals)
+    np.testing.assert_allclose(velocity, [v, 0 * v, 0 * v, 0 * v, 0 * v, 1.05 * v], atol=1e-12)
+    np.testing.assert_array_equal(smooth_goal_velocity(goals[:, :2]), np.zeros((6, 3)))
+
+
+def test_goal_extrapolation_follows_a_ramp_without_the_lag():
+    """On the exact linear model, a goal ramping x by 0.3 mm a step. The env scores the tip
+    after step k against the goal of step k + 1 (its reward's pairing): carrying the goal's
+    velocity over the horizon (20 steps), MPC puts the tip there once the ramp runs (steps
+    40–100) to the observation's float32 rounding; holding the goal over the horizon, it trails
+    by more than a step of the ramp. Both settle on the goal after the ramp stops."""
+    model = linear_narx()
+    ramp = np.minimum(np.arange(160), 100) * 0.3
+    reference = np.column_stack([ramp, np.zeros(160), np.full(160, -180.0)])
+    trails = {}
+    for ahead in (0, 20):
+        controller = MpcController(model, MpcConfig(horizon=20, goal_extrapolation_steps=ahead))
+        result = rollout(controller, NarxBackend(model), reference)
+        trails[ahead] = np.linalg.norm(result.tip_mm[:-1] - reference[1:], axis=1)
+        assert result.errors_mm[-10:].max() < 100 * FLOAT32_MM
+    assert trails[0][40:100].min() > 0.3
+    assert trails[20][40:100].max() < 100 * FLOAT32_MM
+
+
+def test_goal_extrapolation_leaves_a_held_goal_exactly_alone():
+    """A fixed goal (the local task), read back from float32 frames: the same actions, bit for
+    bit, with and without extrapolation."""
+    model = random_relu_narx(1)
+    goal = np.array([70 * 3 / 8, 70 * -2 / 8, -180.0])
+    actions = [
+        run_episode(MpcController(model, MpcConfig(horizon=10, goal_extrapolation_steps=n)), model, goal, 60)[
+            1
+        ]
+        for n in (0, 20)
+    ]
+    assert np.array_equal(np.array(actions[0]), np.array(actions[1]))
 
 
 def random_observation(rng: np.random.Generator, frames: int = 10) -> np.ndarray:
@@ -177,6 +231,8 @@ def test_refuses_bad_configs_and_observations():
         MpcConfig(action_delay_steps=2)
     with pytest.raises(ValueError, match="horizon"):
         MpcConfig(horizon=0)
+    with pytest.raises(ValueError, match="goal_extrapolation_steps"):
+        MpcConfig(goal_extrapolation_steps=-1)
     controller = MpcController(random_relu_narx(0))
     with pytest.raises(ValueError, match="frames"):
         controller(np.zeros(2 * FRAME_SIZE, dtype=np.float32))

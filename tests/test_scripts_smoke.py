@@ -122,6 +122,7 @@ SMOKES = {
     "benchmarks/narx_speed.py": "test_narx_speed",
     "benchmarks/plant_speed.py": "test_plant_speed",
     "benchmarks/rate_limit_need.py": "test_rate_limit_need",
+    "benchmarks/reference_reach.py": "test_reference_reach",
     "benchmarks/sac_speed.py": "test_sac_speed",
     "benchmarks/sim_expert_learners.py": "test_sim_expert_learners_apg",
     "benchmarks/soak.py": "test_soak",
@@ -287,7 +288,35 @@ def test_adaptation(linear_model_path):
 
     assert reach["floor_mm"] == pytest.approx(distance(reach["command"]), abs=1e-9)
     assert reach["floor_mm"] <= min(distance((u, v)) for u in (-1, 0, 1) for v in (-1, 0, 1)) + 1e-9
-    assert 9 < reach["holds"] <= 9 + 3 * 3
+    assert 9 + 1 < reach["holds"] <= 9 + 3 * 3 + 1  # and one to read the settled tip
+
+
+def test_reference_reach(tmp_path):
+    """The skew sine of the built-in twin, a floor every 600 samples (5 of its 2,400), no lag:
+    the lag bound is then 0 and the reach-and-lag bound the reach's RMS; each floor is its
+    goal's distance from the tip its command settles at (1 s holds), the largest is the
+    reported maximum, and the figure is drawn."""
+    plot = tmp_path / "reach.png"
+    result = last_json(
+        run_script(
+            "benchmarks/reference_reach.py",
+            *("--grid", 3, "--every", 600, "--evaluations", 3, "--hold-s", 1, "--lag-steps", 0),
+            *("--workers", 1, "--plot", plot),
+        )
+    )
+    floors = result["floors"]
+    assert [f["sample"] for f in floors] == [0, 600, 1200, 1800, 2399]
+    assert result["lag_bound_rms_mm"] == 0.0
+    assert result["reach_lag_bound_rms_mm"] == pytest.approx(result["reach_rms_mm"], rel=1e-12)
+    twin = TwinConfig()
+    for floor in floors[:2]:
+        command = tuple(twin.tendon_limit_mm * v for v in floor["command"])
+        settled = settled_positions_mm(twin, command, 1.0)
+        np.testing.assert_allclose(floor["settled_mm"], settled, atol=1e-9)
+        assert floor["floor_mm"] == pytest.approx(np.linalg.norm(settled - floor["goal_mm"]), abs=1e-9)
+    assert result["reach_max_mm"] == max(f["floor_mm"] for f in floors)
+    assert result["out_of_reach_share"] == np.mean([f["floor_mm"] > 0.5 for f in floors])
+    assert plot.stat().st_size > 10_000
 
 
 def test_calibration_benchmark():

@@ -35,6 +35,13 @@ class MpcConfig:
     steady-state error 5.3 instead of 2.7 mm on the step reference)."""
     iterations: int = 6
     """Levenberg–Marquardt iterations per solve at most."""
+    goal_extrapolation_steps: int = 0
+    """Track a moving goal ahead of where it is: the goal's velocity (its last change, read
+    from the observation's last two frames) carried on for this many steps of the prediction,
+    then held; only while the goal moves smoothly (over 0.01 mm a step, its last two changes
+    agreeing to 10 % + 0.01 mm: a jump is not carried on, a held goal stays held). 0: the
+    current goal held over the horizon, the controller of the current goal alone that the
+    protocol's lag bound bounds."""
     tolerance: float = 1e-9
     """Stop when an iteration lowers the cost by less than this (relative)."""
     initial_damping: float = 1e-3
@@ -51,8 +58,11 @@ class MpcConfig:
     def __post_init__(self) -> None:
         check_field_types(self, error=ConfigValueError)
         check_finite_fields(self, error=ConfigValueError)
-        if self.horizon < 1 or self.iterations < 1:
-            raise ValueError(f"horizon and iterations must be >= 1. Got {self.horizon}, {self.iterations}")
+        if self.horizon < 1 or self.iterations < 1 or self.goal_extrapolation_steps < 0:
+            raise ValueError(
+                "horizon and iterations must be >= 1, goal_extrapolation_steps >= 0. "
+                f"Got {self.horizon}, {self.iterations}, {self.goal_extrapolation_steps}"
+            )
         if not self.max_step_mm > 0 or self.move_weight < 0 or not self.difference_mm > 0:
             raise ValueError("max_step_mm and difference_mm must be > 0 and move_weight >= 0")
         if not 0 <= self.disturbance_gain <= 1:

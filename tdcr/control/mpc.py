@@ -19,6 +19,8 @@ invalid readings by eq. 3.7's extrapolation), and
        min Σ_t ‖w ∘ (x̂_t + d − x_goal)/span‖² + move_weight · Σ_t ‖(u_t − u_{t−1})/limit‖²,
        |u_t| ≤ limit,  |u_t − u_{t−1}| ≤ max_step_mm,
 
+   (x_goal the current goal held over the horizon, or with ``goal_extrapolation_steps`` the
+   goal carried on at its velocity, :func:`smooth_goal_velocity`),
    by projected Levenberg–Marquardt in the increments δ_t = u_t − u_{t−1}: a box
    ``|δ| ≤ max_step_mm`` (projection = clipping), with ``u_t = clip(u_{t−1} + δ_t, ±limit)``
    applied in sequence, so every iterate meets both constraints by construction;
@@ -74,6 +76,29 @@ def sequence_from_increments(
         current = np.clip(current + steps[:, t], -limit_mm, limit_mm)
         commands[:, t] = current
     return commands
+
+
+SMOOTH_RELATIVE, SMOOTH_ABSOLUTE_MM = 0.1, 0.01
+"""A goal moves smoothly when it moves more than 0.01 mm a step and its last two changes
+differ by at most 10 % of the larger + 0.01 mm."""
+
+
+def smooth_goal_velocity(goals_mm: np.ndarray) -> np.ndarray:
+    """The goal's last change (B, goal_width) mm per step, from goals (B, F, goal_width) newest
+    first, where it moves smoothly (:data:`SMOOTH_RELATIVE`, :data:`SMOOTH_ABSOLUTE_MM`); 0
+    where it jumped, holds (read back from float32 frames, a held goal wanders by ~1e-5 mm: it
+    stays exactly held), or fewer than 3 frames are given.
+    (On the protocol's skew sine over 100 mm the test fails only in the first ~7 % of a move,
+    where the goal barely moves; a jump from a held goal fails it by the whole jump.)"""
+    batch, frames, width = goals_mm.shape
+    if frames < 3:
+        return np.zeros((batch, width))
+    last, before = goals_mm[:, 0] - goals_mm[:, 1], goals_mm[:, 1] - goals_mm[:, 2]
+    change = np.linalg.norm(last - before, axis=1)
+    largest = np.maximum(np.linalg.norm(last, axis=1), np.linalg.norm(before, axis=1))
+    moving = np.linalg.norm(last, axis=1) > SMOOTH_ABSOLUTE_MM
+    smooth = moving & (change <= SMOOTH_RELATIVE * largest + SMOOTH_ABSOLUTE_MM)
+    return np.where(smooth[:, None], last, 0.0)
 
 
 class MpcController:
@@ -151,18 +176,32 @@ class MpcController:
         # The command sent after reading k−j is a_{k−j−delay}; seeds: j = 1..D−1, oldest first.
         commands = decided[:, delay : delay + self.depth - 1][:, ::-1]
         pending = decided[:, :delay][:, ::-1]
-        now = frames[:, 0]
-        goal = goal_to_mm(
-            self.workspace, now[:, : layout.goal_width] + now[:, layout.direction] * now[:, layout.distance]
-        )
+        goals = self._frame_goals(frames[:, : min(3, frames.shape[1])])
         return {
             "commands": commands,
             "positions": positions,
             "pending": pending,
             "previous": decided[:, 0],
-            "goal": goal,
+            "goal": goals[:, 0],
+            "goal_velocity": smooth_goal_velocity(goals),
             "measured": positions[:, -1],
         }
+
+    def _frame_goals(self, frames: np.ndarray) -> np.ndarray:
+        """The goal (B, F, goal_width) mm each frame (B, F, size) carries: its tip plus the
+        direction times the distance."""
+        layout = self.layout
+        tip = frames[..., : layout.goal_width]
+        return goal_to_mm(self.workspace, tip + frames[..., layout.direction] * frames[..., layout.distance])
+
+    def _target(self, parsed: dict, steps: int) -> np.ndarray:
+        """The goal (B, 1, goal_width) held, or with ``goal_extrapolation_steps`` the goal path
+        (B, steps, goal_width) over the ``steps`` predicted positions."""
+        ahead = self.config.goal_extrapolation_steps
+        if not ahead:
+            return parsed["goal"][:, None]
+        carried = np.minimum(np.arange(1, steps + 1), ahead)[None, :, None]
+        return parsed["goal"][:, None] + carried * parsed["goal_velocity"][:, None]
 
     # --- predictions --------------------------------------------------------------------------
     def _simulator(self, n: int) -> BatchNarxSimulator:
@@ -184,12 +223,14 @@ class MpcController:
             positions[:, t] = simulator.step(inputs[:, t], offset)
         return positions.reshape(batch, k, -1, n_y)
 
-    def _residuals(self, positions_mm: np.ndarray, goal_mm: np.ndarray) -> np.ndarray:
+    def _residuals(self, positions_mm: np.ndarray, parsed: dict) -> np.ndarray:
         """Weighted tracking residuals (..., goal_width·(delay + H)) of the predicted goal
-        coordinates, normalised coordinates."""
+        coordinates (B, ..., delay + H, n_y) against the target (:meth:`_target`), normalised
+        coordinates."""
         width = self.layout.goal_width
         shape = positions_mm[..., :width].shape
-        goal = goal_mm.reshape(goal_mm.shape[0], *([1] * (len(shape) - 2)), width)
+        target = self._target(parsed, shape[-2])
+        goal = target.reshape(target.shape[0], *([1] * (len(shape) - 3)), *target.shape[1:])
         return ((positions_mm[..., :width] - goal) * self._weights).reshape(*shape[:-2], -1)
 
     def _costs(self, residuals: np.ndarray, increments_mm: np.ndarray) -> np.ndarray:
@@ -207,7 +248,7 @@ class MpcController:
         flat = perturbed.reshape(batch, n + 1, n)
         flat[:, 1:] += h * np.eye(n)
         positions = self.predict(parsed, disturbance_mm, perturbed)
-        residuals = self._residuals(positions, parsed["goal"])  # (B, 1 + n_u·H, goal_width·T)
+        residuals = self._residuals(positions, parsed)  # (B, 1 + n_u·H, goal_width·T)
         jacobian = (residuals[:, 1:] - residuals[:, :1]).transpose(0, 2, 1) / h
         return positions[:, 0], jacobian
 
@@ -237,7 +278,7 @@ class MpcController:
             if moved:  # linearise at the new point (after a round without gain: the same one)
                 base, jacobian = self._jacobian(parsed, disturbance_mm, commands)
                 increments = np.diff(commands, axis=1, prepend=previous[:, None])
-                residuals = self._residuals(base, parsed["goal"])
+                residuals = self._residuals(base, parsed)
                 if best is None:
                     best = (commands.copy(), base.copy(), self._costs(residuals, increments))
                     if self._late(started):
@@ -261,7 +302,7 @@ class MpcController:
             trial_increments = np.diff(
                 trial_commands, axis=2, prepend=np.repeat(previous[:, None, None], len(candidates), axis=1)
             )
-            trial_costs = self._costs(self._residuals(trial_positions, parsed["goal"]), trial_increments)
+            trial_costs = self._costs(self._residuals(trial_positions, parsed), trial_increments)
             if self._late(started):
                 return best[0], best[1], iterations, not np.any(iterations)
             choice = np.argmin(trial_costs, axis=1)

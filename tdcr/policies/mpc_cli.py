@@ -42,7 +42,15 @@ def mpc_settings(command):
 
     @functools.wraps(command)
     def with_settings(
-        *args, horizon, iterations, max_step_mm, move_weight, budget_ms, tracking_weights, **kwargs
+        *args,
+        horizon,
+        iterations,
+        max_step_mm,
+        move_weight,
+        budget_ms,
+        tracking_weights,
+        goal_extrapolation,
+        **kwargs,
     ):
         from tdcr.control import MpcConfig
 
@@ -52,6 +60,7 @@ def mpc_settings(command):
             max_step_mm=max_step_mm,
             move_weight=move_weight,
             budget_s=None if budget_ms is None else budget_ms / 1e3,
+            goal_extrapolation_steps=goal_extrapolation,
             **({} if tracking_weights is None else {"tracking_weights": tracking_weights}),
         )
         return command(*args, settings=settings, **kwargs)
@@ -86,6 +95,13 @@ def mpc_settings(command):
             callback=_weights,
             default=None,
             help="One weight per goal coordinate, comma-separated (default 1,1,0.2: endoscope's x, y, z).",
+        ),
+        click.option(
+            "--goal-extrapolation",
+            type=click.IntRange(min=0),
+            default=0,
+            show_default=True,
+            help="Steps a smoothly moving goal's velocity is carried ahead over the horizon (0: held).",
         ),
         click.option(
             "--budget-ms",
