@@ -36,7 +36,6 @@ from scipy.interpolate import RegularGridInterpolator
 from scipy.optimize import minimize
 
 from tdcr.apg.sim_expert import lag_bound
-from tdcr.envs.evaluation import STEPS_PER_GOAL, Rollout
 from tdcr.plant import TwinConfig
 from tdcr.plant.reach import command_grid, reach_floor
 from tdcr.plant.sections import twin_channels
@@ -70,11 +69,6 @@ def surrogate_start(
     bounds = [(-1.0, 1.0)] * grid.shape[1]
     found = [minimize(squared, grid[k], method="L-BFGS-B", bounds=bounds) for k in nearest]
     return min(found, key=lambda result: result.fun).x
-
-
-def delayed(path: np.ndarray, lag_steps: int) -> np.ndarray:
-    """``path`` ``lag_steps`` late, its start held before."""
-    return np.concatenate([np.repeat(path[:1], lag_steps, axis=0), path[: len(path) - lag_steps]])
 
 
 def plot_reach(reference: np.ndarray, reachable: np.ndarray, floors: np.ndarray, names, path: Path) -> None:
@@ -133,10 +127,7 @@ def main() -> None:
         [np.interp(np.arange(len(reference)), samples, settled[:, k]) for k in range(width)]
     )
     floors = np.linalg.norm(reference - reachable, axis=1)
-    no_actions, zeros = np.zeros((len(reference), 0)), np.zeros(len(reference))
-    reach_lag = Rollout(
-        reference, delayed(reachable, args.lag_steps), no_actions, zeros, STEPS_PER_GOAL
-    ).metrics()
+    reach_lag = lag_bound(reference, args.lag_steps, followed_mm=reachable)
     names = twin_channels(twin).output_names[:width]
     if args.plot:
         plot_reach(reference, reachable, floors, names, args.plot)

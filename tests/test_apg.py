@@ -287,11 +287,18 @@ def test_a_larger_network_warm_starts_sac_of_that_network_only(tmp_path):
 
 
 def test_lag_bound_is_the_distance_a_lagging_tip_trails_by():
-    """A reference moving 0.5 mm per step, followed 11 steps late: 5.5 mm behind once moving."""
+    """A reference moving 0.5 mm per step, followed 11 steps late: 5.5 mm behind once moving;
+    the same for another path the tip follows, measured against the reference."""
     reference = np.column_stack([0.5 * np.arange(400), np.zeros(400), np.full(400, -180.0)])
     bound = lag_bound(reference, 11)
     assert bound["steady_state_error_mm"] == pytest.approx(5.5)
     assert lag_bound(reference, 0)["rms_error_mm"] == 0.0
+    # following a path 3 mm off the reference in y: 3 mm on time, √(5.5² + 3²) 11 steps late
+    off = reference + np.array([0.0, 3.0, 0.0])
+    assert lag_bound(reference, 0, followed_mm=off)["rms_error_mm"] == pytest.approx(3.0)
+    assert lag_bound(reference, 11, followed_mm=off)["steady_state_error_mm"] == pytest.approx(
+        np.hypot(5.5, 3.0)
+    )
 
 
 def test_apg_sim_expert_writes_a_policy_that_loads_and_its_rollouts(tmp_path):

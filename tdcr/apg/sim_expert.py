@@ -133,14 +133,14 @@ def nominal_spec(spec: RunSpec) -> RunSpec:
     return replace(spec, ensemble_paths=(), randomise_delay_steps=0, randomise_gain=0.0)
 
 
-def lag_bound(reference_mm: np.ndarray, lag_steps: int) -> dict:
+def lag_bound(reference_mm: np.ndarray, lag_steps: int, followed_mm: np.ndarray | None = None) -> dict:
     """The metrics of a tip that follows ``reference_mm`` exactly, ``lag_steps`` late (holding
     the start before): what a policy seeing only the current goal cannot beat on a moving
-    reference with a plant of that lag."""
+    reference with a plant of that lag. With ``followed_mm`` (T, goal_width) the tip follows
+    that path instead (the reference's reachable part: ``benchmarks/reference_reach.py``)."""
     reference = np.asarray(reference_mm, dtype=float)
-    delayed = np.concatenate(
-        [np.repeat(reference[:1], lag_steps, axis=0), reference[: len(reference) - lag_steps]]
-    )
+    path = reference if followed_mm is None else np.asarray(followed_mm, dtype=float)
+    delayed = np.concatenate([np.repeat(path[:1], lag_steps, axis=0), path[: len(path) - lag_steps]])
     zeros = np.zeros(len(reference))
     no_actions = np.zeros((len(reference), 0))  # a tip that follows by itself: no controller
     return Rollout(reference, delayed, no_actions, zeros, STEPS_PER_GOAL).metrics()
