@@ -33,6 +33,7 @@ import torch
 from tdcr.experts.trajectories import ExpertConfig, generate_experts
 from tdcr.plant import TwinConfig, endoscope_channels
 from tdcr.plant.events import TwinEvent
+from tdcr.plant.reach import settled_distance_mm
 from tdcr.plant.twin import settled_positions_mm
 from tdcr.policies.policy_file import PolicyFile, save_policy
 from tdcr.policies.setup import RunSpec, assemble
@@ -283,8 +284,7 @@ def test_adaptation(linear_model_path):
     loaded = TwinConfig(events=(TwinEvent(0.0, "tip_payload", 0.012),))
 
     def distance(fraction) -> float:
-        command = tuple(loaded.tendon_limit_mm * v for v in fraction)
-        return float(np.linalg.norm(settled_positions_mm(loaded, command, 4.0, average_s=2.0)[:3] - goal))
+        return settled_distance_mm(loaded, goal, fraction, 4.0, 2.0)
 
     assert reach["floor_mm"] == pytest.approx(distance(reach["command"]), abs=1e-9)
     assert reach["floor_mm"] <= min(distance((u, v)) for u in (-1, 0, 1) for v in (-1, 0, 1)) + 1e-9

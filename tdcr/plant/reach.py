@@ -24,14 +24,19 @@ from tdcr.plant.sections import twin_channels
 from tdcr.plant.twin import settled_positions_mm
 
 
+def settled_at(config: TwinConfig, fraction: Sequence[float], hold_s: float, average_s: float) -> np.ndarray:
+    """The tracked coordinates of a fresh twin of ``config`` settled at ``fraction`` of the
+    tendon limit on every motor (:func:`~tdcr.plant.twin.settled_positions_mm` over ``hold_s``,
+    averaged over ``average_s``)."""
+    command = tuple(float(v) * config.tendon_limit_mm for v in fraction)
+    return settled_positions_mm(config, command, hold_s, average_s=average_s)
+
+
 def settled_distance_mm(
     config: TwinConfig, goal_mm: np.ndarray, fraction: Sequence[float], hold_s: float, average_s: float
 ) -> float:
-    """Distance (mm) from ``goal_mm`` (the tip's first coordinates) to the tip of a fresh twin
-    of ``config`` settled at ``fraction`` of the tendon limit on every motor
-    (:func:`~tdcr.plant.twin.settled_positions_mm` over ``hold_s``, averaged over ``average_s``)."""
-    command = tuple(float(v) * config.tendon_limit_mm for v in fraction)
-    settled = settled_positions_mm(config, command, hold_s, average_s=average_s)
+    """Distance (mm) from ``goal_mm`` (the tip's first coordinates) to :func:`settled_at`'s tip."""
+    settled = settled_at(config, fraction, hold_s, average_s)
     return float(np.linalg.norm(settled[: len(goal_mm)] - goal_mm))
 
 
@@ -77,10 +82,9 @@ def reach_floor(
         minimize(distance, start, method="Nelder-Mead", bounds=bounds, options=options) for start in initial
     ]
     best = min(searches, key=lambda found: found.fun)
-    command = tuple(float(v) * config.tendon_limit_mm for v in best.x)
     return {
         "floor_mm": float(best.fun),
         "command": [float(v) for v in best.x],
-        "settled_mm": settled_positions_mm(config, command, hold_s, average_s=average_s).tolist(),
+        "settled_mm": settled_at(config, best.x, hold_s, average_s).tolist(),
         "holds": holds + 1 + sum(found.nfev for found in searches),
     }
