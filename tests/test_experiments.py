@@ -29,6 +29,7 @@ from tdcr.experts.trajectories import ExpertConfig
 from tdcr.plant import TwinConfig
 from tdcr.policies.setup import RunSpec, assemble
 from tdcr.sysid.narx import NarxModel
+from tdcr.sysid.recording import read_recording
 from tdcr.sysid.synthetic import linear_narx
 
 
@@ -235,6 +236,14 @@ def test_finished_trials_are_read_back_not_rerun(tmp_path):
         run_trials([{"folder": str(folder), "arm": "y", "seed": 0}], progress=False)
 
 
+def test_a_profile_for_more_paths_identifies_longer_and_keeps_every_other_budget():
+    quick = PROFILES["quick"]
+    assert quick.for_robot(2, 3) == quick
+    four = quick.for_robot(4, 6)
+    assert four.identification_samples == 24_000  # 6,000 × 24 / 6 paths
+    assert replace(four, identification_samples=quick.identification_samples) == quick
+
+
 def test_fingerprints_follow_the_inputs_a_stage_reads():
     twin = TwinConfig()
     identify = next(s for s in STAGES if s.name == "identify")
@@ -280,8 +289,14 @@ def test_the_pipeline_runs_every_stage_on_the_two_section_robot(tmp_path):
     """The example two-section twin (4 motors, tip and joint sensors) through every stage:
     the files carry its widths and names, the report labels its figures with them."""
     twin = TwinConfig.load(TWO_SECTIONS)
-    result = run_pipeline(tmp_path, replace(TINY, seeds=1), twin, log=lambda line: None)
+    result = run_pipeline(
+        tmp_path, replace(TINY, seeds=1, identification_samples=600), twin, log=lambda line: None
+    )
     assert result["stages_run"] == [stage.name for stage in STAGES]
+    # 4 × 6 command→output paths identify on 4 × the endoscope profile's samples, recorded
+    resolved = json.loads((tmp_path / "pipeline_config.json").read_text())["profile"]
+    assert resolved["identification_samples"] == 2400
+    assert len(read_recording(tmp_path / "sysid" / "identification.parquet").commands_mm) == 2400
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["missing_figures"] == []
     outputs = ["x", "y", "z", "x_joint", "y_joint", "z_joint"]

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+from tdcr.sysid.excitation import samples_for_paths
 
 
 @dataclass(frozen=True)
@@ -12,7 +14,10 @@ class Profile:
 
     name: str
     identification_samples: int
-    """Samples of the identification run (40 Hz: 36,000 = the thesis's 15 min)."""
+    """Samples of the identification run for the thesis's endoscope (2 motors, 3 outputs; 40
+    Hz: 36,000 = the thesis's 15 min); another robot gets as many per command→output path
+    (:meth:`for_robot`, :func:`~tdcr.sysid.excitation.samples_for_paths`: two sections with the
+    joint sensor, 4 × 6 paths, 4 times as many)."""
     validation_samples: int
     """Samples of the separate validation run (thesis: 4,800 = 2 min)."""
     br_epochs: int
@@ -61,6 +66,14 @@ class Profile:
     """Excitations of the identification-length study (square, multisine)."""
     length_study_seeds: int
     """Excitation seeds per length and excitation of the identification-length study."""
+
+    def for_robot(self, n_commands: int, n_outputs: int) -> Profile:
+        """This profile for a robot of ``n_commands`` motors and ``n_outputs`` tracked
+        coordinates: its identification runs (the model's and the ensemble's) as long as
+        :func:`~tdcr.sysid.excitation.samples_for_paths` makes them; the endoscope's (2, 3)
+        profile is returned unchanged."""
+        samples = samples_for_paths(self.identification_samples, n_commands, n_outputs)
+        return replace(self, identification_samples=samples)
 
 
 PROFILES = {
