@@ -14,7 +14,7 @@ import pytest
 from tdcr.control.controller_file import load_mpc_controller
 from tdcr.errors import TdcrError
 from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
-from tdcr.experiments.runner import run_stages
+from tdcr.experiments.runner import Context, run_stages
 from tdcr.experiments.statistics import (
     ArmSummary,
     area_under_curve,
@@ -23,7 +23,7 @@ from tdcr.experiments.statistics import (
     verdicts,
 )
 from tdcr.experiments.study import StudyConfig, run_study
-from tdcr.experiments.sysid_stages import SELF_CHECK_START
+from tdcr.experiments.sysid_stages import IDENTIFICATION_STAGES, SELF_CHECK_START, ensemble_stage
 from tdcr.experiments.trials import run_trials
 from tdcr.experts.trajectories import ExpertConfig
 from tdcr.plant import TwinConfig
@@ -282,6 +282,22 @@ TINY = replace(
 )
 """Every stage at a size that checks the plumbing, not the results."""
 TWO_SECTIONS = Path(__file__).resolve().parents[1] / "examples" / "two_section.json"
+
+
+def test_the_ensemble_fits_at_once_are_the_models_fitted_one_after_the_other(tmp_path):
+    """The ensemble's two seeded fits give the same weights on two worker processes as on one."""
+    twin, weights = TwinConfig(), {}
+    run_stages(IDENTIFICATION_STAGES[:2], tmp_path / "one", TINY, twin, log=lambda _: None)
+    shutil.copytree(tmp_path / "one", tmp_path / "two")
+    for name, workers in (("one", 1), ("two", 2)):
+        ensemble_stage(Context(tmp_path / name, TINY, twin, 0, workers=workers))
+        weights[name] = {
+            model: NarxModel.load(tmp_path / name / "ensemble" / model).weights.flat
+            for model in ("model-seed1.npz", "model-multisine.npz")
+        }
+    for model, flat in weights["one"].items():
+        np.testing.assert_array_equal(weights["two"][model], flat)
+    assert not np.array_equal(weights["one"]["model-seed1.npz"], weights["one"]["model-multisine.npz"])
 
 
 @pytest.mark.slow

@@ -5,6 +5,8 @@ ensemble of further models for the robust sim expert. Each takes the runner's
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from tdcr.experiments.runner import Context, Stage
 
 STEP_RUN_SAMPLES = 200
@@ -178,11 +180,24 @@ def measured_lag_steps(ctx: Context) -> int:
     return int(load_json_object(ctx.path("sysid/correlation.json"))["plant_lag_samples"])
 
 
+def identify_member(job: tuple[str, str, int, int, int]) -> dict:
+    """One model of the ensemble: (recording, model file, seed, stage-1 and stage-2 epochs) →
+    ``run_identify``'s record (top level, so that a worker process can run it)."""
+    from tdcr.sysid.train import TrainConfig
+    from tdcr.sysid.workflow import run_identify
+
+    source, target, seed, br_epochs, lm_epochs = job
+    config = TrainConfig(seed=seed, br_epochs=br_epochs, lm_epochs=lm_epochs)
+    return run_identify(Path(source), Path(target), config)
+
+
 def ensemble_stage(ctx: Context) -> dict:
     """Two more NARX models for the robust sim expert: another initialisation on the same
-    square-wave data, and one identified from a multisine run (livelier damping)."""
-    from tdcr.sysid.train import TrainConfig
-    from tdcr.sysid.workflow import run_collect, run_identify, run_repair
+    square-wave data, and one identified from a multisine run (livelier damping). The two fits
+    run at once on ``ctx.workers`` worker processes (each fit is seeded, so it is the same
+    model whichever process fits it)."""
+    from tdcr.executors import worker_pool
+    from tdcr.sysid.workflow import run_collect, run_repair
 
     p = ctx.profile
     folder = ctx.path("ensemble")
@@ -202,11 +217,14 @@ def ensemble_stage(ctx: Context) -> dict:
         max_invalid=MAX_INVALID_FRACTION,
         force=True,
     )
-    models = {}
-    for name, data, seed in (
-        ("model-seed1.npz", ctx.path("sysid/identification.repaired.parquet"), ctx.seed + 1),
-        ("model-multisine.npz", folder / "identification.repaired.parquet", ctx.seed),
-    ):
-        config = TrainConfig(seed=seed, br_epochs=p.br_epochs, lm_epochs=p.lm_epochs)
-        models[name] = run_identify(data, folder / name, config)
+    jobs = [
+        (str(data), str(folder / name), seed, p.br_epochs, p.lm_epochs)
+        for name, data, seed in (
+            ("model-seed1.npz", ctx.path("sysid/identification.repaired.parquet"), ctx.seed + 1),
+            ("model-multisine.npz", folder / "identification.repaired.parquet", ctx.seed),
+        )
+    ]
+    with worker_pool(ctx.executor, ctx.workers) as pool:
+        fitted = pool.map(identify_member, jobs)
+    models = {Path(job[1]).name: record for job, record in zip(jobs, fitted, strict=True)}
     return {"multisine": collected["identification"], "repair": repaired, "models": models}
