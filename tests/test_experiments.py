@@ -13,7 +13,9 @@ import pytest
 
 from tdcr.control.controller_file import load_mpc_controller
 from tdcr.errors import TdcrError
+from tdcr.experiments.length_cells import LengthStudyConfig
 from tdcr.experiments.pipeline import PROFILES, STAGES, fingerprint, run_pipeline
+from tdcr.experiments.profiles import samples_for_paths
 from tdcr.experiments.runner import Context, run_stages
 from tdcr.experiments.statistics import (
     ArmSummary,
@@ -234,6 +236,31 @@ def test_finished_trials_are_read_back_not_rerun(tmp_path):
     # ... and one that is not this trial's result is refused, not summarised
     with pytest.raises(TdcrError, match=r"trial\.json: not the result of trial y-seed0"):
         run_trials([{"folder": str(folder), "arm": "y", "seed": 0}], progress=False)
+
+
+@pytest.mark.parametrize(
+    ("n_commands", "n_outputs", "expected"),
+    [(2, 3, 6_000), (1, 1, 1_000), (4, 3, 12_000), (4, 6, 24_000), (6, 9, 54_000)],
+)
+def test_identification_length_grows_with_the_command_output_paths(n_commands, n_outputs, expected):
+    """1,000 samples per command→output path when the endoscope (2 × 3 paths) gets 6,000: a
+    single-input single-output system 1,000, two sections 12,000 with the tip sensor alone and
+    24,000 with the joint sensor, three sections with two joint sensors 54,000."""
+    assert samples_for_paths(6_000, n_commands, n_outputs) == expected
+
+
+def test_a_robot_without_commands_or_outputs_has_no_identification_length():
+    with pytest.raises(TdcrError, match="at least one command and one output, not 0 and 3"):
+        samples_for_paths(6_000, 0, 3)
+
+
+def test_a_length_study_cell_on_two_sections_keeps_its_length():
+    """The identification-length study measures the lengths it is given: its cells' profile is
+    not scaled per command→output path (the pipeline's is, in :func:`run_pipeline`)."""
+    study = LengthStudyConfig(
+        lengths=(6_000,), excitations=("square",), seeds=1, twin=TwinConfig.load(TWO_SECTIONS).to_dict()
+    )
+    assert study.profile(6_000).identification_samples == 6_000
 
 
 def test_a_profile_for_more_paths_identifies_longer_and_keeps_every_other_budget():

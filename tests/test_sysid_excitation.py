@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tdcr.errors import TdcrError
-from tdcr.sysid.excitation import ExcitationConfig, excitation_commands, samples_for_paths
+from tdcr.sysid.excitation import ExcitationConfig, excitation_commands
 
 
 def test_square_wave_holds_uniform_levels_for_ten_samples():
@@ -73,19 +72,3 @@ def test_excitation_has_one_signal_per_motor(kind):
     else:
         correlation = np.corrcoef(commands.T)[np.triu_indices(4, 1)]
         assert np.abs(correlation).max() < 0.4
-
-
-@pytest.mark.parametrize(
-    ("n_commands", "n_outputs", "expected"),
-    [(2, 3, 6_000), (1, 1, 1_000), (4, 3, 12_000), (4, 6, 24_000), (6, 9, 54_000)],
-)
-def test_identification_length_grows_with_the_command_output_paths(n_commands, n_outputs, expected):
-    """1,000 samples per command→output path when the endoscope (2 × 3 paths) gets 6,000: a
-    single-input single-output system 1,000, two sections 12,000 with the tip sensor alone and
-    24,000 with the joint sensor, three sections with two joint sensors 54,000."""
-    assert samples_for_paths(6_000, n_commands, n_outputs) == expected
-
-
-def test_a_robot_without_commands_or_outputs_has_no_identification_length():
-    with pytest.raises(TdcrError, match="at least one command and one output, not 0 and 3"):
-        samples_for_paths(6_000, 0, 3)

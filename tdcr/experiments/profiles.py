@@ -4,7 +4,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from tdcr.sysid.excitation import samples_for_paths
+from tdcr.errors import TdcrError
+
+ENDOSCOPE_PATHS = 2 * 3
+"""Command→output paths of the robot the profiles' identification lengths are sized for: the
+thesis's endoscope, 2 motors × tip x, y, z (a reference for scaling, not a width: every
+array's width comes from the plant or the data)."""
+
+
+def samples_for_paths(endoscope_samples: int, n_commands: int, n_outputs: int) -> int:
+    """An identification length sized for the thesis's endoscope, for a robot of ``n_commands``
+    motors and ``n_outputs`` tracked coordinates: as many samples per command→output path
+    (n_commands × n_outputs of them, :data:`ENDOSCOPE_PATHS` on the endoscope; rounded down).
+    Two sections with the joint sensor (4 × 6 = 24 paths) get 4 times as many: the quick
+    profile's 6,000 samples become 24,000, where the two-section NARX met the 20 % bound
+    (benchmarks/RESULTS.md; 6,000 and 12,000 did not)."""
+    if n_commands < 1 or n_outputs < 1:
+        raise TdcrError(f"a robot has at least one command and one output, not {n_commands} and {n_outputs}")
+    return endoscope_samples * n_commands * n_outputs // ENDOSCOPE_PATHS
 
 
 @dataclass(frozen=True)
@@ -16,8 +33,8 @@ class Profile:
     identification_samples: int
     """Samples of the identification run for the thesis's endoscope (2 motors, 3 outputs; 40
     Hz: 36,000 = the thesis's 15 min); another robot gets as many per command→output path
-    (:meth:`for_robot`, :func:`~tdcr.sysid.excitation.samples_for_paths`: two sections with the
-    joint sensor, 4 × 6 paths, 4 times as many)."""
+    (:meth:`for_robot`, :func:`samples_for_paths`: two sections with the joint sensor, 4 × 6
+    paths, 4 times as many)."""
     validation_samples: int
     """Samples of the separate validation run (thesis: 4,800 = 2 min)."""
     br_epochs: int
@@ -70,8 +87,9 @@ class Profile:
     def for_robot(self, n_commands: int, n_outputs: int) -> Profile:
         """This profile for a robot of ``n_commands`` motors and ``n_outputs`` tracked
         coordinates: its identification runs (the model's and the ensemble's) as long as
-        :func:`~tdcr.sysid.excitation.samples_for_paths` makes them; the endoscope's (2, 3)
-        profile is returned unchanged."""
+        :func:`samples_for_paths` makes them; the endoscope's (2, 3) profile is returned
+        unchanged. Call it on an endoscope-sized profile (``PROFILES``) only: a resolved one
+        would be scaled again."""
         samples = samples_for_paths(self.identification_samples, n_commands, n_outputs)
         return replace(self, identification_samples=samples)
 

@@ -194,8 +194,9 @@ def identify_member(job: tuple[str, str, int, int, int]) -> dict:
 def ensemble_stage(ctx: Context) -> dict:
     """Two more NARX models for the robust sim expert: another initialisation on the same
     square-wave data, and one identified from a multisine run (livelier damping). The two fits
-    run at once on ``ctx.workers`` worker processes (each fit is seeded, so it is the same
-    model whichever process fits it)."""
+    run at once, on up to ``ctx.workers`` worker processes (each fit is seeded: on the local
+    pool the same weights with one worker or two, tested); on a bench, one worker, one after
+    the other."""
     from tdcr.executors import worker_pool
     from tdcr.sysid.workflow import run_collect, run_repair
 
@@ -224,7 +225,7 @@ def ensemble_stage(ctx: Context) -> dict:
             ("model-multisine.npz", folder / "identification.repaired.parquet", ctx.seed),
         )
     ]
-    with worker_pool(ctx.executor, ctx.workers) as pool:
+    with worker_pool(ctx.executor, min(len(jobs), ctx.workers or len(jobs))) as pool:
         fitted = pool.map(identify_member, jobs)
     models = {Path(job[1]).name: record for job, record in zip(jobs, fitted, strict=True)}
     return {"multisine": collected["identification"], "repair": repaired, "models": models}

@@ -92,19 +92,3 @@ def excitation_commands(
         commands[round(config.step_time_s * rate_hz) :, 0] = config.amplitude_mm
         return commands
     return multisine(rng, n_samples, rate_hz, config.band_hz, config.n_tones, config.amplitude_mm, n_commands)
-
-
-ENDOSCOPE_PATHS = 2 * 3
-"""Command→output paths of the thesis's endoscope (2 motors, tip x, y, z), the robot the
-profiles' identification lengths are sized for."""
-
-
-def samples_for_paths(endoscope_samples: int, n_commands: int, n_outputs: int) -> int:
-    """An identification length sized for the thesis's endoscope, for a robot of ``n_commands``
-    motors and ``n_outputs`` tracked coordinates: as many samples per command→output path
-    (n_commands × n_outputs of them, 6 on the endoscope). Two sections with the joint sensor
-    (4 × 6 = 24 paths) get 4 times as many: the quick profile's 6,000 samples become 24,000,
-    where the two-section NARX met the 20 % bound (benchmarks/RESULTS.md; 12,000 did not)."""
-    if n_commands < 1 or n_outputs < 1:
-        raise TdcrError(f"a robot has at least one command and one output, not {n_commands} and {n_outputs}")
-    return endoscope_samples * n_commands * n_outputs // ENDOSCOPE_PATHS
