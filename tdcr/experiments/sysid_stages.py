@@ -6,8 +6,12 @@ ensemble of further models for the robust sim expert. Each takes the runner's
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tdcr.experiments.runner import Context, Stage
+
+if TYPE_CHECKING:
+    from tdcr.sysid.train import TrainConfig
 
 STEP_RUN_SAMPLES = 200
 """Samples of the step run that compares model and plant (fig. 4.4): 5 s at 40 Hz."""
@@ -180,15 +184,12 @@ def measured_lag_steps(ctx: Context) -> int:
     return int(load_json_object(ctx.path("sysid/correlation.json"))["plant_lag_samples"])
 
 
-def identify_member(job: tuple[str, str, int, int, int]) -> dict:
-    """One model of the ensemble: (recording, model file, seed, stage-1 and stage-2 epochs) →
-    ``run_identify``'s record (top level, so that a worker process can run it)."""
-    from tdcr.sysid.train import TrainConfig
+def identify_member(job: tuple[Path, Path, TrainConfig]) -> dict:
+    """``run_identify(recording, model file, config)`` of one ensemble model, as one job
+    (top level, so that a worker process can run it)."""
     from tdcr.sysid.workflow import run_identify
 
-    source, target, seed, br_epochs, lm_epochs = job
-    config = TrainConfig(seed=seed, br_epochs=br_epochs, lm_epochs=lm_epochs)
-    return run_identify(Path(source), Path(target), config)
+    return run_identify(*job)
 
 
 def ensemble_stage(ctx: Context) -> dict:
@@ -198,6 +199,7 @@ def ensemble_stage(ctx: Context) -> dict:
     pool the same weights with one worker or two, tested); on a bench, one worker, one after
     the other."""
     from tdcr.executors import worker_pool
+    from tdcr.sysid.train import TrainConfig
     from tdcr.sysid.workflow import run_collect, run_repair
 
     p = ctx.profile
@@ -219,7 +221,7 @@ def ensemble_stage(ctx: Context) -> dict:
         force=True,
     )
     jobs = [
-        (str(data), str(folder / name), seed, p.br_epochs, p.lm_epochs)
+        (data, folder / name, TrainConfig(seed=seed, br_epochs=p.br_epochs, lm_epochs=p.lm_epochs))
         for name, data, seed in (
             ("model-seed1.npz", ctx.path("sysid/identification.repaired.parquet"), ctx.seed + 1),
             ("model-multisine.npz", folder / "identification.repaired.parquet", ctx.seed),
@@ -227,5 +229,5 @@ def ensemble_stage(ctx: Context) -> dict:
     ]
     with worker_pool(ctx.executor, min(len(jobs), ctx.workers or len(jobs))) as pool:
         fitted = pool.map(identify_member, jobs)
-    models = {Path(job[1]).name: record for job, record in zip(jobs, fitted, strict=True)}
+    models = {target.name: record for (_, target, _), record in zip(jobs, fitted, strict=True)}
     return {"multisine": collected["identification"], "repair": repaired, "models": models}
