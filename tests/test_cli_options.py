@@ -89,21 +89,25 @@ def test_collect_seed_overrides_the_twin_config_only_when_given(tmp_path, capsys
         assert json.loads((tmp_path / out / "config.json").read_text())["seed"] == seed
 
 
-def test_pipeline_seed_overrides_the_twin_config_only_when_given(tmp_path, capsys, monkeypatch):
+def test_pipeline_seed_and_length_override_the_profile_and_config_only_when_given(
+    tmp_path, capsys, monkeypatch
+):
     import tdcr.experiments.pipeline as pipeline
 
     seen = []
 
-    def fake_pipeline(out, profile, twin, seed, **_):
-        seen.append((twin.seed, seed))
+    def fake_pipeline(out, profile, twin, identification_samples, seed, **_):
+        seen.append((twin.seed, seed, identification_samples))
         return {"report": str(out / "report.html"), "summary": "", "seconds": 0.0, "stages_run": []}
 
     monkeypatch.setattr(pipeline, "run_pipeline", fake_pipeline)
     config = tmp_path / "twin.json"
     config.write_text(json.dumps({"seed": 7}))
-    run_json(capsys, "pipeline", "--config", str(config), "--out", str(tmp_path / "p"))
-    run_json(capsys, "pipeline", "--config", str(config), "--seed", "9", "--out", str(tmp_path / "p"))
-    assert seen == [(7, 7), (9, 9)]
+    out = ("--out", str(tmp_path / "p"))
+    run_json(capsys, "pipeline", "--config", str(config), *out)
+    run_json(capsys, "pipeline", "--config", str(config), "--seed", "9", *out)
+    run_json(capsys, "pipeline", "--config", str(config), "--identification-samples", "900", *out)
+    assert seen == [(7, 7, None), (9, 9, None), (7, 7, 900)]
 
 
 # --- user errors vs bugs ------------------------------------------------------------------

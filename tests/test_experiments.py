@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tdcr.cli import main
 from tdcr.control.controller_file import load_mpc_controller
 from tdcr.errors import TdcrError
 from tdcr.experiments.length_cells import LengthStudyConfig
@@ -269,6 +270,20 @@ def test_a_profile_for_more_paths_identifies_longer_and_keeps_every_other_budget
     four = quick.for_robot(4, 6)
     assert four.identification_samples == 24_000  # 6,000 × 24 / 6 paths
     assert replace(four, identification_samples=quick.identification_samples) == quick
+    # a length the user gives wins over the per-path one, on any robot, down to the shortest run
+    # the fit takes (206: each block > 3 × its delays 1..10)
+    assert quick.for_robot(4, 6, 6_000) == replace(quick, identification_samples=6_000)
+    assert quick.for_robot(2, 3, 206).identification_samples == 206
+    with pytest.raises(TdcrError, match=r"--identification-samples 205 is too short .* at least 206 samples"):
+        quick.for_robot(2, 3, 205)
+
+
+def test_the_pipeline_refuses_a_too_short_identification_run_before_writing_anything(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["pipeline", "--identification-samples", "99", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --identification-samples 99 is too short") and "\n" not in err, err
+    assert not out.exists()
 
 
 def test_fingerprints_follow_the_inputs_a_stage_reads():
@@ -359,8 +374,13 @@ def test_the_pipeline_runs_every_stage_on_the_two_section_robot(tmp_path):
 def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     tiny = TINY
     lines: list[str] = []
-    first = run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
+    first = run_pipeline(tmp_path, tiny, TwinConfig(), 1200, log=lines.append)
     assert set(first["stages"]) == {stage.name for stage in STAGES}
+    # the length given replaces the profile's 1,500, recorded (the ensemble's run is as long)
+    resolved = json.loads((tmp_path / "pipeline_config.json").read_text())["profile"]
+    assert resolved["identification_samples"] == 1200
+    for run in ("sysid/identification.parquet", "ensemble/identification.parquet"):
+        assert len(read_recording(tmp_path / run).commands_mm) == 1200
     assert first["stages_run"] == [stage.name for stage in STAGES]  # what `tdcr pipeline` prints
     assert first["report"] == str(tmp_path / "report.html")
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -436,7 +456,7 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     local = assemble(RunSpec(backend="plant", task="local"))
     assert residual["evaluations"][0]["score_mm"] == local.evaluator(controller)["score_mm"]
     lines.clear()
-    again = run_pipeline(tmp_path, tiny, TwinConfig(), log=lines.append)
+    again = run_pipeline(tmp_path, tiny, TwinConfig(), 1200, log=lines.append)
     assert all("up to date, skipped" in line for line in lines)
     assert again["stages_run"] == [] and set(again["stages"]) == set(first["stages"])
     assert json.loads((tmp_path / "mpc" / "mpc.json").read_text()) == mpc  # not recomputed

@@ -35,7 +35,7 @@ def test_the_grid_is_every_length_excitation_and_seed_each_in_its_own_folder(tmp
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"lengths": (50,)}, "each >= 100"),
+        ({"lengths": (205,)}, r"each >= 206\. Got \[205\]"),  # the fit's shortest run
         ({"lengths": ()}, "lengths must be"),
         ({"excitations": ("chirp",)}, "excitations must be some of"),
         ({"seeds": 0}, "seeds must be >= 1"),

@@ -18,7 +18,7 @@ from tdcr.sysid.analysis import choose_delays
 from tdcr.sysid.narx import BatchNarxSimulator, ModelFileError, NarxModel, NarxSimulator
 from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser
 from tdcr.sysid.recording import read_recording
-from tdcr.sysid.train import TrainConfig, TrainingError, identify_arrays
+from tdcr.sysid.train import TrainConfig, TrainingError, identify_arrays, shortest_run
 
 SIGMA = 0.005
 """Equation noise of the teacher systems (output units)."""
@@ -107,6 +107,14 @@ def test_plain_arrays_are_checked_before_fitting():
         identify_arrays(good, np.zeros((400, 3)), TrainConfig(), sample_time_s=-1.0)
     with pytest.raises(ValueError, match="n_inputs must be an integer >= 1"):
         NarxStructure(n_inputs=0)
+    # delays 1..10 in 70 / 15 / 15 % blocks: 205 samples leave 144, 31, 30 (= 3 × 10, refused);
+    # 206 leave 144, 31, 31, the shortest run taken
+    assert shortest_run(TrainConfig()) == 206
+    with pytest.raises(TrainingError, match="smallest block has 30 samples; record at least 666"):
+        identify_arrays(np.zeros((205, 2)), np.zeros((205, 3)), TrainConfig())
+    short = np.random.default_rng(0).uniform(0, 1, (206, 2))
+    fit = TrainConfig(br_epochs=0, closed_loop=False)
+    assert identify_arrays(short, short[:, :1] + short[:, 1:], fit).structure.n_outputs == 1
 
 
 @pytest.mark.parametrize(("n_inputs", "n_outputs"), [(2, 3), (3, 2)])

@@ -24,13 +24,22 @@ from tdcr.plant.factory import plant_config_from, twin_config_from
 
 @click.command("pipeline")
 @click.option("--profile", type=click.Choice(["quick", "thesis"]), default="quick", show_default=True)
+@click.option(
+    "--identification-samples",
+    type=click.IntRange(min=1),
+    default=None,
+    metavar="N",
+    help="Samples of the identification run (and the ensemble's) instead of the profile's length "
+    "for this robot (quick: 6,000 for 2 motors × 3 outputs, as many per command→output path "
+    "for others); fewer plant samples, a less accurate model (docs/usage.md).",
+)
 @out_option("runs/pipeline")
 @config_option
 @seed_option
 @executor_option
 @workers_option
 @json_option
-def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> None:
+def pipeline(profile, identification_samples, out, config_path, seed, executor, workers, as_json) -> None:
     """collect → repair → analyze → identify → validate → calibrate → experts → clone → sim expert →
     study → report."""
     from tdcr.experiments.pipeline import PROFILES, run_pipeline
@@ -38,7 +47,14 @@ def pipeline(profile, out, config_path, seed, executor, workers, as_json) -> Non
     twin = plant_config_from(config_path, seed)
     log = (lambda line: click.echo(line, err=True)) if as_json else click.echo
     result = run_pipeline(
-        out, PROFILES[profile], twin, seed=twin.seed, executor=executor, workers=workers, log=log
+        out,
+        PROFILES[profile],
+        twin,
+        identification_samples=identification_samples,
+        seed=twin.seed,
+        executor=executor,
+        workers=workers,
+        log=log,
     )
     emit({key: result[key] for key in ("report", "summary", "seconds", "stages_run")}, as_json)
 

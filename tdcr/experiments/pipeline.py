@@ -223,18 +223,20 @@ STAGES = [
 ]
 
 
-def run_pipeline(folder: Path, profile: Profile, twin: PlantConfig, **options) -> dict:
+def run_pipeline(
+    folder: Path, profile: Profile, twin: PlantConfig, identification_samples: int | None = None, **options
+) -> dict:
     """Run every stage of :data:`STAGES` that is not already done (``options``:
     :func:`tdcr.experiments.runner.run_stages`'s seed, executor, workers, log). Returns what
     ``tdcr pipeline`` prints: where the report and its summary are, the stages that ran now
     (``stages_run``; a resumed run skips the rest), the seconds, and every stage's state. The
     profile is taken :meth:`~tdcr.experiments.profiles.Profile.for_robot` the twin or bench
-    (its identification length grows with the command→output paths; ``pipeline_config.json``
-    records it)."""
+    (its identification length grows with the command→output paths, or is
+    ``identification_samples`` when given; ``pipeline_config.json`` records it)."""
     from tdcr.plant.factory import plant_channels
 
     channels = plant_channels(twin)
-    robot_profile = profile.for_robot(channels.n_commands, channels.n_outputs)
+    robot_profile = profile.for_robot(channels.n_commands, channels.n_outputs, identification_samples)
     state = run_stages(STAGES, folder, robot_profile, twin, **options)
     return {
         "report": str(Path(folder) / "report.html"),

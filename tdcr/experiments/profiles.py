@@ -84,14 +84,25 @@ class Profile:
     length_study_seeds: int
     """Excitation seeds per length and excitation of the identification-length study."""
 
-    def for_robot(self, n_commands: int, n_outputs: int) -> Profile:
+    def for_robot(
+        self, n_commands: int, n_outputs: int, identification_samples: int | None = None
+    ) -> Profile:
         """This profile for a robot of ``n_commands`` motors and ``n_outputs`` tracked
         coordinates: its identification runs (the model's and the ensemble's) as long as
-        :func:`samples_for_paths` makes them; the endoscope's (2, 3) profile is returned
-        unchanged. Call it on an endoscope-sized profile (``PROFILES``) only: a resolved one
-        would be scaled again."""
-        samples = samples_for_paths(self.identification_samples, n_commands, n_outputs)
-        return replace(self, identification_samples=samples)
+        :func:`samples_for_paths` makes them, or ``identification_samples`` long when given (a
+        user's choice of plant samples against model quality: docs/usage.md); the endoscope's
+        (2, 3) profile is returned unchanged. Call it on an endoscope-sized profile
+        (``PROFILES``) only: a resolved one would be scaled again."""
+        from tdcr.sysid.train import TrainConfig, shortest_run
+
+        if identification_samples is None:
+            identification_samples = samples_for_paths(self.identification_samples, n_commands, n_outputs)
+        elif identification_samples < (shortest := shortest_run(pipeline_fit := TrainConfig())):
+            raise TdcrError(
+                f"--identification-samples {identification_samples} is too short for the pipeline's NARX "
+                f"(delays up to {pipeline_fit.structure.max_delay}): give at least {shortest} samples"
+            )
+        return replace(self, identification_samples=identification_samples)
 
 
 PROFILES = {

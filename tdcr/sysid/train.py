@@ -290,6 +290,20 @@ def contiguous_blocks(length: int, split: tuple[float, float, float]) -> dict[st
     }
 
 
+def smallest_block(length: int, split: tuple[float, float, float]) -> int:
+    """Samples in the shortest of a run's train / validation / test blocks."""
+    return min(block.stop - block.start for block in contiguous_blocks(length, split).values())
+
+
+def shortest_run(config: TrainConfig) -> int:
+    """The fewest samples :func:`identify_arrays` takes with ``config``: each block must hold
+    more than three times the longest delay (delays 1..10 in 70 / 15 / 15 % blocks: 206)."""
+    length = 1
+    while smallest_block(length, config.split) <= 3 * config.structure.max_delay:
+        length += 1
+    return length
+
+
 def identify_arrays(
     commands: np.ndarray,
     outputs: np.ndarray,
@@ -318,7 +332,7 @@ def identify_arrays(
     structure = replace(config.structure, n_inputs=commands.shape[1], n_outputs=outputs.shape[1])
     config = replace(config, structure=structure)
     blocks = contiguous_blocks(len(commands), config.split)
-    shortest = min(s.stop - s.start for s in blocks.values())
+    shortest = smallest_block(len(commands), config.split)
     if shortest <= 3 * structure.max_delay:
         raise TrainingError(
             f"the run is too short for delays up to {structure.max_delay}: its smallest block has {shortest} "
