@@ -270,19 +270,19 @@ def test_a_profile_for_more_paths_identifies_longer_and_keeps_every_other_budget
     four = quick.for_robot(4, 6)
     assert four.identification_samples == 24_000  # 6,000 × 24 / 6 paths
     assert replace(four, identification_samples=quick.identification_samples) == quick
-    # a length the user gives wins over the per-path one, on any robot, down to the shortest run
-    # the fit takes (206: each block > 3 × its delays 1..10)
+    # a length the user gives wins over the per-path one, on any robot
     assert quick.for_robot(4, 6, 6_000) == replace(quick, identification_samples=6_000)
-    assert quick.for_robot(2, 3, 206).identification_samples == 206
-    with pytest.raises(TdcrError, match=r"--identification-samples 205 is too short .* at least 206 samples"):
-        quick.for_robot(2, 3, 205)
 
 
 def test_the_pipeline_refuses_a_too_short_identification_run_before_writing_anything(tmp_path, capsys):
+    """The floor is the fit's (206: each 15 % block > 3 × its delays 1..10), from the API and
+    from the command line alike."""
     out = tmp_path / "run"
+    with pytest.raises(TdcrError, match=r"205 samples is too short .* give at least 206 samples"):
+        run_pipeline(out, PROFILES["quick"], TwinConfig(), 205)
     assert main(["pipeline", "--identification-samples", "99", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: --identification-samples 99 is too short") and "\n" not in err, err
+    assert err.startswith("error: an identification run of 99 samples is too short") and "\n" not in err, err
     assert not out.exists()
 
 
@@ -462,11 +462,12 @@ def test_pipeline_end_to_end_on_a_tiny_profile_then_skips_everything(tmp_path):
     assert json.loads((tmp_path / "mpc" / "mpc.json").read_text()) == mpc  # not recomputed
 
 
-def test_the_mpc_stage_reruns_when_its_budget_changes_and_resumes_otherwise(tmp_path):
+def test_a_stage_reruns_when_its_budget_changes_and_resumes_otherwise(tmp_path):
     """The runner with the real stage declarations (reads, upstream, outputs) and recording
     stand-ins for their work: an unchanged run skips everything, a new MPC horizon reruns MPC,
     the study arm that runs on MPC's controller file (beyond) and the report only, a deleted
-    MPC output reruns MPC."""
+    MPC output reruns MPC; a new identification length reruns every stage but the two that
+    use no identified model (the plant's sweep, the local policy from scratch)."""
     ran: list[str] = []
 
     def stand_in(stage):
@@ -492,3 +493,7 @@ def test_the_mpc_stage_reruns_when_its_budget_changes_and_resumes_otherwise(tmp_
     (tmp_path / "mpc" / "mpc.json").unlink()
     run_stages(stages, tmp_path, replace(quick, mpc_horizon=30), twin, log=lambda _: None)
     assert ran == ["mpc", "beyond", "identification_length", "report"]
+    ran.clear()
+    longer = replace(quick, mpc_horizon=30, identification_samples=9_000)
+    run_stages(stages, tmp_path, longer, twin, log=lambda _: None)
+    assert ran == [stage.name for stage in STAGES if stage.name not in ("plant", "local")]

@@ -18,7 +18,7 @@ from tdcr.sysid.analysis import choose_delays
 from tdcr.sysid.narx import BatchNarxSimulator, ModelFileError, NarxModel, NarxSimulator
 from tdcr.sysid.network import NarxStructure, NarxWeights, Normaliser
 from tdcr.sysid.recording import read_recording
-from tdcr.sysid.train import TrainConfig, TrainingError, identify_arrays, shortest_run
+from tdcr.sysid.train import TrainConfig, TrainingError, identify_arrays, shortest_run, smallest_block
 
 SIGMA = 0.005
 """Equation noise of the teacher systems (output units)."""
@@ -108,9 +108,12 @@ def test_plain_arrays_are_checked_before_fitting():
     with pytest.raises(ValueError, match="n_inputs must be an integer >= 1"):
         NarxStructure(n_inputs=0)
     # delays 1..10 in 70 / 15 / 15 % blocks: 205 samples leave 144, 31, 30 (= 3 × 10, refused);
-    # 206 leave 144, 31, 31, the shortest run taken
+    # 206 leave 144, 31, 31, and every longer run holds more. In 70 / 20 / 10 % blocks the
+    # rounding refuses 303–305 and 308 after taking 302: the floor is 309
     assert shortest_run(TrainConfig()) == 206
-    with pytest.raises(TrainingError, match="smallest block has 30 samples; record at least 666"):
+    assert shortest_run(TrainConfig(split=(0.7, 0.2, 0.1))) == 309
+    assert smallest_block(302, (0.7, 0.2, 0.1)) == 31 and smallest_block(308, (0.7, 0.2, 0.1)) == 30
+    with pytest.raises(TrainingError, match="smallest block has 30 samples; record at least 206"):
         identify_arrays(np.zeros((205, 2)), np.zeros((205, 3)), TrainConfig())
     short = np.random.default_rng(0).uniform(0, 1, (206, 2))
     fit = TrainConfig(br_epochs=0, closed_loop=False)

@@ -27,7 +27,6 @@ from tdcr.io import first_line, load_json_object, write_json_atomic
 from tdcr.plant import TwinConfig
 from tdcr.plant.factory import PlantConfig, plant_config_from_dict
 from tdcr.plant.interface import PlantError
-from tdcr.sysid.train import TrainConfig, shortest_run
 
 THESIS_LENGTHS = (500, 1_000, 2_000, 4_000, 6_000, 12_000, 36_000)
 """Identification lengths of the study (40 Hz: 12.5 s to the thesis's 15 min)."""
@@ -78,7 +77,7 @@ class LengthStudyConfig:
     """The plant (a twin or bench config's dict)."""
 
     def __post_init__(self) -> None:
-        shortest = shortest_run(TrainConfig())  # what a cell's fit, the pipeline's, takes
+        shortest = sysid_stages.shortest_identification(PROFILES["quick"])  # a cell's fit is the pipeline's
         if not self.lengths or any(not isinstance(n, int) or n < shortest for n in self.lengths):
             raise TdcrError(
                 f"lengths must be whole numbers of samples, each >= {shortest}. Got {list(self.lengths)}"

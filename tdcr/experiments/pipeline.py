@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tdcr.errors import TdcrError
 from tdcr.experiments import model_stages, plant_stages, sysid_stages
 from tdcr.experiments.profiles import PROFILES, Profile
 from tdcr.experiments.runner import Context, Stage, fingerprint, run_stages
@@ -237,6 +238,13 @@ def run_pipeline(
 
     channels = plant_channels(twin)
     robot_profile = profile.for_robot(channels.n_commands, channels.n_outputs, identification_samples)
+    shortest = sysid_stages.shortest_identification(robot_profile)
+    if robot_profile.identification_samples < shortest:
+        raise TdcrError(
+            f"an identification run of {robot_profile.identification_samples} samples is too short for "
+            f"the pipeline's NARX fit (each of its train, validation and test blocks must hold more "
+            f"than 3 × its longest delay): give at least {shortest} samples"
+        )
     state = run_stages(STAGES, folder, robot_profile, twin, **options)
     return {
         "report": str(Path(folder) / "report.html"),

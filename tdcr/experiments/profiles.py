@@ -93,15 +93,8 @@ class Profile:
         user's choice of plant samples against model quality: docs/usage.md); the endoscope's
         (2, 3) profile is returned unchanged. Call it on an endoscope-sized profile
         (``PROFILES``) only: a resolved one would be scaled again."""
-        from tdcr.sysid.train import TrainConfig, shortest_run
-
         if identification_samples is None:
             identification_samples = samples_for_paths(self.identification_samples, n_commands, n_outputs)
-        elif identification_samples < (shortest := shortest_run(pipeline_fit := TrainConfig())):
-            raise TdcrError(
-                f"--identification-samples {identification_samples} is too short for the pipeline's NARX "
-                f"(delays up to {pipeline_fit.structure.max_delay}): give at least {shortest} samples"
-            )
         return replace(self, identification_samples=identification_samples)
 
 

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from tdcr.experiments.runner import Context, Stage
 
 if TYPE_CHECKING:
+    from tdcr.experiments.profiles import Profile
     from tdcr.sysid.train import TrainConfig
 
 STEP_RUN_SAMPLES = 200
@@ -62,13 +63,29 @@ def analyze_stage(ctx: Context) -> dict:
     )
 
 
-def identify_stage(ctx: Context) -> dict:
+def pipeline_fit(profile: Profile, seed: int) -> TrainConfig:
+    """The NARX fit of the pipeline's identification stages: the default delays, network and
+    train / validation / test split, the profile's epoch caps, ``seed``'s initial weights."""
     from tdcr.sysid.train import TrainConfig
+
+    return TrainConfig(seed=seed, br_epochs=profile.br_epochs, lm_epochs=profile.lm_epochs)
+
+
+def shortest_identification(profile: Profile) -> int:
+    """The shortest identification run (samples) from which the pipeline's fit takes every
+    length (:func:`tdcr.sysid.train.shortest_run`; the seed and the epochs do not enter)."""
+    from tdcr.sysid.train import shortest_run
+
+    return shortest_run(pipeline_fit(profile, 0))
+
+
+def identify_stage(ctx: Context) -> dict:
     from tdcr.sysid.workflow import run_identify
 
-    config = TrainConfig(seed=ctx.seed, br_epochs=ctx.profile.br_epochs, lm_epochs=ctx.profile.lm_epochs)
     return run_identify(
-        ctx.path("sysid/identification.repaired.parquet"), ctx.path("sysid/model.npz"), config
+        ctx.path("sysid/identification.repaired.parquet"),
+        ctx.path("sysid/model.npz"),
+        pipeline_fit(ctx.profile, ctx.seed),
     )
 
 
@@ -199,7 +216,6 @@ def ensemble_stage(ctx: Context) -> dict:
     pool the same weights with one worker or two, tested); on a bench, one worker, one after
     the other."""
     from tdcr.executors import worker_pool
-    from tdcr.sysid.train import TrainConfig
     from tdcr.sysid.workflow import run_collect, run_repair
 
     p = ctx.profile
@@ -221,7 +237,7 @@ def ensemble_stage(ctx: Context) -> dict:
         force=True,
     )
     jobs = [
-        (data, folder / name, TrainConfig(seed=seed, br_epochs=p.br_epochs, lm_epochs=p.lm_epochs))
+        (data, folder / name, pipeline_fit(p, seed))
         for name, data, seed in (
             ("model-seed1.npz", ctx.path("sysid/identification.repaired.parquet"), ctx.seed + 1),
             ("model-multisine.npz", folder / "identification.repaired.parquet", ctx.seed),

@@ -296,11 +296,14 @@ def smallest_block(length: int, split: tuple[float, float, float]) -> int:
 
 
 def shortest_run(config: TrainConfig) -> int:
-    """The fewest samples :func:`identify_arrays` takes with ``config``: each block must hold
-    more than three times the longest delay (delays 1..10 in 70 / 15 / 15 % blocks: 206)."""
-    length = 1
-    while smallest_block(length, config.split) <= 3 * config.structure.max_delay:
-        length += 1
+    """The run length from which :func:`identify_arrays` takes every run with ``config``'s
+    delays and split: each block must hold more than three times the longest delay (delays
+    1..10 in 70 / 15 / 15 % blocks: 206). The blocks' rounding makes some lengths above the
+    first accepted one fail for other splits, so this is the floor of the accepted range."""
+    needed = 3 * config.structure.max_delay
+    length = int((needed + 1) / min(config.split)) + 1  # each block ≥ min(split)·length − 1 > needed
+    while length > 1 and smallest_block(length - 1, config.split) > needed:
+        length -= 1
     return length
 
 
@@ -332,11 +335,11 @@ def identify_arrays(
     structure = replace(config.structure, n_inputs=commands.shape[1], n_outputs=outputs.shape[1])
     config = replace(config, structure=structure)
     blocks = contiguous_blocks(len(commands), config.split)
-    shortest = smallest_block(len(commands), config.split)
+    shortest = min(block.stop - block.start for block in blocks.values())
     if shortest <= 3 * structure.max_delay:
         raise TrainingError(
             f"the run is too short for delays up to {structure.max_delay}: its smallest block has {shortest} "
-            f"samples; record at least {int(10 * structure.max_delay / min(config.split))} samples"
+            f"samples; record at least {shortest_run(config)} samples"
         )
     normaliser = Normaliser.fit(commands[blocks["train"]], outputs[blocks["train"]])
     u, y = normaliser.u(commands), normaliser.y(outputs)
