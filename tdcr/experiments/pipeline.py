@@ -235,6 +235,7 @@ def run_pipeline(
     (its identification length grows with the command→output paths, or is
     ``identification_samples`` when given; ``pipeline_config.json`` records it)."""
     from tdcr.plant.factory import plant_channels
+    from tdcr.sysid.train import BLOCK_DELAYS
 
     channels = plant_channels(twin)
     robot_profile = profile.for_robot(channels.n_commands, channels.n_outputs, identification_samples)
@@ -243,7 +244,7 @@ def run_pipeline(
         raise TdcrError(
             f"an identification run of {robot_profile.identification_samples} samples is too short for "
             f"the pipeline's NARX fit (each of its train, validation and test blocks must hold more "
-            f"than 3 × its longest delay): give at least {shortest} samples"
+            f"than {BLOCK_DELAYS} × its longest delay): give at least {shortest} samples"
         )
     state = run_stages(STAGES, folder, robot_profile, twin, **options)
     return {

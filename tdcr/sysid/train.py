@@ -290,19 +290,30 @@ def contiguous_blocks(length: int, split: tuple[float, float, float]) -> dict[st
     }
 
 
+BLOCK_DELAYS = 3
+"""Each of a run's train / validation / test blocks must hold more than this many times the
+longest delay (the seeds of its free run and a free run past them)."""
+
+
 def smallest_block(length: int, split: tuple[float, float, float]) -> int:
     """Samples in the shortest of a run's train / validation / test blocks."""
     return min(block.stop - block.start for block in contiguous_blocks(length, split).values())
 
 
+def long_enough(length: int, config: TrainConfig) -> bool:
+    """Whether :func:`identify_arrays` takes a run of ``length`` samples with ``config``'s
+    delays and split (:data:`BLOCK_DELAYS`)."""
+    return smallest_block(length, config.split) > BLOCK_DELAYS * config.structure.max_delay
+
+
 def shortest_run(config: TrainConfig) -> int:
     """The run length from which :func:`identify_arrays` takes every run with ``config``'s
-    delays and split: each block must hold more than three times the longest delay (delays
-    1..10 in 70 / 15 / 15 % blocks: 206). The blocks' rounding makes some lengths above the
-    first accepted one fail for other splits, so this is the floor of the accepted range."""
-    needed = 3 * config.structure.max_delay
-    length = int((needed + 1) / min(config.split)) + 1  # each block ≥ min(split)·length − 1 > needed
-    while length > 1 and smallest_block(length - 1, config.split) > needed:
+    delays and split (:func:`long_enough`; delays 1..10 in 70 / 15 / 15 % blocks: 206). The
+    blocks' rounding makes some lengths above the first accepted one fail for other splits,
+    so this is the floor of the accepted range."""
+    # from here on each block holds at least min(split)·length − 1 samples, more than needed
+    length = int((BLOCK_DELAYS * config.structure.max_delay + 1) / min(config.split)) + 1
+    while length > 1 and long_enough(length - 1, config):
         length -= 1
     return length
 
@@ -334,13 +345,13 @@ def identify_arrays(
         raise TrainingError(f"sample_time_s must be a positive number of seconds. Got {sample_time_s!r}")
     structure = replace(config.structure, n_inputs=commands.shape[1], n_outputs=outputs.shape[1])
     config = replace(config, structure=structure)
-    blocks = contiguous_blocks(len(commands), config.split)
-    shortest = min(block.stop - block.start for block in blocks.values())
-    if shortest <= 3 * structure.max_delay:
+    if not long_enough(len(commands), config):
         raise TrainingError(
-            f"the run is too short for delays up to {structure.max_delay}: its smallest block has {shortest} "
-            f"samples; record at least {shortest_run(config)} samples"
+            f"the run is too short for delays up to {structure.max_delay}: its smallest block has "
+            f"{smallest_block(len(commands), config.split)} samples; "
+            f"record at least {shortest_run(config)} samples"
         )
+    blocks = contiguous_blocks(len(commands), config.split)
     normaliser = Normaliser.fit(commands[blocks["train"]], outputs[blocks["train"]])
     u, y = normaliser.u(commands), normaliser.y(outputs)
     normalised = {name: (u[s], y[s]) for name, s in blocks.items()}
