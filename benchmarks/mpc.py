@@ -119,6 +119,7 @@ def main() -> None:
         print(json.dumps(floors(args.model, args.floor), indent=1))
         return
     config = MpcConfig(horizon=args.horizon, iterations=args.iterations)
+    config = config.for_channels(NarxModel.load(args.model).channels)  # the weights it records
     started = time.perf_counter()
     payload: dict = {"machine_before": machine(), "config": config.to_dict()}
     for backend in ("model", "plant"):

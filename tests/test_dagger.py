@@ -70,7 +70,10 @@ def test_rounds_aggregate_and_record_their_beta(dagger_run):
     per_round = SMALL.episodes_per_round * SMALL.episode_steps
     assert [r["transitions"] for r in summary["rounds"]] == [per_round, 2 * per_round]
     assert [r["beta"] for r in summary["rounds"]] == [1.0, 0.5]
-    assert PolicyFile(run.policy).metadata["made_by"] == "DAgger on MPC labels"
+    metadata = PolicyFile(run.policy).metadata
+    assert metadata["made_by"] == "DAgger on MPC labels"
+    # the teacher's settings as it ran: its weights resolved for the x, y, z model, as in dagger.json
+    assert list(metadata["mpc"]["tracking_weights"]) == summary["mpc"]["tracking_weights"] == [1.0, 1.0, 0.2]
 
 
 def test_the_dagger_policy_warm_starts_sac_and_serves_as_a_residual_guide(dagger_run):

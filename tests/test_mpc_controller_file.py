@@ -4,6 +4,7 @@ does not fit, and run as the residual base of SAC and by ``tdcr evaluate``."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -25,6 +26,8 @@ from tdcr.sysid.synthetic import linear_narx
 GOAL = np.array([35.0, -17.5, -180.0])
 """Inside the linear model's reachable plane z = −180 mm: MPC settles on it."""
 SETTINGS = MpcConfig(horizon=4, iterations=3)
+RESOLVED = replace(SETTINGS, tracking_weights=(1.0, 1.0, 0.2))
+"""SETTINGS as a controller of the x, y, z model holds them: its default weights resolved."""
 
 
 @pytest.fixture
@@ -50,7 +53,7 @@ def test_a_controller_file_reloads_a_controller_that_acts_identically(tmp_path, 
     original = MpcController(linear_narx(), SETTINGS)
     path = save_mpc_controller(tmp_path / "mpc.json", model_path, original)
     loaded = load_controller(path)
-    assert isinstance(loaded, MpcController) and loaded.config == SETTINGS
+    assert isinstance(loaded, MpcController) and loaded.config == original.config == RESOLVED
     for observation in observations_of_an_episode():  # stateful: the whole history must agree
         np.testing.assert_array_equal(loaded(observation), original(observation))
 
@@ -124,7 +127,7 @@ def test_cli_exports_mpc_and_evaluates_and_trains_with_the_controller_file(tmp_p
     export = ["mpc", "export", "--model", str(model_path), "--horizon", "4", "--iterations", "3"]
     assert main([*export, "--out", str(out), "--json"]) == 0
     path = json.loads(capsys.readouterr().out)["controller"]
-    assert load_mpc_controller(path).config == SETTINGS
+    assert load_mpc_controller(path).config == RESOLVED
     assert main([*export, "--out", str(out)]) == 2  # not overwritten without --force
     assert "--force" in capsys.readouterr().err
     spec = ["--backend", "model", "--model", str(model_path), "--task", "local"]

@@ -10,6 +10,7 @@ import pytest
 
 from tdcr.cli import main
 from tdcr.control import FrameLayout, MpcConfig, MpcController, WidthError
+from tdcr.control.config import default_tracking_weights
 from tdcr.control.controller_file import load_mpc_controller, save_mpc_controller
 from tdcr.envs import LocalTask, NarxBackend, ReachEnv
 from tdcr.policies.policy_file import check_controller
@@ -73,7 +74,28 @@ def test_tracking_weights_must_have_one_per_goal_coordinate():
     with pytest.raises(
         WidthError, match=r"tracking_weights has 3 weights; the model's goal has 5 coordinates"
     ):
-        MpcController(linear_narx(gain=GAIN))
+        MpcController(linear_narx(gain=GAIN), MpcConfig(tracking_weights=(1.0, 1.0, 0.2)))
+
+
+@pytest.mark.parametrize(
+    ("goal", "weights"),
+    [
+        (("x", "y", "z"), (1.0, 1.0, 0.2)),
+        (("x", "y"), (1.0, 1.0)),
+        (("y1", "y2"), (1.0, 1.0)),
+        (("y",), (1.0,)),
+    ],
+)
+def test_default_tracking_weights_let_x_and_y_lead_z(goal, weights):
+    """z (along the backbone) weighs 0.2 wherever the goal has it, every other coordinate 1."""
+    assert default_tracking_weights(goal) == weights
+
+
+def test_mpc_resolves_its_default_weights_from_the_models_widths():
+    assert MpcController(linear_narx()).config.tracking_weights == (1.0, 1.0, 0.2)
+    assert MpcController(linear_narx(gain=GAIN)).config.tracking_weights == (1.0,) * 5  # y1 … y5
+    given = MpcConfig(tracking_weights=tuple(WEIGHTS))
+    assert MpcController(linear_narx(gain=GAIN), given).config.tracking_weights == tuple(WEIGHTS)
 
 
 def test_a_four_motor_controller_file_round_trips_and_is_refused_on_the_endoscope(tmp_path):
@@ -119,7 +141,9 @@ def test_a_controller_file_without_channels_is_the_endoscopes_or_refused(tmp_pat
 def test_the_command_line_sets_one_tracking_weight_per_goal_coordinate(tmp_path, capsys):
     linear_narx(gain=GAIN).save(tmp_path / "four.npz")
     export = ["mpc", "export", "--model", str(tmp_path / "four.npz"), "--horizon", "4", "--json"]
-    assert main([*export, "--out", str(tmp_path / "default")]) == 2  # the endoscope's 3 weights
+    assert main([*export, "--out", str(tmp_path / "default")]) == 0  # one weight per output y1 … y5
+    assert json.loads(capsys.readouterr().out)["config"]["tracking_weights"] == [1.0] * 5
+    assert main([*export, "--tracking-weights", "1,1,0.2", "--out", str(tmp_path / "three")]) == 2
     assert "tracking_weights has 3 weights; the model's goal has 5 coordinates" in capsys.readouterr().err
     assert main([*export, "--tracking-weights", "1,0.5,1,2,1", "--out", str(tmp_path / "five")]) == 0
     assert json.loads(capsys.readouterr().out)["config"]["tracking_weights"] == [1.0, 0.5, 1.0, 2.0, 1.0]

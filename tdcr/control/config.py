@@ -3,11 +3,12 @@ statistics (:class:`MpcStats`)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from tdcr.errors import TdcrError, check_field_types, check_finite_fields, is_finite_number
+from tdcr.plant.channels import Channels
 
 
 class ConfigValueError(TdcrError):
@@ -27,12 +28,10 @@ class MpcConfig:
     move_weight: float = 0.05
     """Weight of the squared command change (normalised by the tendon limit) against the
     squared tracking error (normalised coordinates): damps ringing."""
-    tracking_weights: tuple[float, ...] = (1.0, 1.0, 0.2)
+    tracking_weights: tuple[float, ...] | None = None
     """Per-axis weights of the tracking error, one per goal coordinate (the controller refuses
-    another number; the default is the endoscope's x, y, z). Two tendon pairs cannot place
-    three coordinates: on the plant z follows from x and y, so x and y lead (z at 0.2). With
-    equal weights the model's z gain, wrong on the plant, sets the x–y trade-off (twin:
-    steady-state error 5.3 instead of 2.7 mm on the step reference)."""
+    another number); None: :func:`default_tracking_weights` of the model's goal (the tip's x,
+    y, z: 1, 1, 0.2)."""
     iterations: int = 6
     """Levenberg–Marquardt iterations per solve at most."""
     goal_extrapolation_steps: int = 0
@@ -75,10 +74,18 @@ class MpcConfig:
         if self.budget_s is not None and not self.budget_s > 0:
             raise ValueError(f"budget_s must be > 0 or None. Got {self.budget_s}")
         weights = self.tracking_weights
-        if not (
+        if weights is not None and not (
             isinstance(weights, tuple) and weights and all(is_finite_number(w) and w >= 0 for w in weights)
         ):
             raise ConfigValueError(f"tracking_weights must be a list of finite numbers >= 0. Got {weights!r}")
+
+    def for_channels(self, channels: Channels) -> MpcConfig:
+        """This config with its tracking weights resolved for a model of ``channels`` (its goal
+        coordinates; unchanged when the weights are given)."""
+        if self.tracking_weights is not None:
+            return self
+        goal = channels.output_names[: channels.goal_width]
+        return replace(self, tracking_weights=default_tracking_weights(goal))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -113,3 +120,21 @@ class MpcStats:
             "overruns": self.overruns,
             "failures": self.failures,
         }
+
+
+BACKBONE_AXIS = "z"
+"""The tracker's coordinate along the backbone at rest (the twin's and the bench's)."""
+BACKBONE_WEIGHT = 0.2
+"""MPC's default tracking weight of :data:`BACKBONE_AXIS` (:func:`default_tracking_weights`)."""
+
+
+def default_tracking_weights(goal: tuple[str, ...]) -> tuple[float, ...]:
+    """MPC's tracking weights for the goal coordinates named ``goal``: 1 each, and
+    :data:`BACKBONE_WEIGHT` for the coordinate along the backbone (``z``) where there is one, so
+    that x and y lead. The endoscope's two tendon pairs cannot place three coordinates: on the
+    plant z follows from x and y, and weighed fully the model's z gain, wrong on the plant, sets
+    the x–y trade-off (twin: step-reference steady-state error 5.3 mm with 1, 1, 1 against 2.7
+    mm). On two sections, where four motors could place z, z is still where the NARX errs most:
+    1, 1, 1 settled 1.14 mm against 0.73 mm (quick model, benchmarks/RESULTS.md). Any other
+    goal (a system identified from other signals): 1 each."""
+    return tuple(BACKBONE_WEIGHT if name == BACKBONE_AXIS else 1.0 for name in goal)

@@ -89,7 +89,8 @@ def load_mpc_controller(path: Path) -> MpcController:
         channels = recorded_channels(payload, model, path)
         config = dict(payload["config"])
         refuse_unknown_keys(config, MpcConfig.__dataclass_fields__, f"{path}: unknown MPC setting(s)")
-        config["tracking_weights"] = tuple(config.get("tracking_weights", MpcConfig.tracking_weights))
+        if config.get("tracking_weights") is not None:
+            config["tracking_weights"] = tuple(config["tracking_weights"])
         mpc = MpcConfig(**config)
         bounds = np.array([payload["workspace_mm"][name] for name in channels.output_names], dtype=float)
         workspace = Workspace(bounds[:, 0], bounds[:, 1])

@@ -107,7 +107,8 @@ class MpcController:
     Args:
         model: the identified NARX model (the prediction model); its widths are the
             controller's (:attr:`channels`, :attr:`layout`).
-        config: :class:`MpcConfig` (its ``tracking_weights`` one per goal coordinate).
+        config: :class:`MpcConfig` (its ``tracking_weights`` one per goal coordinate; None:
+            resolved from the model's goal, :meth:`MpcConfig.for_channels`).
         workspace: the coordinates the observations are normalised in (default: the model's,
             which is the plant's workspace recorded with the identification run).
         tendon_limit_mm: command bound (default: the model's input range, as the model env).
@@ -123,10 +124,11 @@ class MpcController:
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.model = model
-        self.config = config or MpcConfig()
         self.channels = model.channels
         """The model's commands and outputs: the widths of the observations it reads."""
         self.layout = FrameLayout.of(self.channels)
+        self.config = (config or MpcConfig()).for_channels(self.channels)
+        """The settings, the tracking weights resolved for the model's widths."""
         self.workspace = workspace or model_workspace(model)
         check_workspace(self.channels, self.workspace, "MPC")
         goal = self.channels.output_names[: self.layout.goal_width]

@@ -178,7 +178,7 @@ def train_dagger(
             "made_by": "DAgger on MPC labels",
             "round": index,
             "model": str(model_path),
-            "mpc": mpc_config.to_dict(),
+            "mpc": mpc.config.to_dict(),
             "dagger": asdict(config),
         }
         save_student(fit, path, metadata)

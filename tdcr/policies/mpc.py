@@ -80,6 +80,7 @@ def evaluate_mpc(
         safety_max_step_mm=config.max_step_mm,
     )
     model = NarxModel.load(Path(model_path))
+    config = config.for_channels(model.channels)
     results: dict = {"config": config.to_dict(), "backend": backend, "run_spec": spec.to_dict()}
     make = lambda b: controller_for(model, b, config)  # noqa: E731
     results.update(
@@ -132,6 +133,7 @@ def controllers_on_protocol(
     the pipeline's ``mpc`` stage. Writes ``folder/mpc.json`` (``controllers``: name →
     backend → reference → metrics) and a plot and rollout per run."""
     folder = Path(folder)
+    config = config.for_channels(NarxModel.load(Path(model_path)).channels)
     controllers = {
         "mpc": {
             backend: {

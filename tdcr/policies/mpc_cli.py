@@ -94,7 +94,10 @@ def mpc_settings(command):
             "--tracking-weights",
             callback=_weights,
             default=None,
-            help="One weight per goal coordinate, comma-separated (default 1,1,0.2: endoscope's x, y, z).",
+            help=(
+                "One weight per goal coordinate, comma-separated (default: 1 each, z 0.2; the "
+                "tip's x, y, z: 1,1,0.2)."
+            ),
         ),
         click.option(
             "--goal-extrapolation",
@@ -132,11 +135,13 @@ def export(model_path, backend, config_path, settings, out, force, as_json) -> N
     """Write MPC as a controller file (OUT/mpc_controller.json) for the backend: a residual
     guide for `tdcr train --guide` and study arms, and a controller for `tdcr evaluate`."""
     from tdcr.policies.mpc import CONTROLLER_FILE, export_mpc
+    from tdcr.sysid.narx import NarxModel
 
     folder = prepare_output(out, force, CONTROLLER_FILE)
     twin = plant_config_from(config_path, None).to_dict() if backend == "plant" else {}
     path = export_mpc(model_path, settings, folder / CONTROLLER_FILE, backend, twin)
-    emit({"controller": str(path), "backend": backend, "config": settings.to_dict()}, as_json)
+    resolved = settings.for_channels(NarxModel.load(model_path).channels)  # the weights for its widths
+    emit({"controller": str(path), "backend": backend, "config": resolved.to_dict()}, as_json)
 
 
 @mpc.command("evaluate")
