@@ -132,7 +132,7 @@ def default_tracking_weights(goal: tuple[str, ...]) -> tuple[float, ...]:
     """MPC's tracking weights for the goal coordinates named ``goal``: 1 each, and
     :data:`BACKBONE_WEIGHT` for the coordinate along the backbone (``z``) where there is one, so
     that x and y lead. The endoscope's two tendon pairs cannot place three coordinates: on the
-    plant z follows from x and y, and weighed fully the model's z gain, wrong on the plant, sets
+    plant z follows from x and y, and weighted fully the model's z gain, wrong on the plant, sets
     the x–y trade-off (twin: step-reference steady-state error 5.3 mm with 1, 1, 1 against 2.7
     mm). On two sections, where four motors could place z, z is still where the NARX errs most:
     1, 1, 1 settled 1.14 mm against 0.73 mm (quick model, benchmarks/RESULTS.md). Any other
