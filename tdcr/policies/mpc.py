@@ -133,22 +133,19 @@ def controllers_on_protocol(
     the pipeline's ``mpc`` stage. Writes ``folder/mpc.json`` (``controllers``: name →
     backend → reference → metrics) and a plot and rollout per run."""
     folder = Path(folder)
-    config = config.for_channels(NarxModel.load(Path(model_path)).channels)
+    runs = {
+        backend: evaluate_mpc(model_path, config, backend, twin_config, folder, record=False)
+        for backend in BACKENDS
+    }
     controllers = {
         "mpc": {
-            backend: {
-                name: entry
-                for name, entry in evaluate_mpc(
-                    model_path, config, backend, twin_config, folder, record=False
-                ).items()
-                if name in REFERENCES
-            }
-            for backend in BACKENDS
+            backend: {name: entry for name, entry in run.items() if name in REFERENCES}
+            for backend, run in runs.items()
         },
         **policy_rollouts(model_path, policies, folder, twin_config),
     }
     payload = {
-        "mpc_config": config.to_dict(),
+        "mpc_config": runs[BACKENDS[0]]["config"],  # the settings resolved for the model's widths
         "model": str(model_path),
         "policies": {name: str(path) for name, path in policies.items()},
         "controllers": controllers,
