@@ -167,6 +167,7 @@ def test_policy_gradient_matches_finite_differences():
     bank = Bank(np.array([[0.0, 0.0], [4.0, -2.0]]), np.array([[0.0, 0.0, -180.0], GOAL_MM]))
     rollout = ModelRollout([model, linear_narx(0.5)], model_workspace(model), np.ones(3), config)
     episodes = rollout.draw(bank, np.random.default_rng(1))
+    torch.manual_seed(0)  # the actor's initial weights, whatever tests ran before in this process
     actor = make_actor(config, rollout.layout).double()
 
     def loss() -> torch.Tensor:
